@@ -1,0 +1,133 @@
+"""Actuator models, eqs. (6)-(9): hard saturation and the dead-zone-operator smooth model.
+
+Channels, in this order everywhere: surge force ``T1`` [N], pitch moment ``T4`` [N m], yaw moment
+``T5`` [N m]. The paper's limits are 100 N, 50 N m and 25 N m (Figure 2; Table 1's "25/50" label
+is swapped, MODEL-NOTES).
+
+Dead-zone model (eqs. 7-8) with the density ``l(eps) = mu`` on ``[0, E)`` of Figure 2:
+
+.. math::
+
+    h(u) = \\alpha u - \\int_0^E l(\\varepsilon)\\, dz_\\varepsilon(u)\\, d\\varepsilon
+         = \\mu E u - \\mu u^2 / 2 \\quad (0 \\le u \\le E), \\qquad
+    h(u) = \\mu E^2 / 2 = u_{max} \\quad (u > E),
+
+odd in ``u``, with ``alpha = mu E``. Lemma 1 fixes ``mu = 2 u_max / E^2``; the paper's
+``E = 2 u_max`` gives ``alpha = 1`` on every channel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+__all__ = ["ActuatorParams", "saturate", "deadzone", "apply", "MODELS"]
+
+#: Actuator model names and their kernel codes.
+MODELS = {"saturation": 0, "deadzone": 1}
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Limits and model of one AUV's three actuated channels.
+
+    Attributes:
+        u_max: symmetric limits ``(T1, T4, T5)`` [N, N m, N m], each > 0.
+        model: ``"saturation"`` (eq. 6, the default plant) or ``"deadzone"`` (eqs. 7-8).
+        horizon: the dead-zone model's density horizon ``E`` per channel, in the channel's
+            unit, each > 0; ``None`` is ``2 * u_max`` (the paper's 200, 100, 50).
+    """
+
+    u_max: tuple[float, float, float] = (100.0, 50.0, 25.0)
+    model: str = "saturation"
+    horizon: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        u_max = tuple(float(v) for v in self.u_max)
+        if len(u_max) != 3 or not all(math.isfinite(v) and v > 0.0 for v in u_max):
+            raise ValueError(
+                f"actuator 'u_max' must be 3 finite limits > 0 (T1 [N], T4 [N m], T5 [N m]), "
+                f"got {self.u_max!r}"
+            )
+        if self.model not in MODELS:
+            raise ValueError(f"actuator 'model' must be one of {sorted(MODELS)}, got {self.model!r}")
+        horizon = tuple(2.0 * v for v in u_max) if self.horizon is None else self.horizon
+        horizon = tuple(float(v) for v in horizon)
+        if len(horizon) != 3 or not all(math.isfinite(v) and v > 0.0 for v in horizon):
+            raise ValueError(f"actuator 'horizon' must be 3 finite numbers > 0, got {self.horizon!r}")
+        object.__setattr__(self, "u_max", u_max)
+        object.__setattr__(self, "horizon", horizon)
+
+    @classmethod
+    def paper(cls) -> ActuatorParams:
+        """The paper's limits with hard saturation."""
+        return cls()
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Dead-zone density ``mu = 2 u_max / E^2`` per channel ``(3,)`` (Lemma 1)."""
+        return 2.0 * np.asarray(self.u_max) / np.asarray(self.horizon) ** 2
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Small-signal gain ``alpha = mu E`` per channel ``(3,)``; 1 for saturation."""
+        if self.model == "saturation":
+            return np.ones(3)
+        return self.mu * np.asarray(self.horizon)
+
+    def to_array(self) -> np.ndarray:
+        """Packed row ``(10,)``: ``[u_max(3), E(3), alpha(3), model code]``."""
+        return np.concatenate(
+            [self.u_max, self.horizon, self.alpha, [float(MODELS[self.model])]]
+        ).astype(float)
+
+    def to_dict(self) -> dict:
+        """Plain dict (for TOML/JSON)."""
+        return {"u_max": list(self.u_max), "model": self.model, "horizon": list(self.horizon)}
+
+
+N_ACT = 10
+
+
+def saturate(u: np.ndarray, u_max: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Hard saturation, eq. (6): ``clip(u, -u_max, u_max)`` per channel ``(..., 3)``."""
+    u_max = np.asarray(u_max, dtype=float)
+    return np.clip(np.asarray(u, dtype=float), -u_max, u_max)
+
+
+def deadzone(
+    u: np.ndarray, u_max: Sequence[float] | np.ndarray, horizon: Sequence[float] | np.ndarray
+) -> np.ndarray:
+    """Dead-zone-operator model ``h(u)``, eqs. (7)-(8), per channel ``(..., 3)``."""
+    u = np.asarray(u, dtype=float)
+    e = np.asarray(horizon, dtype=float)
+    mu = 2.0 * np.asarray(u_max, dtype=float) / e**2
+    a = np.minimum(np.abs(u), e)
+    return np.sign(u) * (mu * e * a - 0.5 * mu * a**2)
+
+
+def apply(u: np.ndarray, params: ActuatorParams) -> np.ndarray:
+    """The applied force of the chosen model for commands ``u (..., 3)``."""
+    if params.model == "saturation":
+        return saturate(u, params.u_max)
+    return deadzone(u, params.u_max, params.horizon)
+
+
+@nb.njit(cache=True, inline="always")
+def apply_kernel(u: np.ndarray, act: np.ndarray, out: np.ndarray) -> None:
+    """Compiled actuator model for one AUV: command ``u (3,)`` to applied ``out (3,)``."""
+    model = act[9]
+    for c in range(3):
+        um = act[c]
+        if model == 0.0:
+            out[c] = min(max(u[c], -um), um)
+        else:
+            e = act[3 + c]
+            mu = 2.0 * um / (e * e)
+            a = min(abs(u[c]), e)
+            h = mu * e * a - 0.5 * mu * a * a
+            out[c] = h if u[c] >= 0.0 else -h

@@ -1,0 +1,268 @@
+"""Acoustic links: delay models, message periods and packet loss (Section 3, Table 3's text).
+
+A link ``j -> i`` carries packets of the sender's state ``Phi_j = [eta_j, nu_j]`` stamped with
+their send time. A packet sent at ``s`` arrives at ``a(s)``:
+
+* ``harmonic`` (and ``constant``) delays are the paper's ``tau_ij(t)``, read at the receiver:
+  the packet sent at ``s`` arrives at the ``a`` with ``a - tau(a) = s``, so at time ``t`` the
+  receiver holds ``Phi_j(t - tau(t))`` to the step's resolution. This needs ``|tau'| < 1``.
+* ``acoustic``: ``a = s + |p_i(s) - p_j(s)| / c + processing + U(0, jitter)``; with jitter,
+  packets may arrive out of order.
+
+A packet is delivered at the first step ``t_k >= a``. Each packet is lost independently
+(``bernoulli``) or through a two-state Gilbert-Elliott chain (``gilbert_elliott``, bursty: the
+chain moves between a good and a bad state at each send, each with its own loss rate).
+Links from the virtual leader are exact: its trajectory is loaded on board (the paper's AUV1).
+
+Before ``t = 0`` the vehicles rested at their initial states and were already transmitting, so
+at ``t = 0`` each receiver holds a history of the (constant) initial state of its neighbours,
+the newest sample as old as the link's delay.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+
+from .signals import Harmonic, pack_signals, sig_value
+
+__all__ = ["DelayModel", "LossModel", "LinkConfig", "DELAY_MODELS", "LOSS_MODELS"]
+
+DELAY_MODELS = {"constant": 0, "harmonic": 0, "acoustic": 1}
+LOSS_MODELS = {"none": 0, "bernoulli": 1, "gilbert_elliott": 2}
+
+
+@dataclass(frozen=True)
+class DelayModel:
+    """Delay of one link.
+
+    Attributes:
+        model: ``"constant"``, ``"harmonic"`` (the paper's ``tau(t)``) or ``"acoustic"``.
+        signal: the delay ``tau(t)`` [s] for ``constant``/``harmonic``; must stay >= 0 and
+            change slower than time (``|tau'| < 1``).
+        sound_speed: ``acoustic``: speed of sound [m/s].
+        processing: ``acoustic``: fixed extra latency (coding, parsing) [s], >= 0.
+        jitter: ``acoustic``: extra delay uniform in ``[0, jitter]`` [s], >= 0.
+        max_delay: bound on any delay of this link [s], used to size buffers; ``None`` derives
+            it (``harmonic``: ``bias + sum |amp|``; ``acoustic``: ``processing + jitter +
+            1000 m / sound_speed``). A longer delay drops the packet (counted as overflow).
+    """
+
+    model: str = "constant"
+    signal: Harmonic = field(default_factory=Harmonic)
+    sound_speed: float = 1500.0
+    processing: float = 0.0
+    jitter: float = 0.0
+    max_delay: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.model not in DELAY_MODELS:
+            raise ValueError(
+                f"delay 'model' must be one of {sorted(DELAY_MODELS)}, got {self.model!r}"
+            )
+        if not isinstance(self.signal, Harmonic):
+            raise ValueError("delay 'signal' must be a Harmonic")
+        s = self.signal
+        if self.model in ("constant", "harmonic"):
+            if s.slope != 0.0:
+                raise ValueError("delay: a harmonic delay has no slope (it would leave any bound)")
+            low = s.bias - sum(abs(a) for a, _, _ in s.terms)
+            if low < 0.0:
+                raise ValueError(
+                    f"delay must stay >= 0 [s]; this one reaches {low:.6g} s "
+                    "(bias minus the sum of amplitudes)"
+                )
+            rate = sum(abs(a * w) for a, w, _ in s.terms)
+            if rate >= 1.0:
+                raise ValueError(
+                    f"delay must change slower than time (|tau'| < 1); its rate reaches {rate:.6g}"
+                )
+            if self.model == "constant" and s.terms:
+                raise ValueError("delay: model 'constant' has no harmonic terms; use 'harmonic'")
+        for name in ("processing", "jitter"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"delay '{name}' must be a finite number >= 0 [s], got {v!r}")
+        c = float(self.sound_speed)
+        if not (math.isfinite(c) and c > 0.0):
+            raise ValueError(f"delay 'sound_speed' must be > 0 [m/s], got {c!r}")
+        if self.max_delay is not None and not (
+            math.isfinite(self.max_delay) and self.max_delay >= 0.0
+        ):
+            raise ValueError(f"delay 'max_delay' must be >= 0 [s], got {self.max_delay!r}")
+
+    @classmethod
+    def constant(cls, tau: float) -> DelayModel:
+        """A constant delay ``tau`` [s]."""
+        if not (math.isfinite(float(tau)) and float(tau) >= 0.0):
+            raise ValueError(f"delay must be a finite number >= 0 [s], got {tau!r}")
+        return cls(model="constant", signal=Harmonic.constant(tau))
+
+    @classmethod
+    def harmonic(cls, signal: Harmonic) -> DelayModel:
+        """A time-varying delay ``tau(t)`` (the paper's form)."""
+        return cls(model="harmonic", signal=signal)
+
+    @property
+    def bound(self) -> float:
+        """Upper bound on this link's delay [s]."""
+        if self.max_delay is not None:
+            return float(self.max_delay)
+        if self.model == "acoustic":
+            return self.processing + self.jitter + 1000.0 / self.sound_speed
+        return self.signal.bias + sum(abs(a) for a, _, _ in self.signal.terms)
+
+    def to_dict(self) -> dict:
+        """Plain dict (for TOML/JSON)."""
+        if self.model == "acoustic":
+            d = {
+                "model": "acoustic",
+                "sound_speed": self.sound_speed,
+                "processing": self.processing,
+                "jitter": self.jitter,
+            }
+        else:
+            d = {"model": self.model, "bias": self.signal.bias}
+            if self.signal.terms:
+                d["cos"] = [list(t) for t in self.signal.terms]
+        if self.max_delay is not None:
+            d["max_delay"] = self.max_delay
+        return d
+
+
+@dataclass(frozen=True)
+class LossModel:
+    """Packet loss of one link.
+
+    Attributes:
+        model: ``"none"``, ``"bernoulli"`` or ``"gilbert_elliott"``.
+        p: ``bernoulli``: loss probability per packet in [0, 1].
+        p_good_bad: ``gilbert_elliott``: probability per packet of going from good to bad.
+        p_bad_good: ``gilbert_elliott``: probability per packet of going from bad to good.
+        loss_good: ``gilbert_elliott``: loss probability in the good state.
+        loss_bad: ``gilbert_elliott``: loss probability in the bad state.
+    """
+
+    model: str = "none"
+    p: float = 0.0
+    p_good_bad: float = 0.0
+    p_bad_good: float = 1.0
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.model not in LOSS_MODELS:
+            raise ValueError(f"loss 'model' must be one of {sorted(LOSS_MODELS)}, got {self.model!r}")
+        for name in ("p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"loss '{name}' must be a probability in [0, 1], got {v!r}")
+
+    @property
+    def mean_loss(self) -> float:
+        """Long-run fraction of packets lost."""
+        if self.model == "none":
+            return 0.0
+        if self.model == "bernoulli":
+            return self.p
+        s = self.p_good_bad + self.p_bad_good
+        pi_bad = self.p_good_bad / s if s > 0 else 0.0
+        return (1 - pi_bad) * self.loss_good + pi_bad * self.loss_bad
+
+    def to_dict(self) -> dict:
+        """Plain dict (for TOML/JSON)."""
+        if self.model == "none":
+            return {"model": "none"}
+        if self.model == "bernoulli":
+            return {"model": "bernoulli", "p": self.p}
+        return {
+            "model": "gilbert_elliott",
+            "p_good_bad": self.p_good_bad,
+            "p_bad_good": self.p_bad_good,
+            "loss_good": self.loss_good,
+            "loss_bad": self.loss_bad,
+        }
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One acoustic link: delay, message period and loss.
+
+    Attributes:
+        delay: the :class:`DelayModel`.
+        period: seconds between packets; ``None`` sends at every simulation step (the paper).
+        loss: the :class:`LossModel`.
+    """
+
+    delay: DelayModel = field(default_factory=DelayModel)
+    period: float | None = None
+    loss: LossModel = field(default_factory=LossModel)
+
+    def __post_init__(self) -> None:
+        if self.period is not None and not (math.isfinite(self.period) and self.period > 0.0):
+            raise ValueError(f"link 'period' must be > 0 [s] (or omitted), got {self.period!r}")
+
+    def period_steps(self, dt: float) -> int:
+        """The period in whole simulation steps (>= 1)."""
+        if self.period is None:
+            return 1
+        return max(1, int(round(self.period / dt)))
+
+    def to_dict(self) -> dict:
+        """Plain dict (for TOML/JSON)."""
+        d: dict = {"delay": self.delay.to_dict(), "loss": self.loss.to_dict()}
+        if self.period is not None:
+            d["period"] = self.period
+        return d
+
+
+# Packed link row layout for the kernels.
+L_DELAY_MODEL = 0  # 0 receive-time harmonic, 1 acoustic
+L_SOUND = 1
+L_PROC = 2
+L_JITTER = 3
+L_PERIOD = 4  # steps, as float
+L_LOSS_MODEL = 5
+L_P = 6
+L_PGB = 7
+L_PBG = 8
+L_LG = 9
+L_LB = 10
+L_MAXDELAY = 11
+N_LINKROW = 12
+
+
+def pack_links(links: list[LinkConfig], dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Packed link rows ``(L, N_LINKROW)`` and delay signals ``(L, 2 + 3K)``."""
+    rows = np.zeros((len(links), N_LINKROW))
+    for k, link in enumerate(links):
+        d, loss = link.delay, link.loss
+        rows[k] = (
+            DELAY_MODELS[d.model],
+            d.sound_speed,
+            d.processing,
+            d.jitter,
+            link.period_steps(dt),
+            LOSS_MODELS[loss.model],
+            loss.p,
+            loss.p_good_bad,
+            loss.p_bad_good,
+            loss.loss_good,
+            loss.loss_bad,
+            d.bound,
+        )
+    signals = pack_signals([link.delay.signal for link in links])
+    return rows, signals
+
+
+@nb.njit(cache=True, inline="always")
+def arrival_time(sig: np.ndarray, s: float) -> float:
+    """Arrival ``a`` with ``a - tau(a) = s`` for a receive-time delay ``tau`` (fixed point;
+    a contraction since ``|tau'| < 1``)."""
+    a = s + sig_value(sig, s)
+    for _ in range(6):
+        a = s + sig_value(sig, a)
+    return a

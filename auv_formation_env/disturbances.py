@@ -1,0 +1,110 @@
+"""External disturbances ``Delta_i`` (eq. 2): ocean-current forces in the body frame.
+
+``Delta = scale * (h(t) + f(t)) + g_t`` per AUV and channel ``[N, N, N, N m, N m]``:
+
+* ``h(t)``: five :class:`~auv_formation_env.signals.Harmonic` signals (the paper's profile, a
+  constant, or any sum of sinusoids), the same for every AUV;
+* ``f(t)``: an optional user function ``f(t) -> (5,) or (N, 5)``, tabulated on the step grid;
+* ``g_t``: an optional first-order Gauss-Markov process per AUV and channel, seeded, with
+  stationary standard deviation ``gm_sigma`` and correlation time ``gm_tau``, discretised
+  exactly: ``g_{k+1} = g_k e^{-dt/T} + sigma sqrt(1 - e^{-2 dt/T}) n_k``, ``g_0 ~ N(0, sigma^2)``.
+
+The disturbance is held constant over each simulation step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .signals import Harmonic, pack_signals
+
+__all__ = ["Disturbance", "paper_disturbance"]
+
+
+def _paper_channels() -> tuple[Harmonic, ...]:
+    w50, w10, w100 = math.pi / 50.0, math.pi / 10.0, math.pi / 100.0
+    return (
+        Harmonic.from_parts(bias=1.3, sin=[(2.0, w50, 0.0)]),
+        Harmonic.from_parts(bias=-0.9, sin=[(2.0, w50, 0.0)]),
+        Harmonic.from_parts(cos=[(0.5, w10, 0.0)]),
+        Harmonic.from_parts(cos=[(1.0, w10, 0.0)]),
+        Harmonic.from_parts(sin=[(-1.0, w50, math.pi / 3.0), (-4.0, w100, 0.0)]),
+    )
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Body-frame disturbance model, shared by the AUVs of a formation.
+
+    Attributes:
+        channels: five harmonic signals (surge, sway, heave [N]; pitch, yaw [N m]).
+        scale: multiplier of the deterministic part (e.g. 3.0 for "currents 3x stronger").
+        gm_sigma: stationary std of the Gauss-Markov part per channel ``(5,)`` [N, N m]; zeros
+            switch it off.
+        gm_tau: Gauss-Markov correlation time [s], > 0.
+        function: optional ``f(t) -> (5,) or (N, 5)`` [N, N m], tabulated on the step grid.
+    """
+
+    channels: tuple[Harmonic, ...] = field(default_factory=lambda: tuple(Harmonic() for _ in range(5)))
+    scale: float = 1.0
+    gm_sigma: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    gm_tau: float = 30.0
+    function: Callable[[float], np.ndarray] | None = None
+
+    def __post_init__(self) -> None:
+        channels = tuple(self.channels)
+        if len(channels) != 5 or not all(isinstance(c, Harmonic) for c in channels):
+            raise ValueError("disturbance 'channels' must be 5 Harmonic signals")
+        object.__setattr__(self, "channels", channels)
+        if not (math.isfinite(self.scale) and self.scale >= 0.0):
+            raise ValueError(f"disturbance 'scale' must be a finite number >= 0, got {self.scale!r}")
+        sig = tuple(float(v) for v in self.gm_sigma)
+        if len(sig) != 5 or not all(math.isfinite(v) and v >= 0.0 for v in sig):
+            raise ValueError(
+                f"disturbance 'gm_sigma' must be 5 finite numbers >= 0, got {self.gm_sigma!r}"
+            )
+        object.__setattr__(self, "gm_sigma", sig)
+        if not (math.isfinite(self.gm_tau) and self.gm_tau > 0.0):
+            raise ValueError(f"disturbance 'gm_tau' must be > 0 [s], got {self.gm_tau!r}")
+        if self.function is not None and not callable(self.function):
+            raise ValueError("disturbance 'function' must be callable f(t) -> (5,) or (N, 5)")
+
+    @classmethod
+    def paper(cls) -> Disturbance:
+        """The paper's profile (Section 5)."""
+        return cls(channels=_paper_channels())
+
+    @classmethod
+    def constant(cls, values: Sequence[float]) -> Disturbance:
+        """A constant force ``(5,)`` [N, N, N, N m, N m]."""
+        if len(values) != 5:
+            raise ValueError(f"a constant disturbance has 5 channels, got {values!r}")
+        return cls(channels=tuple(Harmonic.constant(v) for v in values))
+
+    @classmethod
+    def none(cls) -> Disturbance:
+        """No disturbance."""
+        return cls()
+
+    def deterministic(self, t: float | np.ndarray) -> np.ndarray:
+        """``scale * h(t)`` ``(..., 5)`` (without the user function and the random part)."""
+        t = np.asarray(t, dtype=float)
+        return self.scale * np.stack([np.asarray(c(t)) + 0.0 * t for c in self.channels], axis=-1)
+
+    def packed(self) -> np.ndarray:
+        """Packed channel signals ``(5, 2 + 3K)``."""
+        return pack_signals(self.channels)
+
+    @property
+    def has_random(self) -> bool:
+        """True when the Gauss-Markov part is on."""
+        return any(v > 0.0 for v in self.gm_sigma)
+
+
+def paper_disturbance() -> Disturbance:
+    """The paper's disturbance profile."""
+    return Disturbance.paper()

@@ -1,0 +1,580 @@
+"""Scenarios: everything a run needs, as one frozen object, and its TOML file format.
+
+A :class:`Scenario` holds the fleet (vehicle and actuator parameters per AUV), the initial
+states, the leader trajectory, the graph with one offset ``d_ij(t)`` and one link model per edge,
+the disturbance, the horizon, the step and the seed. Files are its serialisation
+(:func:`load`, :func:`loads`, :meth:`Scenario.to_toml`); the README documents the format. Every
+malformed input raises :class:`ScenarioError`, whose message names the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .actuators import MODELS as ACTUATOR_MODELS
+from .actuators import ActuatorParams
+from .communication import DELAY_MODELS, LOSS_MODELS, DelayModel, LinkConfig, LossModel
+from .disturbances import Disturbance
+from .dynamics import VehicleParams
+from .formation import (
+    SHAPES,
+    Graph,
+    Trajectory,
+    paper_graph,
+    paper_leader,
+    paper_offsets,
+    shape_offsets,
+    shape_positions,
+)
+from .signals import Harmonic
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Scenario", "ScenarioError", "load", "loads", "paper", "builtin", "BUILTIN"]
+
+CHANNELS = ("surge", "sway", "heave", "pitch", "yaw")
+AXES = ("x", "y", "z")
+
+
+class ScenarioError(ValueError):
+    """A malformed scenario: the message names the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete formation scenario.
+
+    Attributes:
+        name: a short identifier.
+        graph: the communication :class:`~auv_formation_env.formation.Graph` (leader = node 0).
+        eta0: initial ``[x, y, z, theta, psi]`` per AUV, ``N`` rows [m, m, m, rad, rad], NED.
+        nu0: initial ``[u, v, w, q, r]`` per AUV, ``N`` rows [m/s, rad/s], body frame.
+        vehicles: :class:`~auv_formation_env.dynamics.VehicleParams` per AUV.
+        actuators: :class:`~auv_formation_env.actuators.ActuatorParams` per AUV.
+        leader: the leader's virtual-point trajectory ``y_0(t)`` [m].
+        offsets: desired offset ``d_ij(t)`` [m] per edge of ``graph`` (same order).
+        links: :class:`~auv_formation_env.communication.LinkConfig` per edge; ``None`` for edges
+            from the leader (exact: its trajectory is on board).
+        disturbance: the :class:`~auv_formation_env.disturbances.Disturbance`.
+        horizon: duration [s], > 0.
+        dt: simulation step [s], > 0 (physics, controller and link clock).
+        seed: base seed of the random parts (losses, jitter, Gauss-Markov currents), >= 0.
+    """
+
+    name: str
+    graph: Graph
+    eta0: tuple[tuple[float, ...], ...]
+    nu0: tuple[tuple[float, ...], ...]
+    vehicles: tuple[VehicleParams, ...]
+    actuators: tuple[ActuatorParams, ...]
+    leader: Trajectory
+    offsets: tuple[Trajectory, ...]
+    links: tuple[LinkConfig | None, ...]
+    disturbance: Disturbance = field(default_factory=Disturbance.paper)
+    horizon: float = 300.0
+    dt: float = 0.01
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        n = self.graph.n_auv
+        eta0 = _matrix(self.eta0, n, 5, "eta0")
+        nu0 = _matrix(self.nu0, n, 5, "nu0")
+        if np.any(np.abs(eta0[:, 3]) >= math.pi / 2 - 1e-6):
+            raise ScenarioError("scenario key 'eta0': pitch must be inside (-pi/2, pi/2) [rad]")
+        object.__setattr__(self, "eta0", tuple(map(tuple, eta0.tolist())))
+        object.__setattr__(self, "nu0", tuple(map(tuple, nu0.tolist())))
+        for key, seq, typ in (
+            ("vehicles", self.vehicles, VehicleParams),
+            ("actuators", self.actuators, ActuatorParams),
+        ):
+            seq = tuple(seq)
+            if len(seq) != n or not all(isinstance(v, typ) for v in seq):
+                raise ScenarioError(f"scenario key '{key}': needs {n} {typ.__name__} (one per AUV)")
+            object.__setattr__(self, key, seq)
+        n_edges = len(self.graph.edges)
+        offsets, links = tuple(self.offsets), tuple(self.links)
+        if len(offsets) != n_edges or not all(isinstance(o, Trajectory) for o in offsets):
+            raise ScenarioError(f"scenario key 'offsets': needs {n_edges} trajectories (one per edge)")
+        if len(links) != n_edges:
+            raise ScenarioError(f"scenario key 'links': needs {n_edges} entries (one per edge)")
+        for (i, j), link in zip(self.graph.edges, links):
+            if j == 0 and link is not None:
+                raise ScenarioError(
+                    f"scenario key 'links': the edge {i} <- 0 is from the leader, which is exact; "
+                    "it takes no link model"
+                )
+            if j != 0 and not isinstance(link, LinkConfig):
+                raise ScenarioError(f"scenario key 'links': the edge {i} <- {j} needs a LinkConfig")
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "links", links)
+        if not isinstance(self.leader, Trajectory):
+            raise ScenarioError("scenario key 'leader': must be a Trajectory")
+        if not isinstance(self.disturbance, Disturbance):
+            raise ScenarioError("scenario key 'disturbance': must be a Disturbance")
+        for key in ("horizon", "dt"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and v > 0
+            ):
+                raise ScenarioError(f"scenario key '{key}': must be a finite number > 0 [s], got {v!r}")
+            object.__setattr__(self, key, float(v))
+        if self.dt > self.horizon:
+            raise ScenarioError(f"scenario key 'dt': {self.dt} s is longer than the horizon")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ScenarioError(f"scenario key 'seed': must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+
+    @property
+    def n_auv(self) -> int:
+        """Number of AUVs ``N``."""
+        return self.graph.n_auv
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``round(horizon / dt)``."""
+        return int(round(self.horizon / self.dt))
+
+    def initial_state(self) -> np.ndarray:
+        """``[eta0, nu0]`` ``(N, 10)``."""
+        return np.hstack([np.asarray(self.eta0), np.asarray(self.nu0)])
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (validated again)."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ScenarioError(f"unknown scenario field(s) {sorted(unknown)}")
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """The scenario as the dict of its TOML file. Python-function trajectories or
+        disturbances cannot be serialised and raise :class:`ScenarioError`."""
+        if not self.leader.is_harmonic or not all(o.is_harmonic for o in self.offsets):
+            raise ScenarioError("a scenario with Python-function trajectories cannot be saved")
+        if self.disturbance.function is not None:
+            raise ScenarioError("a scenario with a Python-function disturbance cannot be saved")
+        default_v = self.vehicles[0]
+        default_a = self.actuators[0]
+        d: dict[str, Any] = {
+            "name": self.name,
+            "dt": self.dt,
+            "horizon": self.horizon,
+            "seed": self.seed,
+            "vehicle": _vehicle_dict(default_v),
+            "actuator": default_a.to_dict(),
+        }
+        auvs = []
+        for k in range(self.n_auv):
+            entry: dict[str, Any] = {"eta0": list(self.eta0[k]), "nu0": list(self.nu0[k])}
+            if self.vehicles[k] != default_v:
+                entry["vehicle"] = _vehicle_dict(self.vehicles[k])
+            if self.actuators[k] != default_a:
+                entry["actuator"] = self.actuators[k].to_dict()
+            auvs.append(entry)
+        d["auv"] = auvs
+        d["leader"] = {ax: _harmonic_dict(h) for ax, h in zip(AXES, self.leader.axes)}
+        links = []
+        for (i, j), off, link in zip(self.graph.edges, self.offsets, self.links):
+            entry = {"to": i, "from": j, "offset": {ax: _harmonic_dict(h) for ax, h in zip(AXES, off.axes)}}
+            if link is not None:
+                entry.update(link.to_dict())
+            links.append(entry)
+        d["links"] = links
+        dist = self.disturbance
+        dd: dict[str, Any] = {ch: _harmonic_dict(h) for ch, h in zip(CHANNELS, dist.channels)}
+        dd.update({"scale": dist.scale, "gm_sigma": list(dist.gm_sigma), "gm_tau": dist.gm_tau})
+        d["disturbance"] = dd
+        return d
+
+    def to_toml(self) -> str:
+        """The scenario as TOML text (loads back equal with :func:`loads`)."""
+        import tomli_w
+
+        return tomli_w.dumps(self.to_dict())
+
+    def save(self, path: str | Path) -> None:
+        """Write the scenario to a TOML file."""
+        Path(path).write_text(self.to_toml())
+
+
+# ----------------------------------------------------------------------------- validation helpers
+
+
+def _matrix(value: Any, n: int, m: int, key: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"scenario key '{key}': must be {n} rows of {m} numbers") from exc
+    if arr.shape != (n, m):
+        raise ScenarioError(f"scenario key '{key}': must be {n} rows of {m} numbers, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"scenario key '{key}': contains NaN or inf")
+    return arr
+
+
+def _number(value: Any, key: str, low: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"scenario key '{key}': must be a number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(f"scenario key '{key}': must be finite, got {value!r}")
+    if low is not None and (v <= low if strict else v < low):
+        rel = ">" if strict else ">="
+        raise ScenarioError(f"scenario key '{key}': must be {rel} {low}, got {value!r}")
+    return v
+
+
+def _vector(value: Any, n: int, key: str) -> list[float]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ScenarioError(f"scenario key '{key}': must be a list of {n} numbers, got {value!r}")
+    return [_number(v, f"{key}[{k}]") for k, v in enumerate(value)]
+
+
+def _table(value: Any, key: str, allowed: Sequence[str]) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ScenarioError(f"scenario key '{key}': must be a table, got {type(value).__name__}")
+    unknown = sorted(set(value) - set(allowed))
+    if unknown:
+        raise ScenarioError(
+            f"scenario key '{key}': unknown key(s) {unknown}; allowed: {sorted(allowed)}"
+        )
+    return value
+
+
+def _terms(value: Any, key: str) -> list[tuple[float, float, float]]:
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError(f"scenario key '{key}': must be a list of [amp, omega, phase]")
+    return [tuple(_vector(t, 3, f"{key}[{k}]")) for k, t in enumerate(value)]  # type: ignore[misc]
+
+
+def _harmonic(value: Any, key: str) -> Harmonic:
+    """A number (constant) or a table ``{bias, slope, cos = [[a, w, p]], sin = [[a, w, p]]}``."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return Harmonic.constant(_number(value, key))
+    t = _table(value, key, ("bias", "slope", "cos", "sin"))
+    return Harmonic.from_parts(
+        bias=_number(t.get("bias", 0.0), f"{key}.bias"),
+        slope=_number(t.get("slope", 0.0), f"{key}.slope"),
+        cos=_terms(t.get("cos", []), f"{key}.cos"),
+        sin=_terms(t.get("sin", []), f"{key}.sin"),
+    )
+
+
+def _harmonic_dict(h: Harmonic) -> dict:
+    d: dict[str, Any] = {"bias": h.bias}
+    if h.slope:
+        d["slope"] = h.slope
+    if h.terms:
+        d["cos"] = [list(t) for t in h.terms]
+    return d
+
+
+def _vehicle_dict(v: VehicleParams) -> dict:
+    return v.to_dict()
+
+
+def _vehicle(value: Any, key: str, base: VehicleParams) -> VehicleParams:
+    names = VehicleParams.field_names()
+    t = _table(value, key, names)
+    kw: dict[str, Any] = {}
+    for name, v in t.items():
+        if name == "linear_damping":
+            kw[name] = tuple(_vector(v, 5, f"{key}.{name}"))
+        else:
+            kw[name] = _number(v, f"{key}.{name}")
+    try:
+        return replace(base, **kw)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key '{key}': {exc}") from exc
+
+
+def _actuator(value: Any, key: str, base: ActuatorParams) -> ActuatorParams:
+    t = _table(value, key, ("u_max", "model", "horizon"))
+    kw: dict[str, Any] = {}
+    if "u_max" in t:
+        kw["u_max"] = tuple(_vector(t["u_max"], 3, f"{key}.u_max"))
+        if "horizon" not in t:
+            kw["horizon"] = None
+    if "horizon" in t:
+        kw["horizon"] = tuple(_vector(t["horizon"], 3, f"{key}.horizon"))
+    if "model" in t:
+        if t["model"] not in ACTUATOR_MODELS:
+            raise ScenarioError(
+                f"scenario key '{key}.model': must be one of {sorted(ACTUATOR_MODELS)}, got {t['model']!r}"
+            )
+        kw["model"] = t["model"]
+    try:
+        return replace(base, **kw)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key '{key}': {exc}") from exc
+
+
+def _delay(value: Any, key: str) -> DelayModel:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        tau = _number(value, key)
+        if tau < 0:
+            raise ScenarioError(f"scenario key '{key}': a delay must be >= 0 [s], got {value!r}")
+        return DelayModel.constant(tau)
+    t = _table(
+        value,
+        key,
+        ("model", "value", "bias", "cos", "sin", "sound_speed", "processing", "jitter", "max_delay"),
+    )
+    model = t.get("model", "harmonic" if ("cos" in t or "sin" in t) else "constant")
+    if model not in DELAY_MODELS:
+        raise ScenarioError(f"scenario key '{key}.model': must be one of {sorted(DELAY_MODELS)}, got {model!r}")
+    kw: dict[str, Any] = {"model": model}
+    if "max_delay" in t:
+        kw["max_delay"] = _number(t["max_delay"], f"{key}.max_delay", 0.0)
+    if model == "acoustic":
+        extra = sorted(set(t) & {"value", "bias", "cos", "sin"})
+        if extra:
+            raise ScenarioError(f"scenario key '{key}': an acoustic delay takes no {extra}")
+        kw["sound_speed"] = _number(t.get("sound_speed", 1500.0), f"{key}.sound_speed", 0.0, True)
+        kw["processing"] = _number(t.get("processing", 0.0), f"{key}.processing", 0.0)
+        kw["jitter"] = _number(t.get("jitter", 0.0), f"{key}.jitter", 0.0)
+    else:
+        extra = sorted(set(t) & {"sound_speed", "processing", "jitter"})
+        if extra:
+            raise ScenarioError(f"scenario key '{key}': a {model} delay takes no {extra}")
+        if model == "constant":
+            if "cos" in t or "sin" in t:
+                raise ScenarioError(f"scenario key '{key}': a constant delay takes no cos/sin terms")
+            tau = _number(t.get("value", t.get("bias", 0.0)), f"{key}.value")
+            if tau < 0:
+                raise ScenarioError(f"scenario key '{key}.value': a delay must be >= 0 [s], got {tau!r}")
+            kw["signal"] = Harmonic.constant(tau)
+        else:
+            kw["signal"] = _harmonic({k: t[k] for k in ("bias", "cos", "sin") if k in t}, key)
+    try:
+        return DelayModel(**kw)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key '{key}': {exc}") from exc
+
+
+def _loss(value: Any, key: str) -> LossModel:
+    t = _table(value, key, ("model", "p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"))
+    model = t.get("model", "bernoulli" if "p" in t else "none")
+    if model not in LOSS_MODELS:
+        raise ScenarioError(f"scenario key '{key}.model': must be one of {sorted(LOSS_MODELS)}, got {model!r}")
+    kw = {k: _number(v, f"{key}.{k}") for k, v in t.items() if k != "model"}
+    try:
+        return LossModel(model=model, **kw)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key '{key}': {exc}") from exc
+
+
+def _offset(value: Any, key: str) -> Trajectory:
+    if isinstance(value, (list, tuple)):
+        return Trajectory.constant(_vector(value, 3, key))
+    t = _table(value, key, AXES)
+    return Trajectory(axes=tuple(_harmonic(t.get(ax, 0.0), f"{key}.{ax}") for ax in AXES))  # type: ignore[arg-type]
+
+
+TOP_KEYS = (
+    "name",
+    "dt",
+    "horizon",
+    "seed",
+    "vehicle",
+    "actuator",
+    "auv",
+    "leader",
+    "links",
+    "formation",
+    "disturbance",
+)
+
+
+def from_dict(data: Mapping[str, Any]) -> Scenario:
+    """Build a :class:`Scenario` from the dict of a TOML file (see the README for the format)."""
+    t = _table(data, "<top level>", TOP_KEYS)
+    for required in ("auv", "links"):
+        if required not in t:
+            raise ScenarioError(f"scenario key '{required}': missing (required)")
+    name = t.get("name", "scenario")
+    if not isinstance(name, str):
+        raise ScenarioError(f"scenario key 'name': must be a string, got {name!r}")
+    base_v = _vehicle(t.get("vehicle", {}), "vehicle", VehicleParams.paper())
+    base_a = _actuator(t.get("actuator", {}), "actuator", ActuatorParams.paper())
+    auvs = t["auv"]
+    if not isinstance(auvs, list) or not auvs:
+        raise ScenarioError("scenario key 'auv': must be a non-empty array of tables [[auv]]")
+    eta0, nu0, vehicles, actuators = [], [], [], []
+    for k, entry in enumerate(auvs):
+        key = f"auv[{k}]"
+        e = _table(entry, key, ("eta0", "nu0", "vehicle", "actuator"))
+        if "eta0" not in e:
+            raise ScenarioError(f"scenario key '{key}.eta0': missing (required)")
+        eta0.append(_vector(e["eta0"], 5, f"{key}.eta0"))
+        nu0.append(_vector(e.get("nu0", [0.0] * 5), 5, f"{key}.nu0"))
+        vehicles.append(_vehicle(e.get("vehicle", {}), f"{key}.vehicle", base_v))
+        actuators.append(_actuator(e.get("actuator", {}), f"{key}.actuator", base_a))
+    n = len(auvs)
+    leader_t = _table(t.get("leader", {}), "leader", AXES)
+    leader = Trajectory(axes=tuple(_harmonic(leader_t.get(ax, 0.0), f"leader.{ax}") for ax in AXES))  # type: ignore[arg-type]
+
+    links_raw = t["links"]
+    if not isinstance(links_raw, list) or not links_raw:
+        raise ScenarioError("scenario key 'links': must be a non-empty array of tables [[links]]")
+    edges, offsets_raw, links = [], [], []
+    for k, entry in enumerate(links_raw):
+        key = f"links[{k}]"
+        e = _table(entry, key, ("to", "from", "offset", "delay", "period", "loss"))
+        for req in ("to", "from"):
+            if req not in e:
+                raise ScenarioError(f"scenario key '{key}.{req}': missing (required)")
+            if isinstance(e[req], bool) or not isinstance(e[req], int):
+                raise ScenarioError(f"scenario key '{key}.{req}': must be an integer node index")
+        i, j = e["to"], e["from"]
+        edges.append((i, j))
+        offsets_raw.append(e.get("offset"))
+        if j == 0:
+            extra = sorted(set(e) & {"delay", "period", "loss"})
+            if extra:
+                raise ScenarioError(
+                    f"scenario key '{key}': the leader's link is exact (its trajectory is on board); "
+                    f"it takes no {extra}"
+                )
+            links.append(None)
+        else:
+            period = e.get("period")
+            if period is not None:
+                period = _number(period, f"{key}.period", 0.0, strict=True)
+            links.append(
+                LinkConfig(
+                    delay=_delay(e.get("delay", 0.0), f"{key}.delay"),
+                    period=period,
+                    loss=_loss(e.get("loss", {}), f"{key}.loss"),
+                )
+            )
+    try:
+        graph = Graph(n, tuple(edges))
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key 'links': {exc}") from exc
+
+    shape_default = None
+    if "formation" in t:
+        f = _table(t["formation"], "formation", ("shape", "spacing"))
+        shape = f.get("shape")
+        if shape not in SHAPES:
+            raise ScenarioError(f"scenario key 'formation.shape': must be one of {list(SHAPES)}, got {shape!r}")
+        spacing = _number(f.get("spacing", 8.0), "formation.spacing", 0.0, strict=True)
+        shape_default = shape_offsets(graph, shape_positions(shape, n, spacing))
+    offsets = []
+    for k, raw in enumerate(offsets_raw):
+        if raw is None:
+            if shape_default is None:
+                raise ScenarioError(
+                    f"scenario key 'links[{k}].offset': missing; give it or a [formation] shape"
+                )
+            offsets.append(shape_default[k])
+        else:
+            offsets.append(_offset(raw, f"links[{k}].offset"))
+
+    dist_t = _table(t.get("disturbance", {}), "disturbance", (*CHANNELS, "scale", "gm_sigma", "gm_tau"))
+    try:
+        disturbance = Disturbance(
+            channels=tuple(_harmonic(dist_t.get(ch, 0.0), f"disturbance.{ch}") for ch in CHANNELS),
+            scale=_number(dist_t.get("scale", 1.0), "disturbance.scale", 0.0),
+            gm_sigma=tuple(_vector(dist_t.get("gm_sigma", [0.0] * 5), 5, "disturbance.gm_sigma")),  # type: ignore[arg-type]
+            gm_tau=_number(dist_t.get("gm_tau", 30.0), "disturbance.gm_tau", 0.0, strict=True),
+        )
+    except ValueError as exc:
+        if isinstance(exc, ScenarioError):
+            raise
+        raise ScenarioError(f"scenario key 'disturbance': {exc}") from exc
+    seed = t.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"scenario key 'seed': must be an integer >= 0, got {seed!r}")
+    return Scenario(
+        name=name,
+        graph=graph,
+        eta0=tuple(map(tuple, eta0)),
+        nu0=tuple(map(tuple, nu0)),
+        vehicles=tuple(vehicles),
+        actuators=tuple(actuators),
+        leader=leader,
+        offsets=tuple(offsets),
+        links=tuple(links),
+        disturbance=disturbance,
+        horizon=_number(t.get("horizon", 300.0), "horizon", 0.0, strict=True),
+        dt=_number(t.get("dt", 0.01), "dt", 0.0, strict=True),
+        seed=seed,
+    )
+
+
+def loads(text: str) -> Scenario:
+    """Parse TOML text into a :class:`Scenario`."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file is not valid TOML: {exc}") from exc
+    return from_dict(data)
+
+
+def load(path: str | Path) -> Scenario:
+    """Load a scenario file (TOML), or a built-in scenario by name (see :data:`BUILTIN`)."""
+    p = Path(path)
+    if not p.exists() and str(path) in BUILTIN:
+        return builtin(str(path))
+    try:
+        text = p.read_text()
+    except FileNotFoundError as exc:
+        raise ScenarioError(
+            f"scenario file {str(path)!r} not found (built-in names: {sorted(BUILTIN)})"
+        ) from exc
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from exc
+    return loads(text)
+
+
+BUILTIN = ("paper",)
+
+
+def builtin(name: str) -> Scenario:
+    """A scenario file shipped inside the package, by name."""
+    if name not in BUILTIN:
+        raise ScenarioError(f"unknown built-in scenario {name!r}; available: {list(BUILTIN)}")
+    text = resources.files("auv_formation_env").joinpath("scenarios", f"{name}.toml").read_text()
+    return loads(text)
+
+
+def paper() -> Scenario:
+    """The paper's Section 5 scenario, built in code (the shipped ``paper.toml`` equals it)."""
+    graph = paper_graph()
+    w600 = math.pi / 600.0
+    tau_a = DelayModel.harmonic(Harmonic.from_parts(bias=2.0, cos=[(-0.25, w600, 0.0)]))
+    tau_b = DelayModel.harmonic(Harmonic.from_parts(bias=1.5, cos=[(0.25, w600, 0.0)]))
+    links = (None, LinkConfig(tau_a), LinkConfig(tau_a), LinkConfig(tau_b), LinkConfig(tau_b))
+    eta0 = (
+        (-1.35, 1.0, -1.0, 0.0, 0.0),
+        (-8.75, -7.0, -2.0, 0.0, 0.0),
+        (6.75, -7.0, -3.0, 0.0, 0.0),
+        (-2.35, -15.5, -2.0, 0.0, 0.0),
+    )
+    return Scenario(
+        name="paper",
+        graph=graph,
+        eta0=eta0,
+        nu0=((0.0,) * 5,) * 4,
+        vehicles=(VehicleParams.paper(),) * 4,
+        actuators=(ActuatorParams.paper(),) * 4,
+        leader=paper_leader(),
+        offsets=paper_offsets(),
+        links=links,
+        disturbance=Disturbance.paper(),
+        horizon=300.0,
+        dt=0.01,
+        seed=0,
+    )
