@@ -54,11 +54,15 @@ class ActuatorParams:
                 f"got {self.u_max!r}"
             )
         if self.model not in MODELS:
-            raise ValueError(f"actuator 'model' must be one of {sorted(MODELS)}, got {self.model!r}")
+            raise ValueError(
+                f"actuator 'model' must be one of {sorted(MODELS)}, got {self.model!r}"
+            )
         horizon = tuple(2.0 * v for v in u_max) if self.horizon is None else self.horizon
         horizon = tuple(float(v) for v in horizon)
         if len(horizon) != 3 or not all(math.isfinite(v) and v > 0.0 for v in horizon):
-            raise ValueError(f"actuator 'horizon' must be 3 finite numbers > 0, got {self.horizon!r}")
+            raise ValueError(
+                f"actuator 'horizon' must be 3 finite numbers > 0, got {self.horizon!r}"
+            )
         object.__setattr__(self, "u_max", u_max)
         object.__setattr__(self, "horizon", horizon)
 

@@ -155,7 +155,9 @@ class LossModel:
 
     def __post_init__(self) -> None:
         if self.model not in LOSS_MODELS:
-            raise ValueError(f"loss 'model' must be one of {sorted(LOSS_MODELS)}, got {self.model!r}")
+            raise ValueError(
+                f"loss 'model' must be one of {sorted(LOSS_MODELS)}, got {self.model!r}"
+            )
         for name in ("p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):

@@ -49,7 +49,9 @@ class Disturbance:
         function: optional ``f(t) -> (5,) or (N, 5)`` [N, N m], tabulated on the step grid.
     """
 
-    channels: tuple[Harmonic, ...] = field(default_factory=lambda: tuple(Harmonic() for _ in range(5)))
+    channels: tuple[Harmonic, ...] = field(
+        default_factory=lambda: tuple(Harmonic() for _ in range(5))
+    )
     scale: float = 1.0
     gm_sigma: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     gm_tau: float = 30.0
@@ -61,7 +63,9 @@ class Disturbance:
             raise ValueError("disturbance 'channels' must be 5 Harmonic signals")
         object.__setattr__(self, "channels", channels)
         if not (math.isfinite(self.scale) and self.scale >= 0.0):
-            raise ValueError(f"disturbance 'scale' must be a finite number >= 0, got {self.scale!r}")
+            raise ValueError(
+                f"disturbance 'scale' must be a finite number >= 0, got {self.scale!r}"
+            )
         sig = tuple(float(v) for v in self.gm_sigma)
         if len(sig) != 5 or not all(math.isfinite(v) and v >= 0.0 for v in sig):
             raise ValueError(

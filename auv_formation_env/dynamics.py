@@ -209,9 +209,7 @@ def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np
     out[5] = (tau[0] + dist[0] - (m33 * w * q - m22 * v * r) - (p[5] * au + p[10]) * u) / m11
     out[6] = (dist[1] - m11 * u * r - (p[6] * au + p[11]) * v) / m22
     out[7] = (dist[2] + m11 * u * q - (p[7] * au + p[12]) * w) / m33
-    out[8] = (
-        tau[1] + dist[3] - (m11 - m33) * u * w - (p[8] * au + p[13]) * q - p[15] * sth
-    ) / mq
+    out[8] = (tau[1] + dist[3] - (m11 - m33) * u * w - (p[8] * au + p[13]) * q - p[15] * sth) / mq
     out[9] = (tau[2] + dist[4] - (m22 - m11) * u * v - (p[9] * au + p[14]) * r) / mr
 
 
@@ -272,7 +270,9 @@ def _flatten_inputs(state, tau, disturbance, params):
     if tau.shape[-1:] != (3,):
         raise ValueError(f"tau must have shape (..., 3) = [T1, T4, T5], got {tau.shape}")
     if dist.shape[-1:] != (5,):
-        raise ValueError(f"disturbance must have shape (..., 5) in the body frame, got {dist.shape}")
+        raise ValueError(
+            f"disturbance must have shape (..., 5) in the body frame, got {dist.shape}"
+        )
     n = lead[-1] if lead else 1
     packed = pack_params(params, n if not isinstance(params, np.ndarray) else None)
     if isinstance(params, VehicleParams):

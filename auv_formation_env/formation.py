@@ -122,7 +122,7 @@ class Graph:
 
     @classmethod
     def tree(cls, n: int, fanout: int = 2) -> Graph:
-        """A rooted tree: AUV ``i`` listens to AUV ``(i - 2) // fanout + 1`` (AUV 1 to the leader)."""
+        """A rooted tree: AUV ``i`` listens to AUV ``(i - 2) // fanout + 1`` (AUV 1: the leader)."""
         edges = [(1, 0)] + [(i, (i - 2) // fanout + 1) for i in range(2, n + 1)]
         return cls(n, tuple(edges))
 

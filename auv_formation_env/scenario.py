@@ -105,10 +105,12 @@ class Scenario:
         n_edges = len(self.graph.edges)
         offsets, links = tuple(self.offsets), tuple(self.links)
         if len(offsets) != n_edges or not all(isinstance(o, Trajectory) for o in offsets):
-            raise ScenarioError(f"scenario key 'offsets': needs {n_edges} trajectories (one per edge)")
+            raise ScenarioError(
+                f"scenario key 'offsets': needs {n_edges} trajectories (one per edge)"
+            )
         if len(links) != n_edges:
             raise ScenarioError(f"scenario key 'links': needs {n_edges} entries (one per edge)")
-        for (i, j), link in zip(self.graph.edges, links):
+        for (i, j), link in zip(self.graph.edges, links, strict=True):
             if j == 0 and link is not None:
                 raise ScenarioError(
                     f"scenario key 'links': the edge {i} <- 0 is from the leader, which is exact; "
@@ -124,14 +126,22 @@ class Scenario:
             raise ScenarioError("scenario key 'disturbance': must be a Disturbance")
         for key in ("horizon", "dt"):
             v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                math.isfinite(v) and v > 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (math.isfinite(v) and v > 0)
             ):
-                raise ScenarioError(f"scenario key '{key}': must be a finite number > 0 [s], got {v!r}")
+                raise ScenarioError(
+                    f"scenario key '{key}': must be a finite number > 0 [s], got {v!r}"
+                )
             object.__setattr__(self, key, float(v))
         if self.dt > self.horizon:
             raise ScenarioError(f"scenario key 'dt': {self.dt} s is longer than the horizon")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, (int, np.integer))
+            or self.seed < 0
+        ):
             raise ScenarioError(f"scenario key 'seed': must be an integer >= 0, got {self.seed!r}")
         object.__setattr__(self, "seed", int(self.seed))
 
@@ -182,16 +192,22 @@ class Scenario:
                 entry["actuator"] = self.actuators[k].to_dict()
             auvs.append(entry)
         d["auv"] = auvs
-        d["leader"] = {ax: _harmonic_dict(h) for ax, h in zip(AXES, self.leader.axes)}
+        d["leader"] = {ax: _harmonic_dict(h) for ax, h in zip(AXES, self.leader.axes, strict=True)}
         links = []
-        for (i, j), off, link in zip(self.graph.edges, self.offsets, self.links):
-            entry = {"to": i, "from": j, "offset": {ax: _harmonic_dict(h) for ax, h in zip(AXES, off.axes)}}
+        for (i, j), off, link in zip(self.graph.edges, self.offsets, self.links, strict=True):
+            entry = {
+                "to": i,
+                "from": j,
+                "offset": {ax: _harmonic_dict(h) for ax, h in zip(AXES, off.axes, strict=True)},
+            }
             if link is not None:
                 entry.update(link.to_dict())
             links.append(entry)
         d["links"] = links
         dist = self.disturbance
-        dd: dict[str, Any] = {ch: _harmonic_dict(h) for ch, h in zip(CHANNELS, dist.channels)}
+        dd: dict[str, Any] = {
+            ch: _harmonic_dict(h) for ch, h in zip(CHANNELS, dist.channels, strict=True)
+        }
         dd.update({"scale": dist.scale, "gm_sigma": list(dist.gm_sigma), "gm_tau": dist.gm_tau})
         d["disturbance"] = dd
         return d
@@ -216,7 +232,9 @@ def _matrix(value: Any, n: int, m: int, key: str) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"scenario key '{key}': must be {n} rows of {m} numbers") from exc
     if arr.shape != (n, m):
-        raise ScenarioError(f"scenario key '{key}': must be {n} rows of {m} numbers, got shape {arr.shape}")
+        raise ScenarioError(
+            f"scenario key '{key}': must be {n} rows of {m} numbers, got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ScenarioError(f"scenario key '{key}': contains NaN or inf")
     return arr
@@ -224,7 +242,9 @@ def _matrix(value: Any, n: int, m: int, key: str) -> np.ndarray:
 
 def _number(value: Any, key: str, low: float | None = None, strict: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"scenario key '{key}': must be a number, got {type(value).__name__} {value!r}")
+        raise ScenarioError(
+            f"scenario key '{key}': must be a number, got {type(value).__name__} {value!r}"
+        )
     v = float(value)
     if not math.isfinite(v):
         raise ScenarioError(f"scenario key '{key}': must be finite, got {value!r}")
@@ -310,7 +330,8 @@ def _actuator(value: Any, key: str, base: ActuatorParams) -> ActuatorParams:
     if "model" in t:
         if t["model"] not in ACTUATOR_MODELS:
             raise ScenarioError(
-                f"scenario key '{key}.model': must be one of {sorted(ACTUATOR_MODELS)}, got {t['model']!r}"
+                f"scenario key '{key}.model': must be one of {sorted(ACTUATOR_MODELS)}, "
+                f"got {t['model']!r}"
             )
         kw["model"] = t["model"]
     try:
@@ -328,11 +349,23 @@ def _delay(value: Any, key: str) -> DelayModel:
     t = _table(
         value,
         key,
-        ("model", "value", "bias", "cos", "sin", "sound_speed", "processing", "jitter", "max_delay"),
+        (
+            "model",
+            "value",
+            "bias",
+            "cos",
+            "sin",
+            "sound_speed",
+            "processing",
+            "jitter",
+            "max_delay",
+        ),
     )
     model = t.get("model", "harmonic" if ("cos" in t or "sin" in t) else "constant")
     if model not in DELAY_MODELS:
-        raise ScenarioError(f"scenario key '{key}.model': must be one of {sorted(DELAY_MODELS)}, got {model!r}")
+        raise ScenarioError(
+            f"scenario key '{key}.model': must be one of {sorted(DELAY_MODELS)}, got {model!r}"
+        )
     kw: dict[str, Any] = {"model": model}
     if "max_delay" in t:
         kw["max_delay"] = _number(t["max_delay"], f"{key}.max_delay", 0.0)
@@ -349,10 +382,14 @@ def _delay(value: Any, key: str) -> DelayModel:
             raise ScenarioError(f"scenario key '{key}': a {model} delay takes no {extra}")
         if model == "constant":
             if "cos" in t or "sin" in t:
-                raise ScenarioError(f"scenario key '{key}': a constant delay takes no cos/sin terms")
+                raise ScenarioError(
+                    f"scenario key '{key}': a constant delay takes no cos/sin terms"
+                )
             tau = _number(t.get("value", t.get("bias", 0.0)), f"{key}.value")
             if tau < 0:
-                raise ScenarioError(f"scenario key '{key}.value': a delay must be >= 0 [s], got {tau!r}")
+                raise ScenarioError(
+                    f"scenario key '{key}.value': a delay must be >= 0 [s], got {tau!r}"
+                )
             kw["signal"] = Harmonic.constant(tau)
         else:
             kw["signal"] = _harmonic({k: t[k] for k in ("bias", "cos", "sin") if k in t}, key)
@@ -366,7 +403,9 @@ def _loss(value: Any, key: str) -> LossModel:
     t = _table(value, key, ("model", "p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"))
     model = t.get("model", "bernoulli" if "p" in t else "none")
     if model not in LOSS_MODELS:
-        raise ScenarioError(f"scenario key '{key}.model': must be one of {sorted(LOSS_MODELS)}, got {model!r}")
+        raise ScenarioError(
+            f"scenario key '{key}.model': must be one of {sorted(LOSS_MODELS)}, got {model!r}"
+        )
     kw = {k: _number(v, f"{key}.{k}") for k, v in t.items() if k != "model"}
     try:
         return LossModel(model=model, **kw)
@@ -443,7 +482,8 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
             extra = sorted(set(e) & {"delay", "period", "loss"})
             if extra:
                 raise ScenarioError(
-                    f"scenario key '{key}': the leader's link is exact (its trajectory is on board); "
+                    f"scenario key '{key}': the leader's link is exact "
+                    "(its trajectory is on board); "
                     f"it takes no {extra}"
                 )
             links.append(None)
@@ -468,7 +508,9 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         f = _table(t["formation"], "formation", ("shape", "spacing"))
         shape = f.get("shape")
         if shape not in SHAPES:
-            raise ScenarioError(f"scenario key 'formation.shape': must be one of {list(SHAPES)}, got {shape!r}")
+            raise ScenarioError(
+                f"scenario key 'formation.shape': must be one of {list(SHAPES)}, got {shape!r}"
+            )
         spacing = _number(f.get("spacing", 8.0), "formation.spacing", 0.0, strict=True)
         shape_default = shape_offsets(graph, shape_positions(shape, n, spacing))
     offsets = []
@@ -482,7 +524,9 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         else:
             offsets.append(_offset(raw, f"links[{k}].offset"))
 
-    dist_t = _table(t.get("disturbance", {}), "disturbance", (*CHANNELS, "scale", "gm_sigma", "gm_tau"))
+    dist_t = _table(
+        t.get("disturbance", {}), "disturbance", (*CHANNELS, "scale", "gm_sigma", "gm_tau")
+    )
     try:
         disturbance = Disturbance(
             channels=tuple(_harmonic(dist_t.get(ch, 0.0), f"disturbance.{ch}") for ch in CHANNELS),

@@ -2,7 +2,8 @@
 
 .. math::
 
-    y = H(\\eta) = [x + \\ell c_\\theta c_\\psi,\\; y + \\ell c_\\theta s_\\psi,\\; z - \\ell s_\\theta]^T,
+    y = H(\\eta) = [x + \\ell c_\\theta c_\\psi,\\;
+                   y + \\ell c_\\theta s_\\psi,\\; z - \\ell s_\\theta]^T,
     \\qquad \\dot y = J_1^*(\\eta)\\,\\nu^* + J_2^*(\\eta, \\nu), \\quad \\nu^* = [u, q, r]^T
 
 ``det J1* = ell^2``, so the map from the actuated velocities to ``y_dot`` is always invertible.

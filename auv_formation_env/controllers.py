@@ -1,0 +1,329 @@
+"""Formation controllers: prescribed performance control (PPC, eqs. 19-28) and backstepping.
+
+Both follow MODEL-NOTES' sign-consistent reading. For AUV ``i`` with neighbours ``j`` (``b_i`` of
+them, ``a_ij = 1``), virtual point ``y_i = H(eta_i)`` and estimates ``y_hat_j``:
+
+.. math::
+
+    e_i = \\sum_j (y_i - \\hat y_j - d_{ij})                                   \\quad (19)
+
+    \\bar\\Gamma(t) = (\\bar\\Gamma_0 - \\Gamma_\\infty) e^{-s t} + \\Gamma_\\infty   \\quad (21)
+
+    W_1 = \\frac{\\bar\\Gamma \\underline\\Gamma e}{(\\bar\\Gamma - e)(\\underline\\Gamma + e)},
+    \\quad \\dot W_1 = P \\dot e + Q                                                \\quad (22)-(23)
+
+    \\zeta = J_1^{*-1} \\Big( \\big(P^{-1}(-K_1 W_1 - Q) + \\sum_j (\\dot{\\hat y}_j
+    + \\dot d_{ij})\\big) / b_i - J_2^* \\Big)                                     \\quad (25)
+
+    u = \\alpha^{-1} \\big( -K_2 W_2 - b_i J_1^{*T} P W_1 + C^* \\nu^* + D^* \\nu^* + g^*
+    + M^* \\dot\\zeta_0 \\big), \\quad W_2 = \\nu^* - \\zeta_0      \\quad (27)-(28)
+
+with Levant's differentiator (26) giving ``zeta_0`` and ``zeta_0_dot``. With true neighbour
+states, no disturbance and no saturation this gives
+``V_dot = -W1^T K1 W1 - W2^T K2 W2`` for ``V = 1/2 (W1^T W1 + W2^T M* W2)`` (up to the
+differentiator's error). Backstepping is the same structure with ``W1 = e``, ``P = I``, ``Q = 0``.
+
+The funnel's initial width is 5.1 m on the side of the initial error's sign and 1.1 m on the other
+(Table 4), per axis and AUV, fixed at the first control step. A perceived error outside the funnel
+(possible with estimated neighbours) is clamped to ``(1 - clamp)`` of the bound before the
+mapping, so that ``W1`` stays finite; metrics always use the true error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numba as nb
+import numpy as np
+
+__all__ = ["ControllerConfig", "KINDS", "funnel", "mapping", "mapping_pq"]
+
+#: Controller names and their kernel codes.
+KINDS = {"none": 0, "ppc": 1, "backstepping": 2}
+
+C_KIND = 0
+C_K1 = 1  # 3 values
+C_K2 = 4  # 3 values
+C_G0L, C_G0S, C_GINF, C_DECAY, C_S0, C_S1, C_CLAMP, C_START, C_HOLD = (
+    7,
+    8,
+    9,
+    10,
+    11,
+    12,
+    13,
+    14,
+    15,
+)
+N_CTL = 16
+
+#: When the funnel starts to shrink, and the kernel codes.
+FUNNEL_STARTS = {"zero": 0, "first_message": 1}
+
+
+def _triple(v: Sequence[float] | float, name: str) -> tuple[float, float, float]:
+    vals = (float(v),) * 3 if isinstance(v, (int, float)) else tuple(float(x) for x in v)
+    if len(vals) != 3 or not all(math.isfinite(x) and x > 0.0 for x in vals):
+        raise ValueError(f"controller '{name}' must be 3 finite gains > 0, got {v!r}")
+    return vals  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Reference controller settings (Table 4 by default).
+
+    Attributes:
+        kind: ``"ppc"`` (the paper's), ``"backstepping"`` or ``"none"`` (zero command).
+        k1: outer gains ``K1`` for the ``x, y, z`` errors [1/s].
+        k2: inner gains ``K2`` for ``u, q, r`` [kg/s, kg m^2/s, kg m^2/s].
+        g0_large: funnel half-width at ``t = 0`` on the side of the initial error's sign [m].
+        g0_small: funnel half-width at ``t = 0`` on the other side [m].
+        g_inf: final funnel half-width [m], ``<= g0_small``.
+        decay: funnel decay rate ``s`` [1/s] (not given by the paper), > 0.
+        s0, s1: Levant differentiator gains (eq. 26).
+        clamp: relative margin that keeps a perceived error inside the funnel, in (0, 0.5).
+        funnel_start: ``"zero"``: the funnel shrinks from ``t = 0``; ``"first_message"``: it
+            holds its initial width until the AUV has heard from every neighbour since the start
+            (a message sent at ``t >= 0``), then shrinks: before that, the AUV's picture of its
+            neighbours is the pre-start history, and prescribing a shrinking error on it forces
+            the AUV to act on stale information (MODEL-NOTES, start-up pitfall).
+        startup: ``"hold"``: until the AUV has heard from every neighbour since the start, its
+            error feedback (the ``K1 W1`` and ``b J1*^T P W1`` terms) is off, so it holds its
+            pose against the pre-start picture instead of chasing it; ``"act"``: feedback from
+            ``t = 0`` (the paper's text, which is silent on start-up).
+    """
+
+    kind: str = "ppc"
+    k1: tuple[float, float, float] = (0.2, 0.1, 0.1)
+    k2: tuple[float, float, float] = (200.0, 200.0, 400.0)
+    g0_large: float = 5.1
+    g0_small: float = 1.1
+    g_inf: float = 0.1
+    decay: float = 0.05
+    s0: float = 1.0
+    s1: float = 0.1
+    clamp: float = 0.05
+    funnel_start: str = "zero"
+    startup: str = "act"
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"controller 'kind' must be one of {sorted(KINDS)}, got {self.kind!r}")
+        object.__setattr__(self, "k1", _triple(self.k1, "k1"))
+        object.__setattr__(self, "k2", _triple(self.k2, "k2"))
+        for name in ("g0_large", "g0_small", "g_inf", "decay", "s0", "s1"):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (math.isfinite(v) and v > 0.0)
+            ):
+                raise ValueError(f"controller '{name}' must be a finite number > 0, got {v!r}")
+        if not self.g_inf <= self.g0_small <= self.g0_large:
+            raise ValueError(
+                "controller funnel: need g_inf <= g0_small <= g0_large, got "
+                f"{self.g_inf}, {self.g0_small}, {self.g0_large}"
+            )
+        if self.funnel_start not in FUNNEL_STARTS:
+            raise ValueError(
+                f"controller 'funnel_start' must be one of {sorted(FUNNEL_STARTS)}, "
+                f"got {self.funnel_start!r}"
+            )
+        if self.startup not in ("hold", "act"):
+            raise ValueError(f"controller 'startup' must be 'hold' or 'act', got {self.startup!r}")
+        if not 0.0 < self.clamp < 0.5:
+            raise ValueError(f"controller 'clamp' must be in (0, 0.5), got {self.clamp!r}")
+
+    def to_array(self) -> np.ndarray:
+        """Packed parameters ``(N_CTL,)`` for the kernels."""
+        return np.array(
+            [KINDS[self.kind], *self.k1, *self.k2, self.g0_large, self.g0_small, self.g_inf]
+            + [self.decay, self.s0, self.s1, self.clamp, FUNNEL_STARTS[self.funnel_start]]
+            + [1.0 if self.startup == "hold" else 0.0],
+            dtype=float,
+        )
+
+    def to_dict(self) -> dict:
+        """Plain dict (for JSON reports)."""
+        d = asdict(self)
+        d["k1"], d["k2"] = list(self.k1), list(self.k2)
+        return d
+
+
+def funnel(
+    t: float | np.ndarray, g0: float | np.ndarray, g_inf: float, decay: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Funnel half-width (21) and its rate at ``t`` [s]: ``(g0 - g_inf) exp(-s t) + g_inf``."""
+    ex = np.exp(-decay * np.asarray(t, dtype=float))
+    g0 = np.asarray(g0, dtype=float)
+    return (g0 - g_inf) * ex + g_inf, -decay * (g0 - g_inf) * ex
+
+
+def mapping(e: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
+    """Eq. (22): ``W1 = U L e / ((U - e)(L + e))`` for ``-L < e < U`` (elementwise)."""
+    e, upper, lower = (np.asarray(a, dtype=float) for a in (e, upper, lower))
+    return upper * lower * e / ((upper - e) * (lower + e))
+
+
+def mapping_pq(
+    e: np.ndarray,
+    upper: np.ndarray,
+    lower: np.ndarray,
+    upper_rate: np.ndarray,
+    lower_rate: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``P`` and ``Q`` of eq. (23), exactly as printed under it (elementwise)."""
+    e, u, lo, du, dl = (
+        np.asarray(a, dtype=float) for a in (e, upper, lower, upper_rate, lower_rate)
+    )
+    den = ((u - e) * (lo + e)) ** 2
+    p = (u**2 * lo**2 + u * lo * e**2) / den
+    q = (-(lo * du + dl * u) * e**3 - (lo**2 * du - u**2 * dl) * e**2) / den
+    return p, q
+
+
+@nb.njit(cache=True, inline="always")
+def control_step(
+    ctl: np.ndarray,
+    x: np.ndarray,
+    prm: np.ndarray,
+    alpha: np.ndarray,
+    e: np.ndarray,
+    ff: np.ndarray,
+    b_i: float,
+    t: float,
+    g0: np.ndarray,
+    zeta0: np.ndarray,
+    zeta1: np.ndarray,
+    first: bool,
+    dt: float,
+    fb: float,
+    u: np.ndarray,
+    info: np.ndarray,
+) -> None:
+    """One step of the PPC or backstepping law for one AUV.
+
+    Args:
+        ctl: packed :class:`ControllerConfig`.
+        x: the AUV's own state ``(10,)``; prm: its packed vehicle parameters.
+        alpha: actuator ``alpha`` ``(3,)`` of eq. (9).
+        e: the perceived formation error (19) ``(3,)`` [m].
+        ff: ``sum_j (y_hat_j_dot + d_ij_dot)`` ``(3,)`` [m/s].
+        b_i: number of neighbours.
+        t: funnel time [s] (time since the funnel started); g0: funnel initial half-widths
+            ``(3, 2)`` (upper, lower), set here when
+            ``first``.
+        zeta0, zeta1: Levant differentiator states ``(3,)``, advanced by ``dt`` in place.
+        fb: error-feedback gate in [0, 1] (0 holds during start-up, see ``startup``).
+        u: output command ``(3,)`` [N, N m, N m].
+        info: output ``(12,)``: W1 (3), upper (3), lower (3), zeta (3).
+    """
+    kind = ctl[C_KIND]
+    th, ps = x[3], x[4]
+    cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    uu, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
+    ell = prm[16]
+    if kind == 0.0:
+        for c in range(3):
+            u[c] = 0.0
+            info[c] = e[c]
+            info[3 + c] = math.inf
+            info[6 + c] = math.inf
+            info[9 + c] = 0.0
+        return
+    w1 = np.empty(3)
+    pw = np.empty(3)
+    qq = np.empty(3)
+    if kind == 1.0:
+        if first:
+            for c in range(3):
+                if e[c] > 0.0:
+                    g0[c, 0] = ctl[C_G0L]
+                    g0[c, 1] = ctl[C_G0S]
+                else:
+                    g0[c, 0] = ctl[C_G0S]
+                    g0[c, 1] = ctl[C_G0L]
+        ginf, s = ctl[C_GINF], ctl[C_DECAY]
+        ex = math.exp(-s * t)
+        for c in range(3):
+            up = (g0[c, 0] - ginf) * ex + ginf
+            lo = (g0[c, 1] - ginf) * ex + ginf
+            dup = -s * (g0[c, 0] - ginf) * ex
+            dlo = -s * (g0[c, 1] - ginf) * ex
+            ec = e[c]
+            hi_lim = up * (1.0 - ctl[C_CLAMP])
+            lo_lim = -lo * (1.0 - ctl[C_CLAMP])
+            if ec > hi_lim:
+                ec = hi_lim
+            elif ec < lo_lim:
+                ec = lo_lim
+            a = up - ec
+            bb = lo + ec
+            den = a * bb
+            w1[c] = up * lo * ec / den
+            den2 = den * den
+            pw[c] = (up * up * lo * lo + up * lo * ec * ec) / den2
+            qq[c] = (
+                -(lo * dup + dlo * up) * ec * ec * ec - (lo * lo * dup - up * up * dlo) * ec * ec
+            ) / den2
+            info[3 + c] = up
+            info[6 + c] = lo
+    else:
+        for c in range(3):
+            w1[c] = e[c]
+            pw[c] = 1.0
+            qq[c] = 0.0
+            info[3 + c] = math.inf
+            info[6 + c] = math.inf
+    # Eq. (25): desired virtual-point velocity, then zeta = J1*^-1 (...) with J1*^-1 =
+    # diag(1, 1/ell^2, 1/ell^2) J1*^T (its columns are orthogonal with norms 1, ell, ell).
+    j2x = -v * sps + w * sth * cps
+    j2y = v * cps + w * sth * sps
+    j2z = w * cth
+    vd = np.empty(3)
+    for c in range(3):
+        vd[c] = ((-fb * ctl[C_K1 + c] * w1[c] - qq[c]) / pw[c] + ff[c]) / b_i
+    vd[0] -= j2x
+    vd[1] -= j2y
+    vd[2] -= j2z
+    zeta = np.empty(3)
+    zeta[0] = cth * cps * vd[0] + cth * sps * vd[1] - sth * vd[2]
+    zeta[1] = (-sth * cps * vd[0] - sth * sps * vd[1] - cth * vd[2]) / ell
+    zeta[2] = (-sps * vd[0] + cps * vd[1]) / ell
+    if first:
+        for c in range(3):
+            zeta0[c] = zeta[c]
+            zeta1[c] = 0.0
+    # Levant's differentiator (26), explicit Euler.
+    s0, s1 = ctl[C_S0], ctl[C_S1]
+    zd = np.empty(3)
+    for c in range(3):
+        diff = zeta0[c] - zeta[c]
+        sg = 1.0 if diff > 0.0 else (-1.0 if diff < 0.0 else 0.0)
+        zd[c] = -s0 * math.sqrt(abs(diff)) * sg + zeta1[c]
+    # J1*^T P W1.
+    pw1x, pw1y, pw1z = fb * pw[0] * w1[0], fb * pw[1] * w1[1], fb * pw[2] * w1[2]
+    jt0 = cth * cps * pw1x + cth * sps * pw1y - sth * pw1z
+    jt1 = ell * (-sth * cps * pw1x - sth * sps * pw1y - cth * pw1z)
+    jt2 = ell * (-sps * pw1x + cps * pw1y)
+    m11, m22, m33, mq, mr = prm[0], prm[1], prm[2], prm[3], prm[4]
+    au = abs(uu)
+    c0 = m33 * w * q - m22 * v * r
+    c1 = (m11 - m33) * uu * w
+    c2 = (m22 - m11) * uu * v
+    d0 = (prm[5] * au + prm[10]) * uu
+    d1 = (prm[8] * au + prm[13]) * q
+    d2 = (prm[9] * au + prm[14]) * r
+    g1 = prm[15] * sth
+    k2 = ctl[C_K2 : C_K2 + 3]
+    u[0] = (-k2[0] * (uu - zeta0[0]) - b_i * jt0 + c0 + d0 + m11 * zd[0]) / alpha[0]
+    u[1] = (-k2[1] * (q - zeta0[1]) - b_i * jt1 + c1 + d1 + g1 + mq * zd[1]) / alpha[1]
+    u[2] = (-k2[2] * (r - zeta0[2]) - b_i * jt2 + c2 + d2 + mr * zd[2]) / alpha[2]
+    for c in range(3):
+        info[c] = w1[c]
+        info[9 + c] = zeta[c]
+        sg = zeta1[c] - zd[c]
+        zeta0[c] += dt * zd[c]
+        zeta1[c] -= dt * s1 * (1.0 if sg > 0.0 else (-1.0 if sg < 0.0 else 0.0))

@@ -1,0 +1,303 @@
+"""Estimators of the neighbours' current states from delayed messages (Section 3).
+
+Every AUV ``i`` keeps, per incoming link ``(i, j)``, the messages of ``j`` that have arrived: each
+carries its send time ``s`` and ``Phi_j(s) = [eta_j; nu_j]`` (10 components). An estimator turns
+that history into ``Phi_hat_j(t)``, the estimate of the neighbour's state now. Four are offered,
+behind one interface, for ablations:
+
+``rsiop``
+    The paper's real-time state information online predictor, eqs. (10)-(18): per component an
+    AR(p) model over the received history resampled on the grid ``sigma = a / n`` (``a`` the age of
+    the newest sample, the paper's ``tau``), coefficients adapted by the gradient law (12)-(13),
+    then ``n`` recursive one-step forecasts carry the newest sample to the present.
+``delayed``
+    The newest received sample as is.
+``dead-reckoning``
+    Constant-velocity extrapolation of the newest sample: ``eta + J(eta) nu * a``, ``nu`` held.
+``oracle``
+    The true current state: an upper bound that no real vehicle has.
+
+Conditioning (MODEL-NOTES): raw positions reach 100 m, so the AR model is fitted on the
+*increments* ``D_m = Phi(s - (m-1) sigma) - Phi(s - m sigma)`` of the resampled window and the
+gradient law is normalised by the regressor energy,
+
+.. math::
+
+    \\dot{\\hat\\beta} = Q, \\qquad
+    \\dot Q = -c_1 Q + c_2 \\frac{\\phi (D_1 - \\phi^T \\hat\\beta)}{\\delta + \\phi^T \\phi},
+    \\qquad \\phi = [D_2, \\dots, D_{p+1}]^T,
+
+which makes the adaptation scale-free (the same for metres, radians and m/s) and keeps its
+discrete update stable at any step (the normalised gain is at most ``c2``). On increments, the
+coefficients of a smooth signal hardly depend on ``sigma`` (``[1, 0, ...]`` is constant velocity,
+``[2, -1, 0, ...]`` constant acceleration), which is what lets one model serve a grid that
+stretches as the delay varies.
+
+Forecast guard (the issue's "an AR fit whose roots leave the unit circle explodes"): a forecast
+increment may not exceed ``guard`` times the largest measured increment of the window (plus a
+floor), and coefficients that leave ``|beta_m| <= beta_max`` or turn non-finite are reset to the
+prior. So the n-step forecast can grow at most linearly in the horizon, never geometrically.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numba as nb
+import numpy as np
+
+__all__ = ["EstimatorConfig", "KINDS", "rsiop_forecast"]
+
+#: Estimator names and their kernel codes.
+KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
+MAX_ORDER = 8
+
+# Packed layout of the estimator parameters.
+E_KIND, E_P, E_N, E_C1, E_C2, E_GUARD, E_BMAX, E_SPACING, E_DELTA, E_FLOOR, E_PRIOR, E_MODEL = (
+    range(12)
+)
+N_EST = 12
+
+#: Prior coefficient sets and their kernel codes.
+PRIORS = {"velocity": 0, "acceleration": 1, "hold": 2}
+#: RSIOP model variants and their kernel codes.
+MODELS = {"components": 0, "kinematic": 1}
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How each AUV estimates its neighbours' current states.
+
+    Attributes:
+        kind: ``"rsiop"`` (the paper's predictor), ``"delayed"``, ``"dead-reckoning"`` or
+            ``"oracle"``.
+        order: AR order ``p`` of the RSIOP, 1..8.
+        steps: number of forecast steps ``n`` (the grid is ``sigma = age / n``), >= 1.
+        c1: damping of the gradient law (13), ``0 < c1 < 1`` in the paper's analysis.
+        c2: gain of the gradient law (13), > 0.
+        guard: a forecast increment is at most ``guard`` times the largest measured increment
+            of the window (plus ``floor``), > 0.
+        beta_max: coefficients outside ``|beta_m| <= beta_max`` reset to the prior, > 0.
+        spacing: minimum spacing [s] between the samples kept in the received history (the
+            newest is always kept), > 0.
+        delta: regularisation of the normalised gradient law, > 0 (squared increment units).
+        floor: absolute floor of the forecast guard, >= 0.
+        prior: initial coefficients: ``"hold"`` (zeros: increments vanish, the signal is held),
+            ``"velocity"`` (``[1, 0, ...]``: the last increment repeats) or ``"acceleration"``
+            (``[2, -1, 0, ...]``, needs ``order >= 2``).
+        model: ``"kinematic"`` (default): the AR forecast runs on the five velocities ``nu`` and
+            the pose ``eta`` is carried along the forecast by the kinematics (1),
+            ``eta_dot = J(eta) nu``, so the estimate and its velocity stay consistent;
+            ``"components"``: the paper's literal reading, one AR forecast per component of
+            ``Phi`` (all 10).
+    """
+
+    kind: str = "rsiop"
+    order: int = 2
+    steps: int = 10
+    c1: float = 0.8
+    c2: float = 0.1
+    guard: float = 2.0
+    beta_max: float = 4.0
+    spacing: float = 0.01
+    delta: float = 1e-12
+    floor: float = 1e-6
+    prior: str = "hold"
+    model: str = "kinematic"
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"estimator 'kind' must be one of {sorted(KINDS)}, got {self.kind!r}")
+        if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)):
+            raise ValueError(
+                f"estimator 'order' must be an integer 1..{MAX_ORDER}, got {self.order!r}"
+            )
+        if not 1 <= int(self.order) <= MAX_ORDER:
+            raise ValueError(f"estimator 'order' must be in 1..{MAX_ORDER}, got {self.order}")
+        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)):
+            raise ValueError(f"estimator 'steps' must be an integer >= 1, got {self.steps!r}")
+        if int(self.steps) < 1:
+            raise ValueError(f"estimator 'steps' must be >= 1, got {self.steps}")
+        for name in ("c1", "c2", "guard", "beta_max", "spacing", "delta"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"estimator '{name}' must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.floor) and self.floor >= 0.0):
+            raise ValueError(f"estimator 'floor' must be >= 0, got {self.floor!r}")
+        if self.prior not in PRIORS:
+            raise ValueError(
+                f"estimator 'prior' must be one of {sorted(PRIORS)}, got {self.prior!r}"
+            )
+        if self.model not in MODELS:
+            raise ValueError(
+                f"estimator 'model' must be one of {sorted(MODELS)}, got {self.model!r}"
+            )
+        if self.prior == "acceleration" and int(self.order) < 2:
+            raise ValueError("estimator prior 'acceleration' needs order >= 2")
+
+    def to_array(self) -> np.ndarray:
+        """Packed parameters ``(N_EST,)`` for the kernels."""
+        return np.array(
+            [
+                KINDS[self.kind],
+                self.order,
+                self.steps,
+                self.c1,
+                self.c2,
+                self.guard,
+                self.beta_max,
+                self.spacing,
+                self.delta,
+                self.floor,
+                PRIORS[self.prior],
+                MODELS[self.model],
+            ],
+            dtype=float,
+        )
+
+    def prior_coefficients(self) -> np.ndarray:
+        """The initial AR coefficients ``(order,)``."""
+        beta = np.zeros(int(self.order))
+        if self.prior == "velocity":
+            beta[0] = 1.0
+        elif self.prior == "acceleration":
+            beta[0], beta[1] = 2.0, -1.0
+        return beta
+
+    def to_dict(self) -> dict:
+        """Plain dict (for JSON reports)."""
+        return asdict(self)
+
+
+@nb.njit(cache=True, inline="always")
+def set_prior(beta: np.ndarray, qb: np.ndarray, est: np.ndarray) -> None:
+    """Reset one component's coefficients ``beta (p,)`` to the prior, ``Q = 0``."""
+    for m in range(beta.shape[0]):
+        beta[m] = 0.0
+        qb[m] = 0.0
+    if est[E_PRIOR] == 0.0:
+        beta[0] = 1.0
+    elif est[E_PRIOR] == 1.0 and beta.shape[0] >= 2:
+        beta[0] = 2.0
+        beta[1] = -1.0
+
+
+@nb.njit(cache=True, inline="always")
+def rsiop_component(
+    g: np.ndarray,
+    beta: np.ndarray,
+    qb: np.ndarray,
+    est: np.ndarray,
+    dt_adapt: float,
+    work: np.ndarray,
+    path: np.ndarray,
+) -> float:
+    """Adapt and forecast one component.
+
+    Args:
+        g: resampled window ``(p + 2,)``: ``g[m] = Phi(s - m sigma)``, ``g[0]`` the newest.
+        beta, qb: the AR coefficients and the transition state ``Q`` of eq. (12)-(13), ``(p,)``,
+            updated in place by one Euler step of length ``dt_adapt`` [s] (0 skips adaptation).
+        est: packed :class:`EstimatorConfig`.
+        work: scratch ``(>= 2p + 2,)``.
+        path: output ``(>= n + 1,)``: ``path[k]`` is the forecast ``k`` grid steps ahead.
+
+    Returns:
+        ``Phi_hat(s + n sigma)``, the forecast ``n`` grid steps ahead of the newest sample.
+    """
+    p = beta.shape[0]
+    n = int(est[E_N])
+    # Increments D_1..D_{p+1} (work[0..p]).
+    dmax = 0.0
+    for m in range(p + 1):
+        d = g[m] - g[m + 1]
+        work[m] = d
+        if abs(d) > dmax:
+            dmax = abs(d)
+    if dt_adapt > 0.0:
+        # Normalised gradient law (12)-(13) on increments.
+        pred = 0.0
+        norm = est[E_DELTA]
+        for m in range(p):
+            pred += beta[m] * work[m + 1]
+            norm += work[m + 1] * work[m + 1]
+        err = (work[0] - pred) / norm
+        ok = True
+        for m in range(p):
+            qb[m] += dt_adapt * (-est[E_C1] * qb[m] + est[E_C2] * work[m + 1] * err)
+            beta[m] += dt_adapt * qb[m]
+            if not (abs(beta[m]) <= est[E_BMAX]):
+                ok = False
+        if not ok:
+            set_prior(beta, qb, est)
+    # n recursive one-step forecasts, eq. (18), on increments with the guard.
+    lim = est[E_GUARD] * dmax + est[E_FLOOR]
+    h = work[p + 1 : 2 * p + 1]
+    for m in range(p):
+        h[m] = work[m]
+    value = g[0]
+    path[0] = value
+    for k in range(1, n + 1):
+        d = 0.0
+        for m in range(p):
+            d += beta[m] * h[m]
+        if d > lim:
+            d = lim
+        elif d < -lim:
+            d = -lim
+        for m in range(p - 1, 0, -1):
+            h[m] = h[m - 1]
+        h[0] = d
+        value += d
+        path[k] = value
+    return value
+
+
+@nb.njit(cache=True)
+def _forecast_series(times, values, t_now, beta, qb, est, dt_adapt):  # pragma: no cover - glue
+    p = beta.shape[0]
+    n = int(est[E_N])
+    g = np.empty(p + 2)
+    work = np.empty(2 * p + 2)
+    path = np.empty(n + 1)
+    age = t_now - times[-1]
+    sigma = age / n
+    for m in range(p + 2):
+        g[m] = np.interp(times[-1] - m * sigma, times, values)
+    return rsiop_component(g, beta, qb, est, dt_adapt, work, path)
+
+
+def rsiop_forecast(
+    times: np.ndarray,
+    values: np.ndarray,
+    t_now: float,
+    beta: np.ndarray,
+    qb: np.ndarray,
+    config: EstimatorConfig,
+    dt_adapt: float = 0.0,
+) -> float:
+    """RSIOP forecast of one scalar signal from its received samples (for tests and study).
+
+    Args:
+        times: send times of the received samples ``(K,)`` [s], increasing.
+        values: the samples ``(K,)``.
+        t_now: the present [s], ``>= times[-1]``.
+        beta, qb: coefficients and transition state ``(p,)``, updated in place.
+        config: the estimator settings.
+        dt_adapt: length of the adaptation step [s]; 0 forecasts with ``beta`` as is.
+
+    Returns:
+        The forecast of the signal at ``t_now``.
+    """
+    times = np.ascontiguousarray(times, dtype=float)
+    values = np.ascontiguousarray(values, dtype=float)
+    if times.ndim != 1 or times.shape != values.shape or times.size < 2:
+        raise ValueError("times and values must be 1-D of the same length >= 2")
+    if not t_now >= times[-1]:
+        raise ValueError("t_now must not precede the newest sample")
+    if beta.shape != (config.order,) or qb.shape != (config.order,):
+        raise ValueError(f"beta and qb must have shape ({config.order},)")
+    return float(
+        _forecast_series(times, values, float(t_now), beta, qb, config.to_array(), float(dt_adapt))
+    )
