@@ -109,9 +109,13 @@ def deadzone(
     """Dead-zone-operator model ``h(u)``, eqs. (7)-(8), per channel ``(..., 3)``."""
     u = np.asarray(u, dtype=float)
     e = np.asarray(horizon, dtype=float)
-    mu = 2.0 * np.asarray(u_max, dtype=float) / e**2
+    um = np.asarray(u_max, dtype=float)
+    mu = 2.0 * um / e**2
     a = np.minimum(np.abs(u), e)
-    return np.sign(u) * (mu * e * a - 0.5 * mu * a**2)
+    # Exactly u_max from E on, and never above it: in floating point, mu E a - mu a^2 / 2 can
+    # miss u_max = mu E^2 / 2 by an ulp either way.
+    h = np.where(a >= e, um, np.minimum(mu * e * a - 0.5 * mu * a**2, um))
+    return np.sign(u) * h
 
 
 def apply(u: np.ndarray, params: ActuatorParams) -> np.ndarray:
@@ -133,5 +137,6 @@ def apply_kernel(u: np.ndarray, act: np.ndarray, out: np.ndarray) -> None:
             e = act[3 + c]
             mu = 2.0 * um / (e * e)
             a = min(abs(u[c]), e)
-            h = mu * e * a - 0.5 * mu * a * a
+            # Exactly u_max from E on, never above it (rounding), as in deadzone().
+            h = um if a >= e else min(mu * e * a - 0.5 * mu * a * a, um)
             out[c] = h if u[c] >= 0.0 else -h

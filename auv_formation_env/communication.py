@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from .signals import Harmonic, pack_signals, sig_value
+from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 
 __all__ = ["DelayModel", "LossModel", "LinkConfig", "DELAY_MODELS", "LOSS_MODELS"]
 
@@ -262,9 +262,37 @@ def pack_links(links: list[LinkConfig], dt: float) -> tuple[np.ndarray, np.ndarr
 
 @nb.njit(cache=True, inline="always")
 def arrival_time(sig: np.ndarray, s: float) -> float:
-    """Arrival ``a`` with ``a - tau(a) = s`` for a receive-time delay ``tau`` (fixed point;
-    a contraction since ``|tau'| < 1``)."""
+    """Arrival ``a`` with ``a - tau(a) = s`` for a receive-time delay ``tau``.
+
+    ``f(a) = a - tau(a) - s`` is increasing (``f' = 1 - tau' > 0`` since ``|tau'| < 1``), so the
+    root is unique. Newton's method, safeguarded by bisection inside the bracket
+    ``s + [bias - sum |amp|, bias + sum |amp|]`` (a delay signal has no slope), converges to
+    machine precision for any admissible delay (a fixed number of fixed-point iterations does
+    not when ``|tau'|`` approaches 1).
+    """
+    spread = 0.0
+    for m in range((sig.shape[0] - 2) // 3):
+        spread += abs(sig[2 + 3 * m])
+    lo = s + sig[0] - spread
+    hi = s + sig[0] + spread
+    if sig[1] != 0.0:  # not a valid delay signal; no bracket
+        lo = -math.inf
+        hi = math.inf
     a = s + sig_value(sig, s)
-    for _ in range(6):
-        a = s + sig_value(sig, a)
+    for _ in range(100):
+        tau, dtau = sig_value_rate(sig, a)
+        f = a - tau - s
+        if f == 0.0:
+            return a
+        if f < 0.0:
+            lo = a
+        else:
+            hi = a
+        den = 1.0 - dtau
+        a_new = a - f / den if den > 1e-12 else 0.5 * (lo + hi)
+        if not (lo < a_new < hi):
+            a_new = 0.5 * (lo + hi)
+        if abs(a_new - a) <= 1e-14 * max(1.0, abs(a)):
+            return a_new
+        a = a_new
     return a

@@ -46,18 +46,9 @@ KINDS = {"none": 0, "ppc": 1, "backstepping": 2}
 C_KIND = 0
 C_K1 = 1  # 3 values
 C_K2 = 4  # 3 values
-C_G0L, C_G0S, C_GINF, C_DECAY, C_S0, C_S1, C_CLAMP, C_START, C_HOLD = (
-    7,
-    8,
-    9,
-    10,
-    11,
-    12,
-    13,
-    14,
-    15,
-)
-N_CTL = 16
+C_G0L, C_G0S, C_GINF, C_DECAY, C_S0, C_S1, C_CLAMP, C_START, C_HOLD = range(7, 16)
+C_NSUB = 16
+N_CTL = 17
 
 #: When the funnel starts to shrink, and the kernel codes.
 FUNNEL_STARTS = {"zero": 0, "first_message": 1}
@@ -83,6 +74,7 @@ class ControllerConfig:
         g_inf: final funnel half-width [m], ``<= g0_small``.
         decay: funnel decay rate ``s`` [1/s] (not given by the paper), > 0.
         s0, s1: Levant differentiator gains (eq. 26).
+        diff_substeps: Euler substeps of the differentiator per control step, >= 1.
         clamp: relative margin that keeps a perceived error inside the funnel, in (0, 0.5).
         funnel_start: ``"zero"``: the funnel shrinks from ``t = 0``; ``"first_message"``: it
             holds its initial width until the AUV has heard from every neighbour since the start
@@ -104,6 +96,7 @@ class ControllerConfig:
     decay: float = 0.05
     s0: float = 1.0
     s1: float = 0.1
+    diff_substeps: int = 10
     clamp: float = 0.05
     funnel_start: str = "zero"
     startup: str = "act"
@@ -133,6 +126,14 @@ class ControllerConfig:
             )
         if self.startup not in ("hold", "act"):
             raise ValueError(f"controller 'startup' must be 'hold' or 'act', got {self.startup!r}")
+        if (
+            isinstance(self.diff_substeps, bool)
+            or not isinstance(self.diff_substeps, int)
+            or (self.diff_substeps < 1)
+        ):
+            raise ValueError(
+                f"controller 'diff_substeps' must be an integer >= 1, got {self.diff_substeps!r}"
+            )
         if not 0.0 < self.clamp < 0.5:
             raise ValueError(f"controller 'clamp' must be in (0, 0.5), got {self.clamp!r}")
 
@@ -141,7 +142,7 @@ class ControllerConfig:
         return np.array(
             [KINDS[self.kind], *self.k1, *self.k2, self.g0_large, self.g0_small, self.g_inf]
             + [self.decay, self.s0, self.s1, self.clamp, FUNNEL_STARTS[self.funnel_start]]
-            + [1.0 if self.startup == "hold" else 0.0],
+            + [1.0 if self.startup == "hold" else 0.0, self.diff_substeps],
             dtype=float,
         )
 
@@ -296,13 +297,30 @@ def control_step(
         for c in range(3):
             zeta0[c] = zeta[c]
             zeta1[c] = 0.0
-    # Levant's differentiator (26), explicit Euler.
+    # Levant's differentiator (26), explicit Euler on n_sub substeps with zeta held: the
+    # discrete sqrt law chatters with an amplitude ~ s0 h, which M* would turn into input
+    # chatter; zeta0_dot is the mean rate over the step.
     s0, s1 = ctl[C_S0], ctl[C_S1]
+    n_sub = int(ctl[C_NSUB])
+    h = dt / n_sub
     zd = np.empty(3)
+    z0old = np.empty(3)
     for c in range(3):
-        diff = zeta0[c] - zeta[c]
-        sg = 1.0 if diff > 0.0 else (-1.0 if diff < 0.0 else 0.0)
-        zd[c] = -s0 * math.sqrt(abs(diff)) * sg + zeta1[c]
+        z0 = zeta0[c]
+        z1 = zeta1[c]
+        z0old[c] = z0
+        rate0 = 0.0
+        for sub in range(n_sub):
+            diff = z0 - zeta[c]
+            sg = 1.0 if diff > 0.0 else (-1.0 if diff < 0.0 else 0.0)
+            rate = -s0 * math.sqrt(abs(diff)) * sg + z1
+            if sub == 0:
+                rate0 = rate
+            z0 += h * rate
+            z1 -= h * s1 * sg  # sign(zeta1 - zeta0_dot) = sign(zeta0 - zeta)
+        zd[c] = (z0 - z0old[c]) / dt if dt > 0.0 else rate0
+        zeta0[c] = z0
+        zeta1[c] = z1
     # J1*^T P W1.
     pw1x, pw1y, pw1z = fb * pw[0] * w1[0], fb * pw[1] * w1[1], fb * pw[2] * w1[2]
     jt0 = cth * cps * pw1x + cth * sps * pw1y - sth * pw1z
@@ -318,12 +336,9 @@ def control_step(
     d2 = (prm[9] * au + prm[14]) * r
     g1 = prm[15] * sth
     k2 = ctl[C_K2 : C_K2 + 3]
-    u[0] = (-k2[0] * (uu - zeta0[0]) - b_i * jt0 + c0 + d0 + m11 * zd[0]) / alpha[0]
-    u[1] = (-k2[1] * (q - zeta0[1]) - b_i * jt1 + c1 + d1 + g1 + mq * zd[1]) / alpha[1]
-    u[2] = (-k2[2] * (r - zeta0[2]) - b_i * jt2 + c2 + d2 + mr * zd[2]) / alpha[2]
+    u[0] = (-k2[0] * (uu - z0old[0]) - b_i * jt0 + c0 + d0 + m11 * zd[0]) / alpha[0]
+    u[1] = (-k2[1] * (q - z0old[1]) - b_i * jt1 + c1 + d1 + g1 + mq * zd[1]) / alpha[1]
+    u[2] = (-k2[2] * (r - z0old[2]) - b_i * jt2 + c2 + d2 + mr * zd[2]) / alpha[2]
     for c in range(3):
         info[c] = w1[c]
         info[9 + c] = zeta[c]
-        sg = zeta1[c] - zd[c]
-        zeta0[c] += dt * zd[c]
-        zeta1[c] -= dt * s1 * (1.0 if sg > 0.0 else (-1.0 if sg < 0.0 else 0.0))

@@ -67,7 +67,7 @@ from .controllers import (
     control_step,
 )
 from .dynamics import N_STATE, pack_params, rk4_inplace
-from .estimators import E_KIND, E_MODEL, E_N, E_SPACING, EstimatorConfig, rsiop_component
+from .estimators import E_KIND, E_MODEL, E_N, E_SMOOTH, E_SPACING, EstimatorConfig, rsiop_component
 from .rng import formation_keys, normal_pair, uniform
 from .scenario import Scenario, ScenarioError
 from .signals import sig_value, sig_value_rate
@@ -248,6 +248,8 @@ def _kernel(
     r_send,
     r_newest,
     r_n,
+    n_state,
+    n_send,
     beta,
     qbeta,
     gm_state,
@@ -288,6 +290,7 @@ def _kernel(
     n_fc = int(est[E_N])
     ekind = est[E_KIND]
     emodel = est[E_MODEL]
+    esmooth = est[E_SMOOTH] == 1.0
     spacing = est[E_SPACING]
     n_rec = rec_t.shape[0]
     use_lead_tab = lead_tab.shape[0] > 0
@@ -333,6 +336,21 @@ def _kernel(
             if not prepare:
                 t = k * dt
                 rowd = min(k, n_tab - 1)
+                # Metrics of the interval [t_k, t_k+1) on the TRUE errors of phase A at t_k.
+                facc[b, 3] = t + dt
+                for c in range(3):
+                    fs = 0.0
+                    for i in range(n_auv):
+                        ec = o_err[b, i, c]
+                        fs += abs(ec)
+                        acc[b, i, A_IAE + c] += abs(ec) * dt
+                        if ec >= o_fun[b, i, c, 0] or ec <= -o_fun[b, i, c, 1]:
+                            acc[b, i, A_EXIT + c] += 1.0
+                        if abs(ec) > settle_band:
+                            acc[b, i, A_LASTV + c] = t
+                        if t >= t_ss - 1e-9:
+                            acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
+                    facc[b, c] = max(facc[b, c], fs)
                 for i in range(n_auv):
                     mo = mode
                     for c in range(3):
@@ -461,7 +479,10 @@ def _kernel(
                                 q_state[b, lk, slot, c] = x[b, j, c]
                             q_cnt[b, lk] += 1
                             last_arr[b, lk] = arr
-                # deliveries
+                # deliveries: the raw newest sample, and the received history (for RSIOP,
+                # optionally pair-averaged: the mean of two consecutive samples at their mid
+                # time, which removes the sender's Nyquist ripple that an n-step trend forecast
+                # would amplify about (1 + n sum beta) times)
                 while q_cnt[b, lk] > 0 and q_arr[b, lk, q_head[b, lk]] <= t + 1e-9:
                     hd = q_head[b, lk]
                     nw = r_newest[b, lk]
@@ -471,28 +492,38 @@ def _kernel(
                         r_newest[b, lk] = nw
                         if r_n[b, lk] < rsize:
                             r_n[b, lk] += 1
-                    r_send[b, lk, nw] = q_send[b, lk, hd]
+                    s_pk = q_send[b, lk, hd]
+                    if esmooth:
+                        r_send[b, lk, nw] = 0.5 * (s_pk + n_send[b, lk])
+                        for c in range(N_STATE):
+                            r_state[b, lk, nw, c] = 0.5 * (
+                                q_state[b, lk, hd, c] + n_state[b, lk, c]
+                            )
+                    else:
+                        r_send[b, lk, nw] = s_pk
+                        for c in range(N_STATE):
+                            r_state[b, lk, nw, c] = q_state[b, lk, hd, c]
+                    n_send[b, lk] = s_pk
                     for c in range(N_STATE):
-                        r_state[b, lk, nw, c] = q_state[b, lk, hd, c]
+                        n_state[b, lk, c] = q_state[b, lk, hd, c]
                     q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
                     q_cnt[b, lk] -= 1
                     lacc[b, lk, LK_DELIV] += 1.0
                 # estimate
-                nw = r_newest[b, lk]
-                s_new = r_send[b, lk, nw]
-                age = t - s_new
+                age = t - n_send[b, lk]
                 o_age[b, lk] = age
                 lacc[b, lk, LK_AGESUM] += age
                 lacc[b, lk, LK_AGEMAX] = max(lacc[b, lk, LK_AGEMAX], age)
+                nw = r_newest[b, lk]
                 if ekind == 0.0:
                     for c in range(N_STATE):
                         phi[lk, c] = x[b, j, c]
                 elif ekind == 1.0 or age <= 1e-12:
                     for c in range(N_STATE):
-                        phi[lk, c] = r_state[b, lk, nw, c]
+                        phi[lk, c] = n_state[b, lk, c]
                 elif ekind == 2.0:
                     for c in range(N_STATE):
-                        tmp[c] = r_state[b, lk, nw, c]
+                        tmp[c] = n_state[b, lk, c]
                     th, ps = tmp[3], tmp[4]
                     cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
                     uu, vv, ww = tmp[5], tmp[6], tmp[7]
@@ -504,7 +535,8 @@ def _kernel(
                     for c in range(5, N_STATE):
                         phi[lk, c] = tmp[c]
                 else:
-                    sigma = age / n_fc
+                    s_new = r_send[b, lk, nw]
+                    sigma = (t - s_new) / n_fc
                     nv = r_n[b, lk]
                     dta = 0.0 if prepare else dt
                     c_first = 0 if emodel == 0.0 else 5
@@ -564,9 +596,6 @@ def _kernel(
             do_rec = k % rec_every == 0 and rr < n_rec
             if do_rec and b == 0:
                 rec_t[rr] = t
-            fsum0 = 0.0
-            fsum1 = 0.0
-            fsum2 = 0.0
             for i in range(n_auv):
                 ell_i = prm[b, i, 16]
                 point_kernel(x[b, i], ell_i, yi, yid)
@@ -659,29 +688,12 @@ def _kernel(
                 if do_rec:
                     for c in range(N_STATE):
                         rec_x[b, rr, i, c] = x[b, i, c]
-                fsum0 += abs(e_true[0])
-                fsum1 += abs(e_true[1])
-                fsum2 += abs(e_true[2])
             if do_rec:
                 for lk in range(n_links):
                     j = link_send[lk]
                     rec_age[b, rr, lk] = o_age[b, lk]
                     for c in range(N_STATE):
                         rec_pe[b, rr, lk, c] = o_est[b, lk, c] - x[b, j, c]
-            facc[b, 3] = t
-            facc[b, 0] = max(facc[b, 0], fsum0)
-            facc[b, 1] = max(facc[b, 1], fsum1)
-            facc[b, 2] = max(facc[b, 2], fsum2)
-            for i in range(n_auv):
-                for c in range(3):
-                    ec = o_err[b, i, c]
-                    acc[b, i, A_IAE + c] += abs(ec) * dt
-                    if ec >= o_fun[b, i, c, 0] or ec <= -o_fun[b, i, c, 1]:
-                        acc[b, i, A_EXIT + c] += 1.0
-                    if abs(ec) > settle_band:
-                        acc[b, i, A_LASTV + c] = t
-                    if t >= t_ss - 1e-9:
-                        acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
 
 
 # --------------------------------------------------------------------------------------------
@@ -840,6 +852,8 @@ class Simulation:
         self.r_send = np.zeros((b, nl, self.history_size))
         self.r_newest = np.zeros((b, nl), dtype=np.int64)
         self.r_n = np.zeros((b, nl), dtype=np.int64)
+        self.n_state = np.zeros((b, nl, N_STATE))
+        self.n_send = np.zeros((b, nl))
         self.beta = np.zeros((b, nl, N_STATE, p))
         self.qbeta = np.zeros((b, nl, N_STATE, p))
         self.gm_state = np.zeros((b, n, 5))
@@ -953,6 +967,10 @@ class Simulation:
         for arr in (self.q_head, self.q_cnt, self.ge_bad):
             arr[...] = 0
         self.status[...] = -1
+        # "last time outside the band": -dt means never (settling time 0)
+        self.acc[..., A_LASTV : A_LASTV + 3] = -self.dt
+        self.lacc[..., LK_SETP] = -self.dt
+        self.lacc[..., LK_SETV] = -self.dt
         self.fresh[...] = -1.0
         self.last_arr[...] = -np.inf
         self._fill_history()
@@ -982,6 +1000,8 @@ class Simulation:
                 times = -tau0 - sp * np.arange(rs - 1, -1, -1)
                 self.r_send[bb, lk] = times
                 self.r_state[bb, lk] = self.x0[bb, j]
+                self.n_send[bb, lk] = -tau0
+                self.n_state[bb, lk] = self.x0[bb, j]
         self.r_newest[...] = rs - 1
         self.r_n[...] = rs
 
@@ -999,6 +1019,7 @@ class Simulation:
             self.x, self.x0, self.u_ext, self.u_ref, self.g0, self.g0m, self.zeta0, self.zeta1,
             self.fresh, self.q_state, self.q_send, self.q_arr, self.q_head, self.q_cnt,
             self.last_arr, self.ge_bad, self.r_state, self.r_send, self.r_newest, self.r_n,
+            self.n_state, self.n_send,
             self.beta, self.qbeta, self.gm_state, self.status,
             self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_est, self.o_age,
             self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,

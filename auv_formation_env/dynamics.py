@@ -179,8 +179,13 @@ def pack_params(params: ParamsLike, n: int | None = None) -> np.ndarray:
         return np.tile(params.to_array(), (1 if n is None else n, 1))
     if isinstance(params, np.ndarray):
         arr = np.asarray(params, dtype=float)
-        if arr.shape[-1] != N_PARAM:
+        if arr.ndim < 1 or arr.shape[-1] != N_PARAM:
             raise ValueError(f"packed params must have last dimension {N_PARAM}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("packed params contain NaN or inf")
+        for k, name in enumerate(("m11", "m22", "m33", "m_q", "m_r")):
+            if np.any(arr[..., P_M + k] <= 0.0):
+                raise ValueError(f"packed params: mass '{name}' (column {P_M + k}) must be > 0")
         return arr
     rows = [p.to_array() for p in params]
     if not rows:

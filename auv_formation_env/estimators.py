@@ -54,10 +54,9 @@ KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
 MAX_ORDER = 8
 
 # Packed layout of the estimator parameters.
-E_KIND, E_P, E_N, E_C1, E_C2, E_GUARD, E_BMAX, E_SPACING, E_DELTA, E_FLOOR, E_PRIOR, E_MODEL = (
-    range(12)
-)
-N_EST = 12
+E_KIND, E_P, E_N, E_C1, E_C2, E_GUARD, E_BMAX, E_SPACING, E_DELTA, E_FLOOR = range(10)
+E_PRIOR, E_MODEL, E_SMOOTH = 10, 11, 12
+N_EST = 13
 
 #: Prior coefficient sets and their kernel codes.
 PRIORS = {"velocity": 0, "acceleration": 1, "hold": 2}
@@ -91,6 +90,10 @@ class EstimatorConfig:
             ``eta_dot = J(eta) nu``, so the estimate and its velocity stay consistent;
             ``"components"``: the paper's literal reading, one AR forecast per component of
             ``Phi`` (all 10).
+        smooth: RSIOP's history holds the means of consecutive received samples at their mid
+            times. An n-step trend forecast amplifies a sample's noise about ``1 + n sum beta``
+            times, and the Levant differentiator's square-root law turns even micrometre ripple
+            into input chatter; the pair mean removes the sender's period-2 ripple exactly.
     """
 
     kind: str = "rsiop"
@@ -101,10 +104,11 @@ class EstimatorConfig:
     guard: float = 2.0
     beta_max: float = 4.0
     spacing: float = 0.01
-    delta: float = 1e-12
+    delta: float = 1e-6
     floor: float = 1e-6
     prior: str = "hold"
     model: str = "kinematic"
+    smooth: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -152,6 +156,7 @@ class EstimatorConfig:
                 self.floor,
                 PRIORS[self.prior],
                 MODELS[self.model],
+                1.0 if self.smooth else 0.0,
             ],
             dtype=float,
         )

@@ -456,6 +456,11 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         if "eta0" not in e:
             raise ScenarioError(f"scenario key '{key}.eta0': missing (required)")
         eta0.append(_vector(e["eta0"], 5, f"{key}.eta0"))
+        if abs(eta0[-1][3]) >= math.pi / 2 - 1e-6:
+            raise ScenarioError(
+                f"scenario key '{key}.eta0': pitch eta0[3] must be inside (-pi/2, pi/2) [rad], "
+                f"got {eta0[-1][3]!r}"
+            )
         nu0.append(_vector(e.get("nu0", [0.0] * 5), 5, f"{key}.nu0"))
         vehicles.append(_vehicle(e.get("vehicle", {}), f"{key}.vehicle", base_v))
         actuators.append(_actuator(e.get("actuator", {}), f"{key}.actuator", base_a))

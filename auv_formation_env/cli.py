@@ -1,0 +1,176 @@
+"""The ``auv-formation`` command line.
+
+``auv-formation reproduce --out DIR [--horizon S]``
+    The paper's Section 5: PPC+RSIOP, PPC+delayed, PPC+oracle and backstepping+delayed on the
+    paper scenario; writes ``metrics.json``, the figures and ``report.md``.
+``auv-formation simulate --scenario FILE --controller ppc|backstepping --estimator
+rsiop|delayed|dead-reckoning|oracle --out DIR``
+    Any scenario file; writes ``metrics.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import __version__
+
+__all__ = ["main", "build_parser"]
+
+
+def _positive(v: str) -> float:
+    try:
+        f = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+    if not f > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return f
+
+
+def _positive_int(v: str) -> int:
+    try:
+        i = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
+    if i < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return i
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``auv-formation``."""
+    p = argparse.ArgumentParser(
+        prog="auv-formation",
+        description="Formation control of underactuated AUVs under acoustic delays.",
+    )
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("reproduce", help="reproduce the paper's figures and Table 5")
+    r.add_argument("--out", type=Path, required=True, help="output directory")
+    r.add_argument("--horizon", type=_positive, default=None, help="horizon [s] (default 300)")
+    r.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
+    r.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    s = sub.add_parser("simulate", help="run any scenario file in closed loop")
+    s.add_argument("--scenario", required=True, help="a scenario TOML file or a built-in name")
+    s.add_argument("--controller", choices=("ppc", "backstepping", "none"), default="ppc")
+    s.add_argument(
+        "--estimator", choices=("rsiop", "delayed", "dead-reckoning", "oracle"), default="rsiop"
+    )
+    s.add_argument("--out", type=Path, required=True, help="output directory")
+    s.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
+    s.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
+    s.add_argument("--seed", type=int, default=None, help="seed of the random parts")
+    s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
+    s.add_argument("--no-figures", action="store_true", help="skip the figures")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _load_scenario(name: str):
+    from .scenario import BUILTIN, ScenarioError, builtin, load
+
+    if name in BUILTIN:
+        return builtin(name)
+    path = Path(name)
+    if not path.exists():
+        raise ScenarioError(
+            f"scenario {name!r}: no such file, and not a built-in (built-ins: {list(BUILTIN)})"
+        )
+    return load(path)
+
+
+def _cmd_reproduce(args) -> int:
+    from dataclasses import replace
+
+    from .controllers import ControllerConfig
+    from .report import reproduce, write_outputs
+    from .scenario import builtin
+
+    scenario = builtin("paper")
+    ctl = ControllerConfig()
+    if args.decay is not None:
+        ctl = replace(ctl, decay=args.decay)
+    t0 = time.perf_counter()
+    results = reproduce(
+        scenario,
+        horizon=args.horizon,
+        controller=ctl,
+        record_every=args.record_every,
+        progress=not args.quiet,
+    )
+    if args.horizon is not None:
+        scenario = scenario.replace(horizon=args.horizon)
+    doc = write_outputs(results, scenario, args.out, figures=not args.no_figures)
+    n_ok = sum(c["reproduced"] for c in doc["claims"])
+    print(
+        f"wrote {args.out}/metrics.json and {args.out}/report.md "
+        f"({n_ok}/{len(doc['claims'])} claims reproduced, {time.perf_counter() - t0:.1f} s)"
+    )
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from dataclasses import replace
+
+    from . import plotting
+    from .controllers import ControllerConfig
+    from .estimators import EstimatorConfig
+    from .runner import run
+
+    scenario = _load_scenario(args.scenario)
+    ctl = ControllerConfig(kind=args.controller)
+    if args.decay is not None:
+        ctl = replace(ctl, decay=args.decay)
+    res = run(
+        scenario,
+        ctl,
+        EstimatorConfig(kind=args.estimator),
+        horizon=args.horizon,
+        record_every=args.record_every,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+    if args.horizon is not None:
+        scenario = scenario.replace(horizon=args.horizon)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"run": {**res.metrics, "params": res.params, "links": res.links}}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    if not args.no_figures:
+        plotting.plot_all(res, scenario, out)
+    m = res.metrics
+    print(
+        f"wrote {out}/metrics.json: IAE (x, y, z) = "
+        + ", ".join(f"{m['iae'][a]:.2f}" for a in "xyz")
+        + f" m s, funnel exits {m['funnel_exit_steps_total']}"
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``auv-formation``; returns the exit code."""
+    from .scenario import ScenarioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "reproduce":
+            return _cmd_reproduce(args)
+        if args.command == "simulate":
+            return _cmd_simulate(args)
+    except (ScenarioError, FloatingPointError, OSError) as exc:
+        print(f"auv-formation {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 1  # pragma: no cover - argparse rejects unknown commands
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
