@@ -219,7 +219,7 @@ def control_step(
         zeta0, zeta1: Levant differentiator states ``(3,)``, advanced by ``dt`` in place.
         fb: error-feedback gate in [0, 1] (0 holds during start-up, see ``startup``).
         u: output command ``(3,)`` [N, N m, N m].
-        info: output ``(12,)``: W1 (3), upper (3), lower (3), zeta (3).
+        info: output ``(15,)``: W1 (3), upper (3), lower (3), zeta (3), zeta_0 used (3).
     """
     kind = ctl[C_KIND]
     th, ps = x[3], x[4]
@@ -233,6 +233,7 @@ def control_step(
             info[3 + c] = math.inf
             info[6 + c] = math.inf
             info[9 + c] = 0.0
+            info[12 + c] = 0.0
         return
     w1 = np.empty(3)
     pw = np.empty(3)
@@ -342,3 +343,4 @@ def control_step(
     for c in range(3):
         info[c] = w1[c]
         info[9 + c] = zeta[c]
+        info[12 + c] = z0old[c]

@@ -130,6 +130,8 @@ class Records:
         upper, lower: funnel half-widths ``(B, T, N, 3)`` [m] (the true error should stay in
             ``(-lower, upper)``).
         w1: transformed errors ``W1`` ``(B, T, N, 3)``.
+        zeta: virtual control ``zeta`` of eq. (25) ``(B, T, N, 3)`` [m/s, rad/s, rad/s].
+        zeta0: the differentiator's output ``zeta_0`` used by the control law ``(B, T, N, 3)``.
         command: commanded inputs ``(B, T, N, 3)`` [N, N m, N m].
         applied: applied inputs after the actuator model ``(B, T, N, 3)``.
         pred_error: estimate minus truth of each link's neighbour ``(B, T, L, 10)``.
@@ -143,6 +145,8 @@ class Records:
     upper: np.ndarray
     lower: np.ndarray
     w1: np.ndarray
+    zeta: np.ndarray
+    zeta0: np.ndarray
     command: np.ndarray
     applied: np.ndarray
     pred_error: np.ndarray
@@ -160,6 +164,8 @@ class Records:
             upper=z((b, t, n, 3)),
             lower=z((b, t, n, 3)),
             w1=z((b, t, n, 3)),
+            zeta=z((b, t, n, 3)),
+            zeta0=z((b, t, n, 3)),
             command=z((b, t, n, 3)),
             applied=z((b, t, n, 3)),
             pred_error=z((b, t, n_links, N_STATE)),
@@ -259,6 +265,7 @@ def _kernel(
     o_seen,
     o_fun,
     o_w1,
+    o_zeta,
     o_est,
     o_age,
     o_cmd,
@@ -276,6 +283,8 @@ def _kernel(
     rec_up,
     rec_lo,
     rec_w1,
+    rec_zeta,
+    rec_zeta0,
     rec_cmd,
     rec_app,
     rec_pe,
@@ -318,7 +327,7 @@ def _kernel(
         e_seen = np.empty(3)
         e_true = np.empty(3)
         ff = np.empty(3)
-        info = np.empty(12)
+        info = np.empty(15)
         phi = np.empty((n_links, N_STATE))
         g = np.empty(p_ord + 2)
         gi = np.empty(p_ord + 2, dtype=np.int64)
@@ -509,6 +518,20 @@ def _kernel(
                     q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
                     q_cnt[b, lk] -= 1
                     lacc[b, lk, LK_DELIV] += 1.0
+                # before the first real packet: the pre-start packets (initial state, sent at
+                # t - tau(t) < 0 on the send grid) keep arriving, so the age is the delay
+                if n_send[b, lk] < 0.0:
+                    if lrow[b, lk, L_DELAY_MODEL] == 0.0:
+                        sv = t - sig_value(lsig[b, lk], t)
+                    else:
+                        dd = 0.0
+                        for c in range(3):
+                            dd += (x0[b, ir, c] - x0[b, j, c]) ** 2
+                        sv = t - lrow[b, lk, L_PROC] - math.sqrt(dd) / lrow[b, lk, L_SOUND]
+                    per_t = per * dt
+                    sv = math.floor(sv / per_t + 1e-9) * per_t
+                    if n_send[b, lk] < sv < 0.0:
+                        n_send[b, lk] = sv
                 # estimate
                 age = t - n_send[b, lk]
                 o_age[b, lk] = age
@@ -679,12 +702,16 @@ def _kernel(
                     o_fun[b, i, c, 0] = up
                     o_fun[b, i, c, 1] = lo
                     o_w1[b, i, c] = info[c]
+                    o_zeta[b, i, c] = info[9 + c]
+                    o_zeta[b, i, 3 + c] = info[12 + c]
                     if do_rec:
                         rec_e[b, rr, i, c] = ec
                         rec_s[b, rr, i, c] = e_seen[c]
                         rec_up[b, rr, i, c] = up
                         rec_lo[b, rr, i, c] = lo
                         rec_w1[b, rr, i, c] = info[c]
+                        rec_zeta[b, rr, i, c] = info[9 + c]
+                        rec_zeta0[b, rr, i, c] = info[12 + c]
                 if do_rec:
                     for c in range(N_STATE):
                         rec_x[b, rr, i, c] = x[b, i, c]
@@ -862,6 +889,7 @@ class Simulation:
         self.o_seen = np.zeros((b, n, 3))
         self.o_fun = np.zeros((b, n, 3, 2))
         self.o_w1 = np.zeros((b, n, 3))
+        self.o_zeta = np.zeros((b, n, 6))
         self.o_est = np.zeros((b, nl, N_STATE))
         self.o_age = np.zeros((b, nl))
         self.o_cmd = np.zeros((b, n, 3))
@@ -958,6 +986,7 @@ class Simulation:
             self.o_seen,
             self.o_fun,
             self.o_w1,
+            self.o_zeta,
             self.o_est,
             self.o_age,
             self.o_cmd,
@@ -1021,9 +1050,10 @@ class Simulation:
             self.last_arr, self.ge_bad, self.r_state, self.r_send, self.r_newest, self.r_n,
             self.n_state, self.n_send,
             self.beta, self.qbeta, self.gm_state, self.status,
-            self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_est, self.o_age,
+            self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_zeta, self.o_est, self.o_age,
             self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,
             record_every, rec.t, rec.state, rec.error, rec.seen, rec.upper, rec.lower, rec.w1,
+            rec.zeta, rec.zeta0,
             rec.command, rec.applied, rec.pred_error, rec.age,
         )  # fmt: skip
         if not prepare:
@@ -1121,6 +1151,8 @@ class Simulation:
         rec.upper[:, r] = self.o_fun[..., 0]
         rec.lower[:, r] = self.o_fun[..., 1]
         rec.w1[:, r] = self.o_w1
+        rec.zeta[:, r] = self.o_zeta[..., :3]
+        rec.zeta0[:, r] = self.o_zeta[..., 3:]
         truth = self.x[:, self.link_send] if self.n_links else np.zeros((self.n_b, 0, N_STATE))
         rec.pred_error[:, r] = self.o_est - truth
         rec.age[:, r] = self.o_age

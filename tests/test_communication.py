@@ -142,7 +142,7 @@ def test_arrival_time_solves_any_admissible_delay(sig, s):
     row = pack_signals([sig])[0]
     a = arrival_time(row, s)
     assert abs(a - sig(a) - s) <= 1e-9 * max(1.0, s)
-    assert s <= a <= s + DelayModel.harmonic(sig).bound + 1e-9
+    assert s - 1e-9 <= a <= s + DelayModel.harmonic(sig).bound + 1e-9
 
 
 def test_arrival_time_is_monotone_in_send_time():

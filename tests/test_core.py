@@ -1,0 +1,274 @@
+"""The batched closed-loop core: links, determinism, batch == loop, errors."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from auv_formation_env import scenario as scn
+from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
+from auv_formation_env.controllers import ControllerConfig
+from auv_formation_env.core import Records, Simulation
+from auv_formation_env.disturbances import Disturbance
+from auv_formation_env.estimators import EstimatorConfig
+from auv_formation_env.signals import Harmonic
+
+PAPER = scn.paper()
+
+
+def with_links(base, link: LinkConfig, **kw):
+    links = tuple(None if j == 0 else link for _, j in base.graph.edges)
+    return base.replace(links=links, **kw)
+
+
+def lossy(p=0.3, **kw):
+    link = LinkConfig(
+        DelayModel.constant(0.8),
+        loss=LossModel(model="gilbert_elliott", p_good_bad=0.05, p_bad_good=0.3, loss_bad=0.8),
+    )
+    dist = Disturbance(
+        channels=Disturbance.paper().channels, gm_sigma=(2.0, 1.0, 0.5, 0.5, 0.5), gm_tau=10.0
+    )
+    return with_links(PAPER, link, disturbance=dist, **kw)
+
+
+def recorded(sim: Simulation, n: int, every: int = 1) -> Records:
+    return sim.run(n_steps=n, record_every=every)
+
+
+# ----------------------------------------------------------------------------- links
+
+
+def test_lossless_delayed_link_returns_state_at_t_minus_tau():
+    sim = Simulation(PAPER, estimator=EstimatorConfig(kind="delayed"))
+    rec = recorded(sim, 1500)
+    t = rec.t
+    wave = 0.25 * np.cos(math.pi * t / 600.0)
+    for lk, j in enumerate(sim.link_send):
+        tau = 2.0 - wave if lk < 2 else 1.5 + wave  # tau21 = tau31, tau42 = tau43
+        age = rec.age[0, :, lk]
+        # to the step's resolution: the newest sample was sent at t - tau(t), on the step grid
+        assert np.all(age >= tau - 1e-9)
+        assert np.all(age <= tau + sim.dt + 1e-9)
+        send_step = np.rint((t - age) / sim.dt).astype(int)
+        later = send_step >= 0
+        assert later.sum() > 1000
+        # the estimate is the sender's recorded state at the send step (the records hold
+        # estimate - truth, so compare to rounding)
+        est = rec.pred_error[0, :, lk] + rec.state[0, :, j]
+        np.testing.assert_allclose(est[later], rec.state[0, send_step[later], j], atol=1e-12)
+        # before the first message: the sender's initial state (it rested before t = 0)
+        first = np.broadcast_to(rec.state[0, 0, j], est[~later].shape)
+        np.testing.assert_allclose(est[~later], first, atol=1e-12)
+
+
+def test_loss_keeps_newest_sample_and_its_age():
+    link = LinkConfig(DelayModel.constant(0.5), loss=LossModel(model="bernoulli", p=0.5))
+    sc = with_links(PAPER, link)
+    sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"), seeds=[3])
+    rec = recorded(sim, 3000)
+    age = rec.age[0, :, 0]
+    d_age = np.diff(age)
+    # the age grows by one step (nothing new) or not at all or drops (a newer sample arrived)
+    grows = np.isclose(d_age, sim.dt)
+    assert np.all(grows | (d_age <= 1e-9))
+    assert 0.3 < grows.mean() < 0.7
+    assert age.min() >= 0.5 - 1e-9
+    t = rec.t
+    send_step = np.rint((t - age) / sim.dt).astype(int)
+    ok = send_step >= 0
+    est = rec.pred_error[0, :, 0] + rec.state[0, :, 0]
+    np.testing.assert_allclose(est[ok], rec.state[0, send_step[ok], 0], atol=1e-12)
+    lk = sim.lacc[0, 0]
+    assert abs(lk[1] / lk[0] - 0.5) < 0.03  # lost / sent
+    assert lk[3] == lk[0] - lk[1] - lk[2] - sim.q_cnt[0, 0]  # delivered = sent - lost - dropped
+
+
+def test_gilbert_elliott_losses_are_bursty_with_the_stationary_rate():
+    loss = LossModel(model="gilbert_elliott", p_good_bad=0.02, p_bad_good=0.2, loss_bad=1.0)
+    sc = with_links(PAPER, LinkConfig(DelayModel.constant(0.1), loss=loss))
+    sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"), batch=8)
+    sim.advance(20000)
+    lacc = sim.lacc
+    rate = lacc[..., 1].sum() / lacc[..., 0].sum()
+    assert abs(rate - loss.mean_loss) < 0.02
+    # bursts: long gaps (5+ packets) are far more frequent than with independent losses at
+    # the same rate (mean burst 1 / p_bad_good = 5 packets vs 1 / (1 - rate) = 1.1)
+    bern = with_links(
+        PAPER, LinkConfig(DelayModel.constant(0.1), loss=LossModel(model="bernoulli", p=rate))
+    )
+    gaps = []
+    for case in (sc, bern):
+        rec = Simulation(case, estimator=EstimatorConfig(kind="delayed")).run(10000)
+        gaps.append(np.mean(rec.age[0, :, 0] > 0.1 + 5 * sim.dt + 1e-9))
+    assert gaps[0] > 10 * gaps[1]
+    assert gaps[0] > 0.015  # expected ~0.03: 0.018 bursts per step x E[max(0, L - 5)] = 1.6
+
+
+def test_message_period_sets_the_age_cycle():
+    link = LinkConfig(DelayModel.constant(0.3), period=0.5)
+    sim = Simulation(with_links(PAPER, link), estimator=EstimatorConfig(kind="delayed"))
+    rec = recorded(sim, 2000)
+    age = rec.age[0, 100:, 0]
+    assert age.min() == pytest.approx(0.3, abs=1e-9)
+    assert age.max() == pytest.approx(0.3 + 0.5 - sim.dt, abs=1e-9)
+
+
+def test_zero_delay_delayed_estimator_equals_oracle_bit_for_bit():
+    sc = with_links(PAPER, LinkConfig(DelayModel.constant(0.0)))
+    a = Simulation(sc, estimator=EstimatorConfig(kind="delayed"))
+    b = Simulation(sc, estimator=EstimatorConfig(kind="oracle"))
+    a.advance(2000)
+    b.advance(2000)
+    np.testing.assert_array_equal(a.state, b.state)
+
+
+def test_acoustic_delay_is_distance_over_sound_speed_plus_latency():
+    link = LinkConfig(DelayModel(model="acoustic", sound_speed=1500.0, processing=0.4, jitter=0.2))
+    sim = Simulation(with_links(PAPER, link), estimator=EstimatorConfig(kind="delayed"))
+    rec = recorded(sim, 3000)
+    dist = np.linalg.norm(rec.state[0, :, 1, :3] - rec.state[0, :, 0, :3], axis=-1)
+    age = rec.age[0, 500:, 0]
+    lo = 0.4 + dist[500:] / 1500.0 - 0.05
+    assert np.all(age >= lo)
+    assert np.all(age <= 0.4 + 0.2 + dist.max() / 1500.0 + 2 * sim.dt + 1e-9)
+    assert age.max() - age.min() > 0.05  # jitter visible
+
+
+# ----------------------------------------------------------------------------- determinism
+
+
+def test_same_seed_same_trajectory_and_different_seed_differs():
+    sc = lossy()
+    a, b, c = (Simulation(sc, seeds=[s]) for s in (5, 5, 6))
+    for sim in (a, b, c):
+        sim.advance(1500)
+    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_array_equal(a.gm_state, b.gm_state)
+    np.testing.assert_array_equal(a.lacc, b.lacc)
+    assert not np.array_equal(a.state, c.state)
+    assert not np.array_equal(a.lacc[..., 1], c.lacc[..., 1])
+
+
+def test_batched_equals_looped_bit_for_bit():
+    sc = lossy()
+    seeds = [11, 12, 13]
+    batch = Simulation(sc, batch=3, seeds=seeds)
+    batch.advance(700)
+    batch.advance(300, action=None)
+    for k, s in enumerate(seeds):
+        one = Simulation(sc, seeds=[s])
+        one.advance(1000)
+        np.testing.assert_array_equal(batch.state[k], one.state[0])
+        np.testing.assert_array_equal(batch.acc[k], one.acc[0])
+
+
+def test_thread_count_does_not_change_results():
+    sc = lossy()
+    ref = Simulation(sc, batch=4, seeds=[1, 2, 3, 4])
+    ref.advance(500)
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = Simulation(sc, batch=4, seeds=[1, 2, 3, 4])
+        one.advance(500)
+    finally:
+        numba.set_num_threads(old)
+    np.testing.assert_array_equal(ref.state, one.state)
+
+
+def test_chunking_does_not_change_results():
+    a = Simulation(lossy(), seeds=[2])
+    b = Simulation(lossy(), seeds=[2])
+    a.advance(900)
+    for _ in range(9):
+        b.advance(100)
+    np.testing.assert_array_equal(a.state, b.state)
+
+
+def test_residual_zero_equals_reference():
+    a = Simulation(PAPER, mode="reference")
+    b = Simulation(PAPER, mode="residual")
+    a.advance(800)
+    b.advance(800, action=np.zeros((1, 4, 3)))
+    np.testing.assert_array_equal(a.state, b.state)
+
+
+def test_residual_action_changes_the_command():
+    sim = Simulation(PAPER, mode="residual", controller=ControllerConfig(kind="none"))
+    sim.advance(1, action=np.full((1, 4, 3), 5.0))
+    np.testing.assert_allclose(sim.o_cmd[0], 5.0)
+
+
+def test_user_function_leader_equals_harmonic_leader():
+    lead = PAPER.leader
+    from auv_formation_env.formation import Trajectory
+
+    fn = Trajectory(function=lambda t: lead(t))
+    a = Simulation(PAPER, estimator=EstimatorConfig(kind="oracle"))
+    b = Simulation(PAPER.replace(leader=fn), estimator=EstimatorConfig(kind="oracle"))
+    a.advance(500)
+    b.advance(500)
+    np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+def test_divergence_is_reported_not_propagated():
+    sim = Simulation(PAPER, mode="direct", controller=ControllerConfig(kind="none"))
+    action = np.zeros((1, 4, 3))
+    action[..., 1] = 50.0  # full pitch moment beats the restoring moment: pitch runs to 90 deg
+    with pytest.raises(FloatingPointError, match="diverged"):
+        for _ in range(100):
+            sim.advance(100, action=action)
+            sim.check()
+    assert np.all(np.isfinite(sim.state))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(batch=0), "batch"),
+        (dict(mode="bogus"), "mode"),
+        (dict(seeds=[1, 2]), "seeds"),
+    ],
+)
+def test_bad_construction_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Simulation(PAPER, **kwargs)
+
+
+def test_bad_actions():
+    sim = Simulation(PAPER, mode="residual")
+    with pytest.raises(ValueError, match="shape"):
+        sim.advance(1, action=np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        sim.advance(1, action=np.full((1, 4, 3), np.nan))
+    with pytest.raises(ValueError, match="n_steps"):
+        sim.advance(0)
+
+
+def test_bad_initial_states():
+    sim = Simulation(PAPER)
+    with pytest.raises(ValueError, match="initial_states"):
+        sim.reset(initial_states=np.zeros((1, 3, 10)))
+    bad = np.zeros((1, 4, 10))
+    bad[0, 0, 0] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        sim.reset(initial_states=bad)
+
+
+def test_records_shapes_and_times():
+    sim = Simulation(PAPER)
+    rec = sim.run(n_steps=100, record_every=10)
+    assert rec.t.shape == (11,)
+    np.testing.assert_allclose(rec.t, np.arange(11) * 0.1)
+    assert rec.state.shape == (1, 11, 4, 10)
+    assert rec.pred_error.shape == (1, 11, 4, 10)
+    # the first record is the initial state and error
+    np.testing.assert_array_equal(rec.state[0, 0], PAPER.initial_state())
+    assert np.abs(rec.error[0, 0]).sum(axis=0) == pytest.approx([7.43, 6.0, 4.0], abs=1e-9)
