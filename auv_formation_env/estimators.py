@@ -101,7 +101,7 @@ class EstimatorConfig:
     steps: int = 10
     c1: float = 0.8
     c2: float = 0.1
-    guard: float = 2.0
+    guard: float = 10.0
     beta_max: float = 4.0
     spacing: float = 0.01
     delta: float = 1e-6

@@ -14,7 +14,6 @@ from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.core import Records, Simulation
 from auv_formation_env.disturbances import Disturbance
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.signals import Harmonic
 
 PAPER = scn.paper()
 

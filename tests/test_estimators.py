@@ -1,0 +1,143 @@
+"""RSIOP (eqs. 10-18) and the ablation estimators."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from auv_formation_env import scenario as scn
+from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
+from auv_formation_env.core import Simulation
+from auv_formation_env.estimators import EstimatorConfig, rsiop_forecast
+
+PAPER = scn.paper()
+DT = 0.01
+DELAY = 2.0
+
+
+def track(signal, config: EstimatorConfig, horizon: float = 60.0):
+    """Forecast ``signal`` behind a 2 s delay with adaptation at every step; errors (K,)."""
+    beta = config.prior_coefficients()
+    qb = np.zeros_like(beta)
+    times = np.arange(-10.0, horizon + DT / 2, DT)
+    values = signal(times)
+    errs, lag = [], []
+    n_hist = int(round(3.0 / DT))
+    for k in range(int(round((10.0 + DELAY) / DT)), times.size):
+        newest = k - int(round(DELAY / DT))
+        sl = slice(max(0, newest - n_hist), newest + 1)
+        f = rsiop_forecast(times[sl], values[sl], times[k], beta, qb, config, dt_adapt=DT)
+        errs.append(f - values[k])
+        lag.append(values[newest] - values[k])
+    return np.abs(errs), np.abs(lag), beta
+
+
+def test_velocity_prior_forecasts_a_ramp_exactly():
+    cfg = EstimatorConfig(model="components", prior="velocity")
+    err, lag, _ = track(lambda t: 0.7 * t + 3.0, cfg, horizon=5.0)
+    assert lag[-1] == pytest.approx(1.4)
+    assert err.max() < 1e-9
+
+
+def test_adaptation_learns_a_ramp_from_the_hold_prior():
+    # hold prior: the forecast starts as the delayed sample; the gradient law (12)-(13) pulls the
+    # coefficients to sum 1 with a time constant of ~1 / (c1/2 - sqrt(c1^2/4 - c2)) = 6.5 s
+    cfg = EstimatorConfig(model="components", prior="hold", delta=1e-12)
+    err, lag, beta = track(lambda t: 0.7 * t, cfg, horizon=60.0)
+    assert err[0] == pytest.approx(lag[0], rel=1e-3)
+    assert err[-1] < 0.02 * lag[-1]
+    assert beta.sum() == pytest.approx(1.0, abs=0.02)
+
+
+def test_sinusoid_behind_a_two_second_delay():
+    # A sin(w t) with a 20 s period: the delayed sample is off by up to 2 A sin(w tau / 2)
+    # = 0.62 A. On increments the AR(2) model of a sinusoid is exact, beta = [2 cos(w sigma), -1];
+    # once adapted, what is left is the interpolation of the sigma grid: measured 0.0015 A.
+    w = 2 * math.pi / 20.0
+    cfg = EstimatorConfig(model="components", prior="acceleration")
+    err, lag, beta = track(lambda t: np.sin(w * t), cfg, horizon=60.0)
+    late = slice(len(err) // 2, None)
+    assert lag[late].max() == pytest.approx(2 * math.sin(w * DELAY / 2), rel=0.01)
+    assert err[late].max() < 0.01
+    assert err[late].max() < 0.02 * lag[late].max()
+    sigma = DELAY / cfg.steps
+    np.testing.assert_allclose(beta, [2 * math.cos(w * sigma), -1.0], atol=5e-3)
+
+
+def test_forecast_guard_bounds_an_explosive_fit():
+    cfg = EstimatorConfig(model="components", prior="velocity", order=1, guard=2.0)
+    times = np.arange(0.0, 1.0, DT)
+    values = 0.1 * times
+    beta = np.array([3.9])  # |root| > 1: would grow 3.9^10 over ten forecast steps
+    f = rsiop_forecast(times, values, times[-1] + DELAY, beta, np.zeros(1), cfg)
+    d_max = 0.1 * DELAY / cfg.steps  # largest measured increment on the sigma grid
+    assert abs(f - values[-1]) <= cfg.steps * (cfg.guard * d_max + cfg.floor) + 1e-12
+
+
+def test_coefficients_leaving_the_box_reset_to_the_prior():
+    cfg = EstimatorConfig(model="components", prior="acceleration", beta_max=4.0)
+    times = np.arange(0.0, 1.0, DT)
+    values = np.sin(times)
+    beta = np.array([4.5, -1.0])
+    qb = np.zeros(2)
+    rsiop_forecast(times, values, times[-1] + 1.0, beta, qb, cfg, dt_adapt=DT)
+    np.testing.assert_array_equal(beta, [2.0, -1.0])
+    np.testing.assert_array_equal(qb, [0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(kind="kalman"), "kind"),
+        (dict(order=0), "order"),
+        (dict(order=9), "order"),
+        (dict(steps=0), "steps"),
+        (dict(c2=-1.0), "c2"),
+        (dict(prior="zero"), "prior"),
+        (dict(prior="acceleration", order=1), "order >= 2"),
+        (dict(model="neural"), "model"),
+    ],
+)
+def test_bad_estimator_settings(kw, match):
+    with pytest.raises(ValueError, match=match):
+        EstimatorConfig(**kw)
+
+
+def _pred_errors(estimator: str, sc=PAPER, n=6000):
+    sim = Simulation(sc, estimator=EstimatorConfig(kind=estimator))
+    rec = sim.run(n_steps=n, record_every=10)
+    pos = np.linalg.norm(rec.pred_error[0, :, :, :3], axis=-1)
+    vel = np.linalg.norm(rec.pred_error[0, :, :, 5:8], axis=-1)
+    return rec.t, pos, vel
+
+
+def test_rsiop_on_recorded_auv_trajectories_beats_delayed_by_far():
+    t, pos_r, vel_r = _pred_errors("rsiop")
+    _, pos_d, _ = _pred_errors("delayed")
+    late = t >= 20.0
+    # measured: <= 0.007 m after 20 s on the paper scenario; the AUVs move at ~1 m/s, so the
+    # delayed samples (1.25-2.25 s old) are off by metres
+    assert pos_r[late].max() < 0.05
+    assert vel_r[late].max() < 0.05
+    assert pos_r[late].max() < 0.05 * pos_d[late].max()
+    assert pos_d[late].max() > 0.5
+
+
+def test_oracle_has_no_prediction_error_and_dead_reckoning_is_between():
+    t, pos_o, _ = _pred_errors("oracle", n=3000)
+    assert pos_o.max() == 0.0
+    _, pos_dr, _ = _pred_errors("dead-reckoning", n=3000)
+    _, pos_d, _ = _pred_errors("delayed", n=3000)
+    late = t >= 20.0
+    assert pos_dr[late].mean() < 0.2 * pos_d[late].mean()
+
+
+def test_rsiop_copes_with_lossy_irregular_arrivals():
+    link = LinkConfig(DelayModel.constant(1.5), loss=LossModel(model="bernoulli", p=0.3))
+    links = tuple(None if j == 0 else link for _, j in PAPER.graph.edges)
+    t, pos, vel = _pred_errors("rsiop", PAPER.replace(links=links))
+    late = t >= 20.0
+    assert np.all(np.isfinite(pos))
+    assert pos[late].max() < 0.1
