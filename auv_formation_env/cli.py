@@ -6,6 +6,8 @@
 ``auv-formation simulate --scenario FILE --controller ppc|backstepping --estimator
 rsiop|delayed|dead-reckoning|oracle --out DIR``
     Any scenario file; writes ``metrics.json`` and the figures.
+``auv-formation bench [--quick]``
+    Times the closed-loop core and prints the figures.
 """
 
 from __future__ import annotations
@@ -72,6 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    b = sub.add_parser("bench", help="time the closed-loop core (prints its figures)")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--repeat", type=_positive_int, default=3, help="best of this many")
+    b.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
     return p
 
 
@@ -166,6 +173,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_reproduce(args)
         if args.command == "simulate":
             return _cmd_simulate(args)
+        if args.command == "bench":
+            from .bench import run_benchmark
+
+            run_benchmark(quick=args.quick, repeat=args.repeat, out=args.out)
+            return 0
     except (ScenarioError, FloatingPointError, OSError) as exc:
         print(f"auv-formation {args.command}: error: {exc}", file=sys.stderr)
         return 2

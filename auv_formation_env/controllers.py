@@ -48,7 +48,8 @@ C_K1 = 1  # 3 values
 C_K2 = 4  # 3 values
 C_G0L, C_G0S, C_GINF, C_DECAY, C_S0, C_S1, C_CLAMP, C_START, C_HOLD = range(7, 16)
 C_NSUB = 16
-N_CTL = 17
+C_ZLIM = 17  # 3 values; 0 = off
+N_CTL = 20
 
 #: When the funnel starts to shrink, and the kernel codes.
 FUNNEL_STARTS = {"zero": 0, "first_message": 1}
@@ -75,6 +76,9 @@ class ControllerConfig:
         decay: funnel decay rate ``s`` [1/s] (not given by the paper), > 0.
         s0, s1: Levant differentiator gains (eq. 26).
         diff_substeps: Euler substeps of the differentiator per control step, >= 1.
+        zeta_limit: optional bounds on the virtual control (25), ``(|u_d| [m/s], |q_d| [rad/s],
+            |r_d| [rad/s])``; ``None`` (the paper) leaves it free. With long chains of delayed
+            neighbours, an unbounded pitch-rate demand can drive a vehicle over 90 deg pitch.
         clamp: relative margin that keeps a perceived error inside the funnel, in (0, 0.5).
         funnel_start: ``"zero"``: the funnel shrinks from ``t = 0``; ``"first_message"``: it
             holds its initial width until the AUV has heard from every neighbour since the start
@@ -97,6 +101,7 @@ class ControllerConfig:
     s0: float = 1.0
     s1: float = 0.1
     diff_substeps: int = 10
+    zeta_limit: tuple[float, float, float] | None = None
     clamp: float = 0.05
     funnel_start: str = "zero"
     startup: str = "act"
@@ -134,6 +139,8 @@ class ControllerConfig:
             raise ValueError(
                 f"controller 'diff_substeps' must be an integer >= 1, got {self.diff_substeps!r}"
             )
+        if self.zeta_limit is not None:
+            object.__setattr__(self, "zeta_limit", _triple(self.zeta_limit, "zeta_limit"))
         if not 0.0 < self.clamp < 0.5:
             raise ValueError(f"controller 'clamp' must be in (0, 0.5), got {self.clamp!r}")
 
@@ -142,7 +149,8 @@ class ControllerConfig:
         return np.array(
             [KINDS[self.kind], *self.k1, *self.k2, self.g0_large, self.g0_small, self.g_inf]
             + [self.decay, self.s0, self.s1, self.clamp, FUNNEL_STARTS[self.funnel_start]]
-            + [1.0 if self.startup == "hold" else 0.0, self.diff_substeps],
+            + [1.0 if self.startup == "hold" else 0.0, self.diff_substeps]
+            + (list(self.zeta_limit) if self.zeta_limit is not None else [0.0, 0.0, 0.0]),
             dtype=float,
         )
 
@@ -150,6 +158,8 @@ class ControllerConfig:
         """Plain dict (for JSON reports)."""
         d = asdict(self)
         d["k1"], d["k2"] = list(self.k1), list(self.k2)
+        if self.zeta_limit is not None:
+            d["zeta_limit"] = list(self.zeta_limit)
         return d
 
 
@@ -203,6 +213,7 @@ def control_step(
     fb: float,
     u: np.ndarray,
     info: np.ndarray,
+    cs: np.ndarray,
 ) -> None:
     """One step of the PPC or backstepping law for one AUV.
 
@@ -220,6 +231,7 @@ def control_step(
         fb: error-feedback gate in [0, 1] (0 holds during start-up, see ``startup``).
         u: output command ``(3,)`` [N, N m, N m].
         info: output ``(15,)``: W1 (3), upper (3), lower (3), zeta (3), zeta_0 used (3).
+        cs: scratch ``(>= 21,)`` (no allocation on the hot path).
     """
     kind = ctl[C_KIND]
     th, ps = x[3], x[4]
@@ -235,9 +247,9 @@ def control_step(
             info[9 + c] = 0.0
             info[12 + c] = 0.0
         return
-    w1 = np.empty(3)
-    pw = np.empty(3)
-    qq = np.empty(3)
+    w1 = cs[0:3]
+    pw = cs[3:6]
+    qq = cs[6:9]
     if kind == 1.0:
         if first:
             for c in range(3):
@@ -284,16 +296,22 @@ def control_step(
     j2x = -v * sps + w * sth * cps
     j2y = v * cps + w * sth * sps
     j2z = w * cth
-    vd = np.empty(3)
+    vd = cs[9:12]
     for c in range(3):
         vd[c] = ((-fb * ctl[C_K1 + c] * w1[c] - qq[c]) / pw[c] + ff[c]) / b_i
     vd[0] -= j2x
     vd[1] -= j2y
     vd[2] -= j2z
-    zeta = np.empty(3)
+    zeta = cs[12:15]
     zeta[0] = cth * cps * vd[0] + cth * sps * vd[1] - sth * vd[2]
     zeta[1] = (-sth * cps * vd[0] - sth * sps * vd[1] - cth * vd[2]) / ell
     zeta[2] = (-sps * vd[0] + cps * vd[1]) / ell
+    if ctl[C_ZLIM] > 0.0:
+        # optional limits on the virtual control (not in the paper): surge speed [m/s],
+        # pitch and yaw rates [rad/s]
+        for c in range(3):
+            lim = ctl[C_ZLIM + c]
+            zeta[c] = min(max(zeta[c], -lim), lim)
     if first:
         for c in range(3):
             zeta0[c] = zeta[c]
@@ -304,8 +322,8 @@ def control_step(
     s0, s1 = ctl[C_S0], ctl[C_S1]
     n_sub = int(ctl[C_NSUB])
     h = dt / n_sub
-    zd = np.empty(3)
-    z0old = np.empty(3)
+    zd = cs[15:18]
+    z0old = cs[18:21]
     for c in range(3):
         z0 = zeta0[c]
         z1 = zeta1[c]

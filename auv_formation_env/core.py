@@ -179,20 +179,52 @@ class Records:
 
 
 @nb.njit(cache=True, inline="always")
+def _rotate(c, s, d):
+    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``; Taylor to d^7 for |d| <= 0.1
+    (error < 3e-13), libm beyond."""
+    if abs(d) <= 0.1:
+        d2 = d * d
+        cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
+        sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
+    else:
+        cd, sd = math.cos(d), math.sin(d)
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@nb.njit(cache=True, inline="always")
 def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
     """Indices ``gi`` and weights ``gf`` that interpolate a link's received history at the grid
-    ``s_new - m sigma`` (m = 0..len(gi)-1): value = h[gi] + gf (h[gi+1] - h[gi]). One backward
-    walk serves all targets and all components."""
-    idx = newest
-    steps = 0
+    ``s_new - m sigma`` (m = 0..len(gi)-1): value = h[gi] + gf (h[gi+1] - h[gi]).
+
+    The history is sorted by send time and nearly evenly spaced, so each target's position is
+    guessed from the mean spacing and then corrected by a short walk (O(1) without losses)."""
+    oldest = newest - (n_valid - 1)
+    if oldest < 0:
+        oldest += rsize
+    span = r_send[b, l, newest] - r_send[b, l, oldest]
+    mean_h = span / (n_valid - 1) if n_valid > 1 and span > 0.0 else 1.0
     for m in range(gi.shape[0]):
         target = s_new - m * sigma
-        while steps < n_valid - 1 and r_send[b, l, idx] > target:
+        off = int((s_new - target) / mean_h)
+        if off > n_valid - 1:
+            off = n_valid - 1
+        idx = newest - off
+        if idx < 0:
+            idx += rsize
+        # walk back while the entry is later than the target
+        while off < n_valid - 1 and r_send[b, l, idx] > target:
+            off += 1
             idx = idx - 1 if idx > 0 else rsize - 1
-            steps += 1
+        # walk forward while the next entry is not later than the target
+        while off > 0:
+            nxt = idx + 1 if idx < rsize - 1 else 0
+            if r_send[b, l, nxt] > target:
+                break
+            off -= 1
+            idx = nxt
         gi[m] = idx
         t0 = r_send[b, l, idx]
-        if t0 > target or idx == newest:
+        if t0 > target or off == 0:
             gf[m] = 0.0  # before the oldest sample (clamp) or at the newest
         else:
             nxt = idx + 1 if idx < rsize - 1 else 0
@@ -200,7 +232,9 @@ def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
             gf[m] = (target - t0) / (t1 - t0) if t1 > t0 else 1.0
 
 
-@nb.njit(cache=True, parallel=True)
+# error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
+# caught by the status check instead)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def _kernel(
     k0,
     n_iter,
@@ -328,6 +362,7 @@ def _kernel(
         e_true = np.empty(3)
         ff = np.empty(3)
         info = np.empty(15)
+        cscr = np.empty(21)
         phi = np.empty((n_links, N_STATE))
         g = np.empty(p_ord + 2)
         gi = np.empty(p_ord + 2, dtype=np.int64)
@@ -581,21 +616,27 @@ def _kernel(
                             r_state[b, lk, nw, 2],
                         )
                         th, ps = r_state[b, lk, nw, 3], r_state[b, lk, nw, 4]
+                        # midpoint rule; the angles' cos/sin advance by rotations (two trig
+                        # calls per link and step instead of four per forecast step)
+                        ct, st = math.cos(th), math.sin(th)
+                        cp, sp = math.cos(ps), math.sin(ps)
                         for kk in range(n_fc):
                             ua = 0.5 * (vpath[5, kk] + vpath[5, kk + 1])
                             va = 0.5 * (vpath[6, kk] + vpath[6, kk + 1])
                             wa = 0.5 * (vpath[7, kk] + vpath[7, kk + 1])
                             qa = 0.5 * (vpath[8, kk] + vpath[8, kk + 1])
                             ra = 0.5 * (vpath[9, kk] + vpath[9, kk + 1])
-                            thm = th + 0.5 * sigma * qa
-                            cth, sth = math.cos(thm), math.sin(thm)
-                            psm = ps + 0.5 * sigma * ra / cth
-                            cps, sps = math.cos(psm), math.sin(psm)
+                            dth = 0.5 * sigma * qa
+                            cth, sth = _rotate(ct, st, dth)
+                            dps = 0.5 * sigma * ra / cth
+                            cps, sps = _rotate(cp, sp, dps)
                             px += sigma * (cth * cps * ua - sps * va + sth * cps * wa)
                             py += sigma * (cth * sps * ua + cps * va + sps * sth * wa)
                             pz += sigma * (-sth * ua + cth * wa)
-                            th += sigma * qa
-                            ps += sigma * ra / cth
+                            th += 2.0 * dth
+                            ps += 2.0 * dps
+                            ct, st = _rotate(cth, sth, dth)
+                            cp, sp = _rotate(cps, sps, dps)
                         phi[lk, 0] = px
                         phi[lk, 1] = py
                         phi[lk, 2] = pz
@@ -680,6 +721,7 @@ def _kernel(
                     0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0,
                     ukern,
                     info,
+                    cscr,
                 )
                 # metrics funnel: from the true initial error's sign (the same as the
                 # controller's at t = 0, where every estimate equals the truth)

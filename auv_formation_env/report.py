@@ -134,7 +134,9 @@ def claims(results: dict[str, RunResult], scenario: Scenario) -> list[dict[str, 
     mx = np.array(list(m["max_abs_input"].values()))
     sat = m["saturated_fraction"]
     dmax = _max_step_change(results["ppc_rsiop"])
-    rel = [d / v for d, v in zip(dmax, lim, strict=True)]
+    rel = [float(d / v) for d, v in zip(dmax, lim, strict=True)]
+    d_or = _max_step_change(results["ppc_oracle"])
+    tv_or = [round(v, 1) for v in results["ppc_oracle"].metrics["input_total_variation"].values()]
     out.append(
         {
             "claim": "Inputs never exceed the limits and are smooth",
@@ -143,8 +145,10 @@ def claims(results: dict[str, RunResult], scenario: Scenario) -> list[dict[str, 
             "measured": f"max |T| = {mx.round(2).tolist()} (limits {lim.tolist()}); commands "
             f"beyond the limit {[round(100 * v, 2) for v in sat.values()]} % of the time; "
             f"largest change between records {[round(d, 2) for d in dmax]} "
-            f"({[round(100 * r, 1) for r in rel]} % of the limits); total variation "
-            f"{[round(v, 1) for v in m['input_total_variation'].values()]}",
+            f"({[round(100 * r, 1) for r in rel]} % of the limits; with true neighbours "
+            f"{[round(d, 2) for d in d_or]}); total variation "
+            f"{[round(v, 1) for v in m['input_total_variation'].values()]} (with true "
+            f"neighbours {tv_or})",
             "reproduced": bool(np.all(mx <= lim + 1e-9)) and max(rel) < 0.10,
         }
     )

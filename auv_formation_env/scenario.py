@@ -627,3 +627,76 @@ def paper() -> Scenario:
         dt=0.01,
         seed=0,
     )
+
+
+GRAPHS = ("layered", "tree", "chain")
+
+
+def generate(
+    n_auv: int,
+    shape: str = "wedge",
+    spacing: float = 8.0,
+    graph: str = "tree",
+    delay: float = 2.0,
+    delay_amplitude: float = 0.25,
+    loss: LossModel | None = None,
+    period: float | None = None,
+    disturbance: Disturbance | None = None,
+    initial_spread: float = 1.0,
+    horizon: float = 300.0,
+    dt: float = 0.01,
+    seed: int = 0,
+    name: str | None = None,
+) -> Scenario:
+    """A scenario of ``n_auv`` AUVs on a preset shape behind the paper's leader.
+
+    Args:
+        n_auv: number of AUVs ``N`` >= 1.
+        shape: a formation shape of :data:`~auv_formation_env.formation.SHAPES`.
+        spacing: distance between slots [m].
+        graph: ``"tree"`` (binary, depth ``log2 N``), ``"layered"`` (the paper's pattern
+            generalised) or ``"chain"``.
+        delay: mean delay of every AUV-to-AUV link [s].
+        delay_amplitude: amplitude of its ``cos(pi t / 600)`` variation [s] (the paper's 0.25).
+        loss: packet loss of every link (default none).
+        period: message period [s] (default every step).
+        disturbance: the currents (default the paper's).
+        initial_spread: initial virtual points are uniform within +-spread [m] per axis of their
+            slots (seeded by ``seed``), at rest, level, heading north.
+        horizon, dt, seed, name: as in :class:`Scenario`.
+    """
+    if isinstance(n_auv, bool) or not isinstance(n_auv, (int, np.integer)) or n_auv < 1:
+        raise ScenarioError(f"generate: n_auv must be an integer >= 1, got {n_auv!r}")
+    builders = {"layered": Graph.layered, "tree": Graph.tree, "chain": Graph.chain}
+    if graph not in builders:
+        raise ScenarioError(f"generate: graph must be one of {list(GRAPHS)}, got {graph!r}")
+    if not (math.isfinite(initial_spread) and initial_spread >= 0.0):
+        raise ScenarioError(f"generate: initial_spread must be >= 0 [m], got {initial_spread!r}")
+    g = builders[graph](int(n_auv))
+    try:
+        pos = shape_positions(shape, int(n_auv), spacing)
+    except ValueError as exc:
+        raise ScenarioError(f"generate: {exc}") from exc
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 2024]))
+    vehicles = (VehicleParams.paper(),) * int(n_auv)
+    ell = vehicles[0].ell
+    y0 = pos + rng.uniform(-initial_spread, initial_spread, size=pos.shape)
+    eta0 = tuple((y[0] - ell, y[1], y[2], 0.0, 0.0) for y in y0)
+    w600 = math.pi / 600.0
+    tau = DelayModel.harmonic(Harmonic.from_parts(bias=delay, cos=[(delay_amplitude, w600, 0.0)]))
+    link = LinkConfig(tau, period=period, loss=LossModel() if loss is None else loss)
+    return Scenario(
+        name=name or f"generated-{shape}-{graph}-n{n_auv}",
+        graph=g,
+        eta0=eta0,
+        nu0=((0.0,) * 5,) * int(n_auv),
+        vehicles=vehicles,
+        actuators=(ActuatorParams.paper(),) * int(n_auv),
+        leader=paper_leader(),
+        offsets=shape_offsets(g, pos),
+        links=tuple(None if j == 0 else link for _, j in g.edges),
+        disturbance=Disturbance.paper() if disturbance is None else disturbance,
+        horizon=horizon,
+        dt=dt,
+        seed=seed,
+    )
