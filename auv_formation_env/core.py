@@ -236,7 +236,8 @@ def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
 # caught by the status check instead)
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _kernel(
-    k0,
+    kvec,
+    active,
     n_iter,
     prepare,
     dt,
@@ -342,6 +343,8 @@ def _kernel(
     n_tab = max(lead_tab.shape[0], off_tab.shape[0], dist_tab.shape[0])
     settle_band, t_ss, band_p, band_v = mpar[0], mpar[1], mpar[2], mpar[3]
     for b in nb.prange(n_b):
+        if not active[b]:
+            continue
         k1 = np.empty(N_STATE)
         k2 = np.empty(N_STATE)
         k3 = np.empty(N_STATE)
@@ -372,7 +375,7 @@ def _kernel(
         alpha = np.empty(3)
         ukern = np.empty(3)
         offv = np.empty((n_edges, 6))
-        k = k0
+        k = kvec[b]
         for _ in range(n_iter):
             if status[b] >= 0:
                 break
@@ -763,6 +766,7 @@ def _kernel(
                     rec_age[b, rr, lk] = o_age[b, lk]
                     for c in range(N_STATE):
                         rec_pe[b, rr, lk, c] = o_est[b, lk, c] - x[b, j, c]
+        kvec[b] = k
 
 
 # --------------------------------------------------------------------------------------------
@@ -810,6 +814,8 @@ class Simulation:
             command before the actuator) or ``"direct"`` (action is the command) [N, N m].
         metrics: thresholds of the in-kernel metrics.
         max_steps: steps the user-function tables cover (default: the horizon).
+        buffer_delay: size the link buffers for delays up to this [s] (default: the scenarios'
+            bounds); needed when :meth:`set_scenario` will bring longer delays.
 
     Attributes (arrays are views of the core's state; copy before keeping):
         state: ``(B, N, 10)`` true states ``[eta, nu]``.
@@ -826,6 +832,7 @@ class Simulation:
         mode: str = "reference",
         metrics: MetricsConfig | None = None,
         max_steps: int | None = None,
+        buffer_delay: float | None = None,
     ) -> None:
         if batch is not None and (isinstance(batch, bool) or int(batch) < 1):
             raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
@@ -895,7 +902,14 @@ class Simulation:
 
         # Buffers sized from the delay bounds.
         max_delay = float(self.lrow[:, :, 11].max()) if self.n_links else 0.0
+        if buffer_delay is not None:
+            if not (math.isfinite(buffer_delay) and buffer_delay >= max_delay):
+                raise ValueError(
+                    f"buffer_delay must be >= the scenarios' largest delay bound {max_delay:.3g} s"
+                )
+            max_delay = float(buffer_delay)
         min_period = int(self.lrow[:, :, 4].min()) if self.n_links else 1
+        self.max_delay, self.min_period = max_delay, min_period
         self.queue_size = int(math.ceil(max_delay / (self.dt * min_period))) + 3
         span = max_delay * (self.estimator.order + 2) / self.estimator.steps
         self.history_size = int(math.ceil(span / self.estimator.spacing)) + 8
@@ -940,7 +954,8 @@ class Simulation:
         self.lacc = np.zeros((b, nl, N_LACC))
         self.facc = np.zeros((b, 4))
         self._no_rec = Records.empty(b, 0, n, nl)
-        self.k = 0
+        self.kb = np.zeros(b, dtype=np.int64)
+        self._all = np.ones(b, dtype=np.bool_)
         self.reset(seeds)
 
     # ---------------------------------------------------------------------------- set-up
@@ -982,33 +997,51 @@ class Simulation:
         self,
         seeds: Sequence[int] | np.ndarray | None = None,
         initial_states: np.ndarray | None = None,
+        only: Sequence[int] | np.ndarray | None = None,
     ) -> None:
-        """Restart every formation at ``t = 0``.
+        """Restart formations at ``t = 0`` (all, or those in ``only``; the others go on).
 
         Args:
-            seeds: one integer seed per formation ``(B,)``; default ``scenario.seed + b``.
-            initial_states: ``(B, N, 10)`` to override the scenarios' initial states.
+            seeds: one integer seed per restarted formation; default ``scenario.seed + b``.
+            initial_states: ``(M, N, 10)`` initial states of the ``M`` restarted formations
+                (default: their scenarios').
+            only: indices ``(M,)`` or a boolean mask ``(B,)`` of the formations to restart.
         """
         b, n = self.n_b, self.n_auv
+        if only is None:
+            sel = np.arange(b)
+        else:
+            only = np.asarray(only)
+            sel = np.flatnonzero(only) if only.dtype == np.bool_ else only.astype(np.int64)
+            if only.dtype == np.bool_ and only.shape != (b,):
+                raise ValueError(f"only: a boolean mask must have shape ({b},)")
+            if sel.size and (sel.min() < 0 or sel.max() >= b):
+                raise ValueError(f"only: formation indices must be in 0..{b - 1}")
+        m = sel.size
         if seeds is None:
-            seeds = [s.seed + idx for idx, s in enumerate(self.scenarios)]
+            seeds = [self.scenarios[i].seed + int(i) for i in sel]
         seeds = np.atleast_1d(np.asarray(seeds))
-        if seeds.shape != (b,) or not np.issubdtype(seeds.dtype, np.integer):
-            raise ValueError(f"seeds must be {b} integers (one per formation), got {seeds!r}")
-        self.seeds = seeds.astype(np.int64)
-        self.keys = formation_keys(self.seeds)
+        if seeds.shape != (m,) or not np.issubdtype(seeds.dtype, np.integer) or np.any(seeds < 0):
+            raise ValueError(
+                f"seeds must be {m} integers >= 0 (one per restarted formation), got {seeds!r}"
+            )
+        if not hasattr(self, "seeds"):
+            self.seeds = np.zeros(b, dtype=np.int64)
+            self.keys = np.zeros(b, dtype=np.uint64)
+        self.seeds[sel] = seeds.astype(np.int64)
+        self.keys[sel] = formation_keys(seeds)
         if initial_states is None:
-            x0 = np.stack([s.initial_state() for s in self.scenarios])
+            x0 = np.stack([self.scenarios[i].initial_state() for i in sel])
         else:
             x0 = np.asarray(initial_states, dtype=float)
-            if x0.shape != (b, n, N_STATE):
-                raise ValueError(f"initial_states must be ({b}, {n}, 10), got {x0.shape}")
+            if x0.shape != (m, n, N_STATE):
+                raise ValueError(f"initial_states must be ({m}, {n}, 10), got {x0.shape}")
             if not np.all(np.isfinite(x0)):
                 raise ValueError("initial_states contains NaN or inf")
             if np.any(np.abs(x0[..., 3]) >= 0.5 * math.pi - 1e-6):
                 raise ValueError("initial_states: pitch must be inside (-pi/2, pi/2) [rad]")
-        self.x[...] = x0
-        self.x0[...] = x0
+        self.x[sel] = x0
+        self.x0[sel] = x0
         for arr in (
             self.u_ext,
             self.u_ref,
@@ -1034,34 +1067,80 @@ class Simulation:
             self.o_cmd,
             self.o_app,
         ):
-            arr[...] = 0.0
+            arr[sel] = 0.0
         for arr in (self.q_head, self.q_cnt, self.ge_bad):
-            arr[...] = 0
-        self.status[...] = -1
+            arr[sel] = 0
+        self.status[sel] = -1
         # "last time outside the band": -dt means never (settling time 0)
-        self.acc[..., A_LASTV : A_LASTV + 3] = -self.dt
-        self.lacc[..., LK_SETP] = -self.dt
-        self.lacc[..., LK_SETV] = -self.dt
-        self.fresh[...] = -1.0
-        self.last_arr[...] = -np.inf
-        self._fill_history()
-        prior = self.estimator.prior_coefficients()
-        self.beta[...] = prior
-        self.qbeta[...] = 0.0
+        self.acc[sel, :, A_LASTV : A_LASTV + 3] = -self.dt
+        self.lacc[sel, :, LK_SETP] = -self.dt
+        self.lacc[sel, :, LK_SETV] = -self.dt
+        self.fresh[sel] = -1.0
+        self.last_arr[sel] = -np.inf
+        self._fill_history(sel)
+        self.beta[sel] = self.estimator.prior_coefficients()
+        self.qbeta[sel] = 0.0
         # Gauss-Markov currents start in their stationary distribution.
-        if np.any(self.gm[:, :5] > 0):
-            for bb in range(b):
+        for bb in sel:
+            if np.any(self.gm[bb, :5] > 0):
                 rng = np.random.default_rng(np.random.SeedSequence([int(self.seeds[bb]), 7]))
                 self.gm_state[bb] = rng.standard_normal((n, 5)) * self.gm[bb, :5]
-        self.k = 0
-        self._call(1, prepare=True, records=None)
+        self.kb[sel] = 0
+        mask = np.zeros(b, dtype=np.bool_)
+        mask[sel] = True
+        self._call(1, prepare=True, records=None, active=mask)
 
-    def _fill_history(self) -> None:
+    def set_scenario(self, b: int, scenario: Scenario) -> None:
+        """Give formation ``b`` another scenario (same graph and ``dt``; delays within the
+        buffers' bound; harmonic signals only); it takes effect at its next :meth:`reset`."""
+        if not 0 <= b < self.n_b:
+            raise IndexError(f"formation index {b} outside the batch of {self.n_b}")
+        if not isinstance(scenario, Scenario):
+            raise ScenarioError("set_scenario needs a Scenario")
+        if scenario.graph != self.graph or scenario.dt != self.dt:
+            raise ScenarioError("set_scenario: the graph and dt must stay those of the batch")
+        if (
+            not scenario.leader.is_harmonic
+            or any(not o.is_harmonic for o in scenario.offsets)
+            or scenario.disturbance.function is not None
+        ):
+            raise ScenarioError("set_scenario: user functions cannot be swapped in per formation")
+        cfgs = [scenario.links[e] for e in self.link_edges]
+        rows, sigs = pack_links(cfgs, self.dt) if cfgs else (np.zeros((0, 12)), np.zeros((0, 2)))
+        if rows.size and rows[:, 11].max() > self.max_delay + 1e-12:
+            raise ScenarioError(
+                f"set_scenario: a delay bound of {rows[:, 11].max():.3g} s exceeds the buffers' "
+                f"{self.max_delay:.3g} s (build the Simulation with max_delay=...)"
+            )
+        if rows.size and rows[:, 4].min() < self.min_period:
+            raise ScenarioError("set_scenario: a message period is shorter than the buffers allow")
+        packed = {
+            "lsig": sigs,
+            "dsig": scenario.disturbance.packed(),
+            "osig": np.stack([o.packed(_max_terms(scenario.offsets)) for o in scenario.offsets]),
+            "leadsig": scenario.leader.packed(),
+        }
+        for name, arr in packed.items():
+            dest = getattr(self, name)
+            if arr.shape[-1] > dest.shape[-1]:
+                raise ScenarioError(
+                    f"set_scenario: more harmonic terms than the batch was built with ({name})"
+                )
+            dest[b] = 0.0
+            dest[b, ..., : arr.shape[-1]] = arr
+        self.prm[b] = pack_params(list(scenario.vehicles))
+        self.act[b] = np.stack([a.to_array() for a in scenario.actuators])
+        self.lrow[b] = rows
+        self.dscale[b] = scenario.disturbance.scale
+        self.gm[b] = list(scenario.disturbance.gm_sigma) + [scenario.disturbance.gm_tau]
+        self.scenarios[b] = scenario
+
+    def _fill_history(self, sel: np.ndarray) -> None:
         """Pre-start history: the senders rested at their initial states, newest ``tau(0)`` old."""
         rs, sp = self.history_size, self.estimator.spacing
         for lk in range(self.n_links):
             j, i = self.link_send[lk], self.link_recv[lk]
-            for bb in range(self.n_b):
+            for bb in sel:
                 row = self.lrow[bb, lk]
                 if row[0] == 0.0:
                     tau0 = float(sig0(self.lsig[bb, lk]))
@@ -1073,15 +1152,23 @@ class Simulation:
                 self.r_state[bb, lk] = self.x0[bb, j]
                 self.n_send[bb, lk] = -tau0
                 self.n_state[bb, lk] = self.x0[bb, j]
-        self.r_newest[...] = rs - 1
-        self.r_n[...] = rs
+        self.r_newest[sel] = rs - 1
+        self.r_n[sel] = rs
 
     # ---------------------------------------------------------------------------- stepping
 
-    def _call(self, n_iter: int, prepare: bool, records: Records | None, record_every: int = 1):
+    def _call(
+        self,
+        n_iter: int,
+        prepare: bool,
+        records: Records | None,
+        record_every: int = 1,
+        active: np.ndarray | None = None,
+    ):
         rec = self._no_rec if records is None else records
         _kernel(
-            self.k, n_iter, prepare, self.dt, MODES[self.mode],
+            self.kb, self._all if active is None else active, n_iter, prepare, self.dt,
+            MODES[self.mode],
             self.edge_recv, self.edge_send, self.edge_link, self.auv_ptr, self.auv_edges,
             self.link_recv, self.link_send,
             self.prm, self.act, self.lrow, self.lsig, self.dsig, self.dscale, self.gm,
@@ -1098,8 +1185,6 @@ class Simulation:
             rec.zeta, rec.zeta0,
             rec.command, rec.applied, rec.pred_error, rec.age,
         )  # fmt: skip
-        if not prepare:
-            self.k += n_iter
 
     def advance(
         self,
@@ -1202,9 +1287,19 @@ class Simulation:
     # ---------------------------------------------------------------------------- views
 
     @property
+    def k(self) -> int:
+        """Step index of formation 0 (all formations share it unless some were reset alone)."""
+        return int(self.kb[0])
+
+    @property
     def t(self) -> float:
-        """Current time [s]."""
+        """Current time [s] of formation 0 (see :attr:`times` for each formation's)."""
         return self.k * self.dt
+
+    @property
+    def times(self) -> np.ndarray:
+        """Current time of each formation ``(B,)`` [s]."""
+        return self.kb * self.dt
 
     @property
     def state(self) -> np.ndarray:
