@@ -10,6 +10,24 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from . import scenario
+from .registration import register_envs
 from .scenario import Scenario, ScenarioError, load
 
-__all__ = ["Scenario", "ScenarioError", "load", "scenario", "__version__"]
+register_envs()
+
+
+def parallel_env(**kwargs):
+    """The PettingZoo ParallelEnv of one formation (see :mod:`.pettingzoo_env`)."""
+    from .pettingzoo_env import parallel_env as _parallel_env
+
+    return _parallel_env(**kwargs)
+
+
+def env(**kwargs):
+    """The PettingZoo AEC view of :func:`parallel_env`."""
+    from .pettingzoo_env import env as _env
+
+    return _env(**kwargs)
+
+
+__all__ = ["Scenario", "ScenarioError", "load", "scenario", "parallel_env", "env", "__version__"]

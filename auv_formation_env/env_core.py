@@ -1,0 +1,546 @@
+"""The RL layer over the batched core, shared by the PettingZoo, Gymnasium and vector envs.
+
+:class:`FormationCore` holds one :class:`~auv_formation_env.core.Simulation` of ``B``
+formations and turns it into agent observations, rewards, terminations and infos, all as
+``(B, N, ...)`` arrays. It imports neither gymnasium nor pettingzoo: the adapters only map names
+and spaces, so "vector equals single" and "zero residual equals the reference controller" hold
+by construction.
+
+Observation of AUV ``i`` (float32, every entry clipped to ``[-OBS_BOUND, OBS_BOUND]``), only what
+the AUV knows on board (its own state, its estimates of its neighbours, their messages' ages):
+
+====================  ==========================================================  ==========
+index                 meaning                                                     unit/scale
+====================  ==========================================================  ==========
+0-1                   sin, cos of pitch theta                                     -
+2-3                   sin, cos of yaw psi                                         -
+4-8                   u, v, w, q, r                                               m/s, rad/s
+9-11                  perceived formation error e / funnel half-width on its side  -
+12-14                 funnel upper half-widths / g0_large                         -
+15-17                 funnel lower half-widths / g0_large                         -
+18-20                 W1 / (1 + abs(W1)) (eq. 22)                                 -
+21-23                 reference command / u_max (T1, T4, T5)                      -
+24 + 8k ...           neighbour slot k (k < K): y_i - y_hat_j - d_ij (3)          / 10 m
+                      y_hat_j_dot + d_ij_dot - y_i_dot (3)                        / 2 m/s
+                      age of the newest message (0 for the leader)                / 5 s
+                      1 if the slot is used, else 0 (and zeros)                   -
+====================  ==========================================================  ==========
+
+``K`` is the largest number of neighbours of an AUV (2 in the paper's graph).
+
+Reward of AUV ``i`` per control period, on its TRUE formation error ``e`` at the end of the
+period, the funnel ``(-lower, upper)``, and its action ``a`` in ``[-1, 1]^3``:
+
+.. math::
+
+    r_i = -w_e \\frac{1}{3}\\sum_c \\min\\big((e_c / \\rho_c)^2, 4\\big)
+          - w_a \\frac{1}{3}\\sum_c a_c^2 - w_x\\, 1[e \\notin \\text{funnel}],
+    \\qquad \\rho_c = \\text{upper}_c \\text{ if } e_c \\ge 0 \\text{ else lower}_c.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from .communication import LossModel
+from .controllers import ControllerConfig
+from .core import A_SAT, Simulation
+from .estimators import EstimatorConfig
+from .formation import SHAPES, shape_offsets, shape_positions
+from .scenario import Scenario, ScenarioError, builtin, load
+from .signals import sig_value_rate
+
+__all__ = ["FormationCore", "RewardConfig", "RandomizeSpec", "ACTION_MODES", "OBS_BOUND"]
+
+ACTION_MODES = ("residual", "direct", "reference")
+OBS_BOUND = 10.0
+OWN = 24
+SLOT = 8
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the reward (module docstring).
+
+    Attributes:
+        w_error: weight of the funnel-normalised squared error, >= 0.
+        w_effort: weight of the squared normalised action (residual effort), >= 0.
+        exit_penalty: penalty when the true error is on or outside the funnel, >= 0.
+    """
+
+    w_error: float = 1.0
+    w_effort: float = 0.1
+    exit_penalty: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("w_error", "w_effort", "exit_penalty"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"reward '{name}' must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class RandomizeSpec:
+    """Domain randomisation, drawn per formation at every reset (seeded by the reset's seed).
+
+    Attributes:
+        delay: range of the mean delay of every AUV-to-AUV link [s] (each link its own).
+        delay_amplitude: amplitude of the ``cos(pi t / 600)`` variation of the delay [s].
+        loss: range of the mean packet-loss rate.
+        bursty: Gilbert-Elliott bursts (mean burst 5 packets) instead of independent losses.
+        current_scale: range of the multiplier of the paper's currents.
+        initial_spread: initial virtual points uniform within +-spread [m] of their slots (the
+            first error stays inside the funnel's 5.1 m side).
+        shapes: formation shapes to draw from (slots as :func:`formation.shape_positions`);
+            empty keeps the scenario's offsets.
+        spacing: slot spacing [m].
+        n_auv: numbers of AUVs to draw from (PettingZoo env only; a vector env keeps N).
+    """
+
+    delay: tuple[float, float] = (0.5, 3.0)
+    delay_amplitude: float = 0.25
+    loss: tuple[float, float] = (0.0, 0.3)
+    bursty: bool = True
+    current_scale: tuple[float, float] = (0.0, 3.0)
+    initial_spread: float = 1.0
+    shapes: tuple[str, ...] = SHAPES
+    spacing: float = 8.0
+    n_auv: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("delay", "loss", "current_scale"):
+            lo, hi = (float(v) for v in getattr(self, name))
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
+                raise ValueError(f"randomize '{name}' must be a range 0 <= low <= high")
+            object.__setattr__(self, name, (lo, hi))
+        if self.loss[1] >= 1.0:
+            raise ValueError("randomize 'loss' must stay below 1")
+        if not 0.0 <= self.delay_amplitude <= self.delay[0]:
+            raise ValueError("randomize 'delay_amplitude' must be in [0, delay[0]]")
+        if not (math.isfinite(self.initial_spread) and self.initial_spread >= 0.0):
+            raise ValueError("randomize 'initial_spread' must be >= 0 [m]")
+        bad = [s for s in self.shapes if s not in SHAPES]
+        if bad:
+            raise ValueError(f"randomize 'shapes': unknown {bad}; allowed {list(SHAPES)}")
+        if any((not isinstance(n, (int, np.integer))) or n < 1 for n in self.n_auv):
+            raise ValueError("randomize 'n_auv' must hold integers >= 1")
+
+    @property
+    def max_delay(self) -> float:
+        """Largest delay the spec can draw [s] (sizes the link buffers)."""
+        return self.delay[1] + self.delay_amplitude
+
+
+def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
+    """A :class:`Scenario` from an object, a built-in name, a file path, or ``None`` (paper)."""
+    if scenario is None:
+        return builtin("paper")
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, Path)):
+        if str(scenario) == "paper":
+            return builtin("paper")
+        return load(scenario)
+    raise ScenarioError(
+        "scenario must be a Scenario, a built-in name or a TOML path, "
+        f"got {type(scenario).__name__}"
+    )
+
+
+def draw_scenario(base: Scenario, spec: RandomizeSpec, rng: np.random.Generator) -> Scenario:
+    """One randomised variant of ``base`` (same graph and dt)."""
+    from .communication import DelayModel, LinkConfig
+    from .signals import Harmonic
+
+    links = []
+    w = math.pi / 600.0
+    for (_, j), old in zip(base.graph.edges, base.links, strict=True):
+        if j == 0:
+            links.append(None)
+            continue
+        mean = rng.uniform(*spec.delay)
+        amp = min(spec.delay_amplitude, mean)
+        tau = DelayModel.harmonic(
+            Harmonic.from_parts(bias=mean, cos=[(amp * rng.choice([-1.0, 1.0]), w, 0.0)])
+        )
+        rate = rng.uniform(*spec.loss)
+        if rate <= 0.0:
+            loss = LossModel()
+        elif spec.bursty:
+            # mean burst 5 packets (p_bad_good = 0.2); stationary rate = p_gb / (p_gb + p_bg)
+            pbg = 0.2
+            loss = LossModel(
+                model="gilbert_elliott", p_good_bad=rate * pbg / (1.0 - rate), p_bad_good=pbg
+            )
+        else:
+            loss = LossModel(model="bernoulli", p=rate)
+        period = old.period if isinstance(old, LinkConfig) else None
+        links.append(LinkConfig(tau, period=period, loss=loss))
+    dist = base.disturbance
+    dist = replace(dist, scale=float(rng.uniform(*spec.current_scale)))
+    offsets = base.offsets
+    eta0 = np.array(base.eta0)
+    ell = np.array([v.ell for v in base.vehicles])
+    if spec.shapes:
+        shape = str(rng.choice(list(spec.shapes)))
+        pos = shape_positions(shape, base.n_auv, spec.spacing)
+        offsets = shape_offsets(base.graph, pos)
+        lead0 = base.leader(0.0)[0]
+        y0 = lead0 + pos + rng.uniform(-spec.initial_spread, spec.initial_spread, pos.shape)
+        eta0 = np.zeros((base.n_auv, 5))
+        eta0[:, 0] = y0[:, 0] - ell
+        eta0[:, 1:3] = y0[:, 1:3]
+    else:
+        eta0[:, :3] += rng.uniform(-spec.initial_spread, spec.initial_spread, (base.n_auv, 3))
+    return base.replace(
+        links=tuple(links),
+        disturbance=dist,
+        offsets=offsets,
+        eta0=tuple(map(tuple, eta0.tolist())),
+        name=f"{base.name}-randomized",
+    )
+
+
+@nb.njit(cache=True, parallel=True)
+def _observe(
+    x, seen, fun, w1, uref, est, age, prm, act, kb, dt, leadsig, osig, auv_ptr, auv_edges,
+    edge_send, edge_link, g0l, n_slots, obs,
+):  # fmt: skip
+    n_b, n_auv = x.shape[0], x.shape[1]
+    bound = OBS_BOUND
+    for b in nb.prange(n_b):
+        t = kb[b] * dt
+        yi = np.empty(3)
+        yid = np.empty(3)
+        yh = np.empty(3)
+        yhd = np.empty(3)
+        for i in range(n_auv):
+            o = obs[b, i]
+            o[:] = 0.0
+            th, ps = x[b, i, 3], x[b, i, 4]
+            o[0] = math.sin(th)
+            o[1] = math.cos(th)
+            o[2] = math.sin(ps)
+            o[3] = math.cos(ps)
+            o[4] = x[b, i, 5] / 2.0
+            for c in range(4):
+                o[5 + c] = x[b, i, 6 + c]
+            for c in range(3):
+                e = seen[b, i, c]
+                rho = fun[b, i, c, 0] if e >= 0.0 else fun[b, i, c, 1]
+                o[9 + c] = e / rho
+                o[12 + c] = fun[b, i, c, 0] / g0l
+                o[15 + c] = fun[b, i, c, 1] / g0l
+                o[18 + c] = w1[b, i, c] / (1.0 + abs(w1[b, i, c]))
+                o[21 + c] = uref[b, i, c] / act[b, i, c]
+            # own virtual point and its rate
+            ell = prm[b, i, 16]
+            cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+            u, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
+            yi[0] = x[b, i, 0] + ell * cth * cps
+            yi[1] = x[b, i, 1] + ell * cth * sps
+            yi[2] = x[b, i, 2] - ell * sth
+            yid[0] = cth * cps * u - ell * sth * cps * q - ell * sps * r - v * sps + w * sth * cps
+            yid[1] = cth * sps * u - ell * sth * sps * q + ell * cps * r + v * cps + w * sth * sps
+            yid[2] = -sth * u - ell * cth * q + w * cth
+            slot = 0
+            for qq in range(auv_ptr[i], auv_ptr[i + 1]):
+                if slot >= n_slots:
+                    break
+                ed = auv_edges[qq]
+                j = edge_send[ed]
+                a = 0.0
+                if j < 0:
+                    for c in range(3):
+                        yh[c], yhd[c] = sig_value_rate(leadsig[b, c], t)
+                else:
+                    lk = edge_link[ed]
+                    ph = est[b, lk]
+                    ellj = prm[b, j, 16]
+                    th2, ps2 = ph[3], ph[4]
+                    c2, s2, c3, s3 = math.cos(th2), math.sin(th2), math.cos(ps2), math.sin(ps2)
+                    u2, v2, w2, q2, r2 = ph[5], ph[6], ph[7], ph[8], ph[9]
+                    yh[0] = ph[0] + ellj * c2 * c3
+                    yh[1] = ph[1] + ellj * c2 * s3
+                    yh[2] = ph[2] - ellj * s2
+                    yhd[0] = c2 * c3 * u2 - ellj * s2 * c3 * q2 - ellj * s3 * r2 - v2 * s3
+                    yhd[0] += w2 * s2 * c3
+                    yhd[1] = c2 * s3 * u2 - ellj * s2 * s3 * q2 + ellj * c3 * r2 + v2 * c3
+                    yhd[1] += w2 * s2 * s3
+                    yhd[2] = -s2 * u2 - ellj * c2 * q2 + w2 * c2
+                    a = age[b, lk]
+                base = OWN + SLOT * slot
+                for c in range(3):
+                    d, dd = sig_value_rate(osig[b, ed, c], t)
+                    o[base + c] = (yi[c] - yh[c] - d) / 10.0
+                    o[base + 3 + c] = (yhd[c] + dd - yid[c]) / 2.0
+                o[base + 6] = a / 5.0
+                o[base + 7] = 1.0
+                slot += 1
+            for c in range(o.shape[0]):
+                o[c] = min(max(o[c], -bound), bound)
+
+
+@dataclass
+class StepResult:
+    """Arrays of one :meth:`FormationCore.step` (``B`` formations, ``N`` agents)."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class FormationCore:
+    """B formations as multi-agent RL environments (the adapters' shared engine).
+
+    Args:
+        scenario: a :class:`Scenario`, a built-in name (``"paper"``) or a TOML path.
+        num_envs: number of formations ``B``.
+        control_period: agent period [s], a multiple of the scenario's ``dt`` (default 0.1 s).
+        action_mode: ``"residual"`` (default), ``"direct"`` or ``"reference"``.
+        residual_authority: residual scale as a fraction of each channel's limit, in (0, 1].
+        controller, estimator: the reference controller and the estimator.
+        reward: the reward weights.
+        terminate_on_exit: end an episode when any AUV's true error leaves the funnel.
+        randomize: ``None``/``False``, ``True`` (defaults of :class:`RandomizeSpec`) or a spec.
+        horizon: episode length [s] (default the scenario's); episodes truncate there.
+        max_neighbours: neighbour slots ``K`` in the observation (default: the graph's largest
+            in-degree).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path | None = None,
+        num_envs: int = 1,
+        control_period: float = 0.1,
+        action_mode: str = "residual",
+        residual_authority: float = 0.2,
+        controller: ControllerConfig | None = None,
+        estimator: EstimatorConfig | None = None,
+        reward: RewardConfig | None = None,
+        terminate_on_exit: bool = False,
+        randomize: bool | RandomizeSpec | None = None,
+        horizon: float | None = None,
+        max_neighbours: int | None = None,
+    ) -> None:
+        base = resolve_scenario(scenario)
+        if horizon is not None:
+            if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+                raise ValueError(f"horizon must be a number > 0 [s], got {horizon!r}")
+            base = base.replace(horizon=float(horizon))
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or num_envs < 1
+        ):
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}"
+            )
+        if not (isinstance(control_period, (int, float)) and control_period > 0):
+            raise ValueError(f"control_period must be > 0 [s], got {control_period!r}")
+        n_sub = int(round(control_period / base.dt))
+        if n_sub < 1 or abs(n_sub * base.dt - control_period) > 1e-9 * max(1.0, control_period):
+            raise ValueError(
+                f"control_period {control_period} s must be a multiple of the scenario's dt "
+                f"{base.dt} s"
+            )
+        if not (isinstance(residual_authority, (int, float)) and 0 < residual_authority <= 1):
+            raise ValueError(f"residual_authority must be in (0, 1], got {residual_authority!r}")
+        if randomize is True:
+            randomize = RandomizeSpec()
+        elif randomize is False:
+            randomize = None
+        if randomize is not None and not isinstance(randomize, RandomizeSpec):
+            raise ValueError("randomize must be None, a bool or a RandomizeSpec")
+        self.base = base
+        self.spec = randomize
+        self.num_envs = int(num_envs)
+        self.n_sub = n_sub
+        self.control_period = n_sub * base.dt
+        self.action_mode = action_mode
+        self.residual_authority = float(residual_authority)
+        self.controller = ControllerConfig() if controller is None else controller
+        self.estimator = EstimatorConfig() if estimator is None else estimator
+        self.reward_config = RewardConfig() if reward is None else reward
+        self.terminate_on_exit = bool(terminate_on_exit)
+        self.horizon = base.horizon
+        self.max_steps = int(round(base.horizon / self.control_period))
+        degree = int(np.max(np.diff(self._ptr(base)))) if base.n_auv else 1
+        self.n_slots = degree if max_neighbours is None else int(max_neighbours)
+        if self.n_slots < 1:
+            raise ValueError("max_neighbours must be >= 1")
+        self.obs_dim = OWN + SLOT * self.n_slots
+        mode = {"residual": "residual", "direct": "direct", "reference": "reference"}[action_mode]
+        scs = [base] * self.num_envs
+        buffer = None
+        if self.spec is not None:
+            rng = np.random.default_rng(0)
+            scs = [draw_scenario(base, self.spec, rng) for _ in range(self.num_envs)]
+            bounds = [base.links[e].delay.bound for e in range(len(base.links)) if base.links[e]]
+            buffer = max([self.spec.max_delay, *bounds])
+        self.sim = Simulation(
+            scs,
+            controller=self.controller,
+            estimator=self.estimator,
+            mode=mode,
+            max_steps=self.max_steps * n_sub + n_sub,
+            buffer_delay=buffer,
+        )
+        self.n_auv = self.sim.n_auv
+        self.u_max = self.sim.act[..., :3].copy()  # (B, N, 3)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._obs = np.zeros((self.num_envs, self.n_auv, self.obs_dim), dtype=np.float64)
+        self._last_action = np.zeros((self.num_envs, self.n_auv, 3))
+        self._rngs = [np.random.default_rng(i) for i in range(self.num_envs)]
+
+    @staticmethod
+    def _ptr(sc: Scenario) -> np.ndarray:
+        counts = np.zeros(sc.n_auv + 1, dtype=np.int64)
+        for i, _ in sc.graph.edges:
+            counts[i] += 1
+        return np.concatenate([[0], np.cumsum(counts[1:])])
+
+    # ------------------------------------------------------------------------------ API
+
+    def reset(self, seeds: Sequence[int] | None = None, only: np.ndarray | None = None):
+        """Restart formations (all, or the boolean mask ``only``) and return all observations.
+
+        ``seeds`` holds one integer per restarted formation; ``None`` draws them from the
+        formations' own seeded streams (so repeated resets differ but stay reproducible).
+        """
+        sel = np.arange(self.num_envs) if only is None else np.flatnonzero(only)
+        if seeds is None:
+            seeds = [int(self._rngs[b].integers(0, 2**31 - 1)) for b in sel]
+        seeds = [int(s) for s in seeds]
+        if len(seeds) != sel.size or any(s < 0 for s in seeds):
+            raise ValueError(f"reset needs {sel.size} seeds >= 0, got {seeds!r}")
+        for b, s in zip(sel, seeds, strict=True):
+            self._rngs[b] = np.random.default_rng(np.random.SeedSequence([s, 99]))
+            if self.spec is not None:
+                sc = draw_scenario(self.base, self.spec, np.random.default_rng([s, 1]))
+                self.sim.set_scenario(int(b), sc)
+        self.sim.reset(seeds=seeds, only=sel)
+        self.u_max[sel] = self.sim.act[sel, :, :3]
+        self.steps[sel] = 0
+        self._last_action[sel] = 0.0
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        """Observations ``(B, N, obs_dim)`` float32 (module docstring)."""
+        s = self.sim
+        _observe(
+            s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_est, s.o_age, s.prm, s.act, s.kb,
+            s.dt, s.leadsig, s.osig, s.auv_ptr, s.auv_edges, s.edge_send, s.edge_link,
+            self.controller.g0_large, self.n_slots, self._obs,
+        )  # fmt: skip
+        return self._obs.astype(np.float32)
+
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """Validated, clipped action ``(B, N, 3)`` in ``[-1, 1]`` -> force/moment [N, N m]."""
+        a = np.asarray(action)
+        if a.shape != (self.num_envs, self.n_auv, 3):
+            raise ValueError(
+                f"action must have shape ({self.num_envs}, {self.n_auv}, 3), got {a.shape}"
+            )
+        if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"action must be numeric, got dtype {a.dtype}")
+        a = a.astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("action contains NaN or inf; it is not applied")
+        a = np.clip(a, -1.0, 1.0)
+        self._last_action = a
+        if self.action_mode == "residual":
+            return a * self.residual_authority * self.u_max
+        if self.action_mode == "direct":
+            return a * self.u_max
+        return np.zeros_like(a)
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Advance every formation one control period with ``action (B, N, 3)``."""
+        force = self.scale_action(action)
+        if self.action_mode == "reference":
+            self._last_action = np.zeros_like(self._last_action)
+        s = self.sim
+        sat0 = s.acc[:, :, A_SAT : A_SAT + 3].sum(axis=-1)
+        s.advance(self.n_sub, action=None if self.action_mode == "reference" else force)
+        self.steps += 1
+        sat = (s.acc[:, :, A_SAT : A_SAT + 3].sum(axis=-1) - sat0) / (3 * self.n_sub)
+        obs = self.observe()
+        e = s.o_err
+        up, lo = s.o_fun[..., 0], s.o_fun[..., 1]
+        outside = ((e >= up) | (e <= -lo)).any(axis=-1)
+        diverged = s.status >= 0
+        rho = np.where(e >= 0.0, up, lo)
+        rc = self.reward_config
+        err_cost = np.minimum((e / rho) ** 2, 4.0).mean(axis=-1)
+        effort = (self._last_action**2).mean(axis=-1)
+        reward = -rc.w_error * err_cost - rc.w_effort * effort - rc.exit_penalty * outside
+        reward = np.where(diverged[:, None], -rc.exit_penalty * 10.0, reward)
+        terminated = diverged.copy()
+        if self.terminate_on_exit:
+            terminated |= outside.any(axis=-1)
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        pred = np.zeros((self.num_envs, self.n_auv))
+        if s.n_links:
+            pe = np.linalg.norm(s.o_est[..., :3] - s.x[:, s.link_send, :3], axis=-1)
+            cnt = np.zeros(self.n_auv)
+            np.add.at(cnt, s.link_recv, 1.0)
+            np.add.at(pred, (slice(None), s.link_recv), pe)
+            pred = pred / np.maximum(cnt, 1.0)
+        info = {
+            "true_error": e.copy(),
+            "funnel_upper": up.copy(),
+            "funnel_lower": lo.copy(),
+            "cost": outside.astype(np.float64),
+            "saturation": sat,
+            "prediction_error": pred,
+            "time": s.times.copy(),
+            "diverged": diverged,
+        }
+        return StepResult(obs, reward.astype(np.float64), terminated, truncated, info)
+
+    def state(self) -> np.ndarray:
+        """Global state ``(B, N * 16 + 1)`` float32 for centralised critics: true poses and
+        velocities (positions relative to the leader / 100 m), true errors / funnel, time /
+        horizon."""
+        s = self.sim
+        lead = np.array([sc.leader(t)[0] for sc, t in zip(s.scenarios, s.times, strict=True)])
+        x = s.x.copy()
+        x[..., :3] = (x[..., :3] - lead[:, None, :]) / 100.0
+        e = s.o_err
+        rho = np.where(e >= 0.0, s.o_fun[..., 0], s.o_fun[..., 1])
+        parts = [x.reshape(self.num_envs, -1), (e / rho).reshape(self.num_envs, -1)]
+        parts.append(s.o_fun.reshape(self.num_envs, -1) / self.controller.g0_large)
+        parts.append((s.times / self.horizon)[:, None])
+        out = np.concatenate(parts, axis=1)
+        return np.clip(out, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+
+    @property
+    def state_dim(self) -> int:
+        """Length of :meth:`state`."""
+        return self.n_auv * (10 + 3 + 6) + 1
+
+
+def render_data(core: FormationCore, b: int = 0):
+    """``(t, virtual points (N, 3), leader point (3,), true error / funnel (N, 3))`` of one
+    formation, for :class:`~auv_formation_env.render.Renderer`."""
+    from .virtual_point import point
+
+    s = core.sim
+    ell = s.prm[b, :, 16]
+    pts = point(s.x[b, :, :5], ell)
+    t = float(s.times[b])
+    lead = s.scenarios[b].leader(t)[0]
+    e = s.o_err[b]
+    rho = np.where(e >= 0.0, s.o_fun[b, ..., 0], s.o_fun[b, ..., 1])
+    return t, pts, lead, e / rho

@@ -1,0 +1,293 @@
+"""PettingZoo, Gymnasium and vector envs over the batched core."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, parallel_api_test
+
+import auv_formation_env as afe
+from auv_formation_env import scenario as scn
+from auv_formation_env.communication import LossModel
+from auv_formation_env.env_core import FormationCore, RandomizeSpec
+from auv_formation_env.gym_env import FormationSingleEnv
+from auv_formation_env.runner import run
+
+SHORT = dict(horizon=20.0)
+
+
+def gen(n: int, **kw):
+    return scn.generate(n, graph="layered", horizon=20.0, **kw)
+
+
+@pytest.mark.parametrize("n", [2, 4, 8])
+@pytest.mark.parametrize("mode", ["residual", "direct", "reference"])
+def test_parallel_api(n, mode):
+    env = afe.parallel_env(scenario=gen(n), action_mode=mode)
+    parallel_api_test(env, num_cycles=60)
+
+
+def test_parallel_api_randomized_including_n():
+    spec = RandomizeSpec(n_auv=(2, 4))
+    env = afe.parallel_env(randomize=spec, horizon=20.0)
+    parallel_api_test(env, num_cycles=60)
+    sizes = set()
+    for s in range(6):
+        env.reset(seed=s)
+        sizes.add(len(env.agents))
+    assert sizes == {2, 4}
+    assert env.possible_agents == ["auv_1", "auv_2", "auv_3", "auv_4"]
+
+
+def test_aec_api():
+    api_test(afe.env(**SHORT), num_cycles=30)
+
+
+def _episode(env, seed, steps=None):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rng = np.random.default_rng(0)
+    k = 0
+    while env.agents and (steps is None or k < steps):
+        act = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in env.agents}
+        o, r, te, tr, inf = env.step(act)
+        out.append((o, r, te, tr, inf))
+        k += 1
+    return out
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _same(a[k], b[k])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _same(x, y)
+    else:
+        np.testing.assert_array_equal(a, b)
+
+
+def test_same_seed_same_episode_bit_for_bit():
+    spec = RandomizeSpec(loss=(0.1, 0.3))
+    a = _episode(afe.parallel_env(randomize=spec, horizon=20.0), seed=7)
+    b = _episode(afe.parallel_env(randomize=spec, horizon=20.0), seed=7)
+    assert len(a) == 201  # 20 s at 0.1 s, then truncated
+    _same(a, b)
+    c = _episode(afe.parallel_env(randomize=spec, horizon=20.0), seed=8, steps=5)
+    assert not np.array_equal(a[1][0]["auv_4"], c[1][0]["auv_4"])
+
+
+@pytest.mark.parametrize("env_id", list(afe.registration.IDS))
+def test_gymnasium_check_env(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, **SHORT)
+    check_env(env.unwrapped)
+    assert env.spec.max_episode_steps == 3000
+
+
+@pytest.mark.parametrize("env_id", list(afe.registration.IDS))
+def test_sb3_check_env(env_id):
+    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    sb3_env_checker.check_env(gym.make(env_id, **SHORT).unwrapped)
+
+
+def test_module_id_form_works_without_prior_import():
+    code = (
+        "import gymnasium as gym; "
+        "e = gym.make('auv_formation_env:auv_formation_env/FormationSingle-v0', horizon=5.0); "
+        "o, _ = e.reset(seed=0); print(o.shape)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "(40,)" in out.stdout
+
+
+def test_zero_residual_reproduces_the_reference_controller():
+    sc = scn.paper()
+    ref = run(sc, record_every=10)
+    env = afe.parallel_env(scenario=sc)
+    env.reset(seed=0)
+    zero = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
+    errs = []
+    while env.agents:
+        _, _, _, _, info = env.step(zero)
+        errs.append(np.stack([info[a]["true_error"] for a in sorted(info)]))
+    errs = np.stack(errs)  # (3000, N, 3) at t = 0.1, 0.2, ...
+    assert errs.shape[0] == 3000
+    np.testing.assert_allclose(errs, ref.records.error[0, 1:], rtol=0, atol=1e-9)
+
+
+def test_vector_env_equals_single_envs_bit_for_bit():
+    spec = RandomizeSpec(loss=(0.1, 0.3))
+    seeds = [3, 4, 5]
+    vec = gym.make_vec(
+        "auv_formation_env/FormationSingle-v0",
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        randomize=spec,
+        horizon=20.0,
+    )
+    singles = [FormationSingleEnv(randomize=spec, horizon=20.0) for _ in seeds]
+    ov, _ = vec.reset(seed=seeds)
+    os_ = [e.reset(seed=s)[0] for e, s in zip(singles, seeds, strict=True)]
+    np.testing.assert_array_equal(ov, np.stack(os_))
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        act = rng.uniform(-1, 1, (3, 3)).astype(np.float32)
+        ov, rv, tv, _, _ = vec.step(act)
+        for b, e in enumerate(singles):
+            o, r, t, _, _ = e.step(act[b])
+            np.testing.assert_array_equal(ov[b], o)
+            assert rv[b] == r and tv[b] == t
+
+
+def test_vector_env_truncates_and_autoresets_next_step():
+    vec = gym.make_vec(
+        "auv_formation_env/Formation-v0", num_envs=2, vectorization_mode="vector_entry_point"
+    )
+    assert vec.unwrapped.max_episode_steps == 3000
+    vec = gym.make_vec(
+        "auv_formation_env/Formation-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=5,
+    )
+    first, _ = vec.reset(seed=0)
+    a = np.zeros((2, 12), dtype=np.float32)
+    for _ in range(4):
+        _, _, _, tr, _ = vec.step(a)
+        assert not tr.any()
+    _, _, _, tr, _ = vec.step(a)
+    assert tr.all()
+    obs, r, te, tr, _ = vec.step(a)  # the reset step
+    np.testing.assert_array_equal(obs, first)
+    assert not tr.any() and not te.any() and np.all(r == 0.0)
+
+
+def test_bad_actions():
+    env = afe.parallel_env(**SHORT)
+    env.reset(seed=0)
+    good = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
+    with pytest.raises(ValueError, match="shape"):
+        env.step({**good, "auv_1": np.zeros(4)})
+    with pytest.raises(ValueError, match="numeric"):
+        env.step({**good, "auv_1": np.array(["a", "b", "c"])})
+    with pytest.raises(ValueError, match="unknown"):
+        env.step({**good, "auv_9": np.zeros(3)})
+    with pytest.raises(ValueError, match="missing"):
+        env.step({"auv_1": np.zeros(3)})
+    before = env.core.sim.x.copy()
+    with pytest.raises(ValueError, match="NaN"):
+        env.step({**good, "auv_2": np.array([np.nan, 0, 0])})
+    np.testing.assert_array_equal(env.core.sim.x, before)  # never reached the state
+    # out of range: clipped to [-1, 1]
+    a = FormationCore(**SHORT)
+    b = FormationCore(**SHORT)
+    a.reset(seeds=[0])
+    b.reset(seeds=[0])
+    big = np.full((1, 4, 3), 1e6)
+    one = np.ones((1, 4, 3))
+    np.testing.assert_array_equal(a.step(big).obs, b.step(one).obs)
+
+
+def test_pickle_and_deepcopy_continue_identically():
+    env = afe.parallel_env(randomize=RandomizeSpec(loss=(0.2, 0.2)), **SHORT)
+    env.reset(seed=3)
+    act = {a: np.full(3, 0.3, dtype=np.float32) for a in env.agents}
+    for _ in range(5):
+        env.step(act)
+    by_pickle = pickle.loads(pickle.dumps(env))
+    by_copy = copy.deepcopy(env)
+    ref = env.step(act)
+    _same(by_pickle.step(act), ref)
+    _same(by_copy.step(act), ref)
+
+
+def test_rgb_array_render_headless():
+    env = afe.parallel_env(render_mode="rgb_array", **SHORT)
+    env.reset(seed=0)
+    env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 0  # something was drawn
+    g = gym.make("auv_formation_env/Formation-v0", render_mode="rgb_array", **SHORT)
+    g.reset(seed=0)
+    assert g.render().shape == frame.shape
+    env.close()
+
+
+def test_observation_layout_and_bounds():
+    core = FormationCore()
+    obs = core.reset(seeds=[0])
+    assert obs.shape == (1, 4, 40) and obs.dtype == np.float32
+    o = obs[0]
+    np.testing.assert_allclose(o[:, 1], 1.0)  # cos(theta) at level start
+    # perceived error / funnel: the initial errors sit inside (5.1 m side)
+    e0 = core.sim.o_seen[0]
+    rho = np.where(e0 >= 0, core.sim.o_fun[0, ..., 0], core.sim.o_fun[0, ..., 1])
+    np.testing.assert_allclose(o[:, 9:12], e0 / rho, rtol=1e-6)
+    # AUV1's only slot is the leader (age 0, mask 1); AUV4 has two delayed neighbours
+    assert o[0, 24 + 6] == 0.0 and o[0, 24 + 7] == 1.0 and o[0, 32 + 7] == 0.0
+    assert o[3, 24 + 7] == 1.0 and o[3, 32 + 7] == 1.0
+    assert o[3, 24 + 6] == pytest.approx(1.75 / 5.0, abs=0.01)  # tau42(0) = 1.75 s
+    # slot errors sum to the perceived error
+    np.testing.assert_allclose(10 * (o[3, 24:27] + o[3, 32:35]), e0[3], atol=1e-5)
+
+
+def test_reward_formula():
+    core = FormationCore(**SHORT)
+    core.reset(seeds=[0])
+    a = np.full((1, 4, 3), 0.5)
+    r = core.step(a)
+    e = r.info["true_error"]
+    rho = np.where(e >= 0, r.info["funnel_upper"], r.info["funnel_lower"])
+    want = -np.minimum((e / rho) ** 2, 4).mean(-1) - 0.1 * 0.25 - 10.0 * r.info["cost"]
+    np.testing.assert_allclose(r.reward, want)
+
+
+def test_terminate_on_exit_and_cost():
+    # direct mode with full reverse thrust drives the formation out of its funnel
+    env = afe.parallel_env(action_mode="direct", terminate_on_exit=True, **SHORT)
+    env.reset(seed=0)
+    act = {a: np.array([-1.0, 0.0, 0.0], dtype=np.float32) for a in env.agents}
+    for _ in range(200):
+        _, _, term, _, info = env.step(act)
+        if any(term.values()):
+            break
+    assert all(term.values())
+    assert max(i["cost"] for i in info.values()) == 1.0
+
+
+def test_bad_env_arguments():
+    with pytest.raises(ValueError, match="action_mode"):
+        afe.parallel_env(action_mode="torque")
+    with pytest.raises(ValueError, match="multiple"):
+        afe.parallel_env(control_period=0.015)
+    with pytest.raises(ValueError, match="residual_authority"):
+        afe.parallel_env(residual_authority=2.0)
+    with pytest.raises(ValueError, match="randomize"):
+        RandomizeSpec(loss=(0.5, 0.2))
+    with pytest.raises(ValueError, match="learner"):
+        gym.make("auv_formation_env/FormationSingle-v0", learner=9)
+    with pytest.raises(scn.ScenarioError):
+        afe.parallel_env(scenario="no/such/file.toml")
+
+
+def test_randomized_scenarios_vary_and_stay_inside_the_funnel_at_start():
+    core = FormationCore(num_envs=16, randomize=True, **SHORT)
+    core.reset(seeds=list(range(16)))
+    s = core.sim
+    e, fun = s.o_err, s.o_fun
+    assert np.all(e < fun[..., 0]) and np.all(e > -fun[..., 1])
+    assert len(set(np.round(s.lrow[:, 0, 11], 6))) > 8  # delays differ
+    assert len(set(np.round(s.dscale, 6))) > 8  # current strength differs
+    assert isinstance(s.scenarios[0].links[1].loss, LossModel)
