@@ -62,13 +62,14 @@ class Renderer:
             ax1.plot(lead[:, 1], lead[:, 0], "k--", lw=0.8)
             ax1.plot(lead[-1, 1], lead[-1, 0], "k*", ms=8)
             for i in range(self.n):
-                ax1.plot(p[:, i, 1], p[:, i, 0], lw=0.8)
-                ax1.plot(p[-1, i, 1], p[-1, i, 0], "o", ms=4)
-                ax2.plot(t, -p[:, i, 2], lw=0.8)
+                col = f"C{i % 10}"
+                ax1.plot(p[:, i, 1], p[:, i, 0], lw=0.8, color=col)
+                ax1.plot(p[-1, i, 1], p[-1, i, 0], "o", ms=4, color=col)
+                ax2.plot(t, -p[:, i, 2], lw=0.8, color=col)
             ax2.plot(t, -lead[:, 2], "k--", lw=0.8)
             e = np.abs(np.stack(self.errors)).max(axis=-1)  # (T, N)
             for i in range(self.n):
-                ax3.plot(t, e[:, i], lw=0.8, label=f"AUV{i + 1}")
+                ax3.plot(t, e[:, i], lw=0.8, color=f"C{i % 10}", label=f"AUV{i + 1}")
             ax3.axhline(1.0, color="r", ls=":")
             ax3.set_ylim(0, max(1.2, float(e.max()) * 1.1))
             ax1.set_aspect("equal", adjustable="datalim")
