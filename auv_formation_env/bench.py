@@ -84,6 +84,44 @@ def run_benchmark(quick: bool = False, repeat: int = 3, out: Path | None = None)
             f"N = {n_auv:3d} (binary tree, {bs.n_links} links, B = {b}): "
             f"{rate / 1e6:6.3f} M agent-steps/s, {1e6 / rate:.3f} us per agent-step"
         )
+    res["env"] = _bench_envs(quick)
     if out is not None:
         Path(out).write_text(json.dumps(res, indent=1))
     return res
+
+
+def _bench_envs(quick: bool) -> dict:
+    """The RL adapters at the default 0.1 s control period, PPC + RSIOP, zero residuals."""
+    import gymnasium as gym
+    import numpy as np
+
+    from .pettingzoo_env import parallel_env
+
+    out = {}
+    env = parallel_env()
+    env.reset(seed=0)
+    acts = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
+    for _ in range(5):
+        env.step(acts)
+    n = 500 if quick else 2000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        env.step(acts)
+    rate = n / (time.perf_counter() - t0)
+    out["parallel_env_steps_per_s"] = rate
+    print(f"PettingZoo ParallelEnv (4 AUVs, RSIOP): {rate:8.0f} step() calls/s")
+    b = 4096
+    vec = gym.make_vec(
+        "auv_formation_env/Formation-v0", num_envs=b, vectorization_mode="vector_entry_point"
+    )
+    vec.reset(seed=0)
+    a = np.zeros((b, 12), dtype=np.float32)
+    vec.step(a)
+    m = 3 if quick else 10
+    t0 = time.perf_counter()
+    for _ in range(m):
+        vec.step(a)
+    rate = b * m / (time.perf_counter() - t0)
+    out["vector_env_steps_per_s_b4096"] = rate
+    print(f"vector env B = 4096 (Formation-v0): {rate:8.0f} env-steps/s")
+    return out

@@ -271,3 +271,36 @@ def test_records_shapes_and_times():
     # the first record is the initial state and error
     np.testing.assert_array_equal(rec.state[0, 0], PAPER.initial_state())
     assert np.abs(rec.error[0, 0]).sum(axis=0) == pytest.approx([7.43, 6.0, 4.0], abs=1e-9)
+
+
+def test_partial_reset_restarts_only_the_chosen_formations():
+    sc = lossy()
+    a = Simulation(sc, batch=3, seeds=[1, 2, 3])
+    ref = Simulation(sc, batch=3, seeds=[1, 2, 3])
+    a.advance(300)
+    ref.advance(300)
+    a.reset(seeds=[9], only=[1])
+    assert a.kb.tolist() == [300, 0, 300]
+    a.advance(200)
+    ref.advance(200)
+    np.testing.assert_array_equal(a.state[[0, 2]], ref.state[[0, 2]])
+    fresh = Simulation(sc, seeds=[9])
+    fresh.advance(200)
+    np.testing.assert_array_equal(a.state[1], fresh.state[0])
+    assert a.times[1] == pytest.approx(2.0)
+
+
+def test_set_scenario_swaps_one_formation():
+    slow = with_links(PAPER, LinkConfig(DelayModel.constant(2.5)))
+    sim = Simulation([PAPER, PAPER], buffer_delay=3.0)
+    sim.set_scenario(1, slow)
+    sim.reset()
+    sim.advance(100)
+    ref = Simulation(slow)
+    ref.advance(100)
+    np.testing.assert_array_equal(sim.state[1], ref.state[0])
+    too_slow = with_links(PAPER, LinkConfig(DelayModel.constant(5.0)))
+    with pytest.raises(ValueError, match="exceeds"):
+        sim.set_scenario(0, too_slow)
+    with pytest.raises(ValueError, match="graph"):
+        sim.set_scenario(0, scn.generate(3))
