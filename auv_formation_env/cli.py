@@ -8,6 +8,8 @@ rsiop|delayed|dead-reckoning|oracle --out DIR``
     Any scenario file; writes ``metrics.json`` and the figures.
 ``auv-formation bench [--quick]``
     Times the closed-loop core and prints the figures.
+``auv-formation train|evaluate|benchmark ...``
+    The residual-RL baselines (:mod:`baselines`; ``train`` needs the ``rl`` extra).
 """
 
 from __future__ import annotations
@@ -74,6 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    for name, helptext in (
+        ("train", "train a residual RL policy (baselines.train; needs the rl extra)"),
+        ("evaluate", "evaluate a policy through the env and metrics (baselines.evaluate)"),
+        ("benchmark", "RL versus the reference controllers on the tiers (baselines.benchmark)"),
+    ):
+        sub.add_parser(name, help=helptext + "; see auv-formation " + name + " --help")
 
     b = sub.add_parser("bench", help="time the closed-loop core (prints its figures)")
     b.add_argument("--quick", action="store_true", help="shorter runs")
@@ -163,10 +172,38 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_baselines(command: str, rest: list[str]) -> int:
+    """Thin wrappers over :mod:`baselines` (imported only here: SB3/torch stay optional)."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(f"baselines.{command}")
+    except ImportError as exc:
+        missing = getattr(exc, "name", None) or str(exc)
+        print(
+            f"auv-formation {command}: error: needs the rl extra ({missing} is missing): "
+            "pip install torch==2.13.0 && pip install -e '.[rl]'",
+            file=sys.stderr,
+        )
+        return 2
+    prog = f"auv-formation {command}"
+    return int(
+        mod.main(rest, prog=prog) if "prog" in mod.main.__code__.co_varnames else mod.main(rest)
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``auv-formation``; returns the exit code."""
     from .scenario import ScenarioError
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("train", "evaluate", "benchmark"):
+        # the baselines parse their own arguments (their parsers know every option)
+        try:
+            return _cmd_baselines(argv[0], argv[1:])
+        except (ScenarioError, FloatingPointError, OSError, ValueError) as exc:
+            print(f"auv-formation {argv[0]}: error: {exc}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     try:
         if args.command == "reproduce":
@@ -178,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             run_benchmark(quick=args.quick, repeat=args.repeat, out=args.out)
             return 0
-    except (ScenarioError, FloatingPointError, OSError) as exc:
+    except (ScenarioError, FloatingPointError, OSError, ValueError) as exc:
         print(f"auv-formation {args.command}: error: {exc}", file=sys.stderr)
         return 2
     return 1  # pragma: no cover - argparse rejects unknown commands

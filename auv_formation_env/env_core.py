@@ -90,7 +90,8 @@ class RandomizeSpec:
     """Domain randomisation, drawn per formation at every reset (seeded by the reset's seed).
 
     Attributes:
-        delay: range of the mean delay of every AUV-to-AUV link [s] (each link its own).
+        delay: range of the mean delay of every AUV-to-AUV link [s] (each link its own);
+            ``None`` keeps the scenario's delays.
         delay_amplitude: amplitude of the ``cos(pi t / 600)`` variation of the delay [s].
         loss: range of the mean packet-loss rate.
         bursty: Gilbert-Elliott bursts (mean burst 5 packets) instead of independent losses.
@@ -103,7 +104,7 @@ class RandomizeSpec:
         n_auv: numbers of AUVs to draw from (PettingZoo env only; a vector env keeps N).
     """
 
-    delay: tuple[float, float] = (0.5, 3.0)
+    delay: tuple[float, float] | None = (0.5, 3.0)
     delay_amplitude: float = 0.25
     loss: tuple[float, float] = (0.0, 0.3)
     bursty: bool = True
@@ -115,13 +116,15 @@ class RandomizeSpec:
 
     def __post_init__(self) -> None:
         for name in ("delay", "loss", "current_scale"):
+            if name == "delay" and self.delay is None:
+                continue
             lo, hi = (float(v) for v in getattr(self, name))
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
                 raise ValueError(f"randomize '{name}' must be a range 0 <= low <= high")
             object.__setattr__(self, name, (lo, hi))
         if self.loss[1] >= 1.0:
             raise ValueError("randomize 'loss' must stay below 1")
-        if not 0.0 <= self.delay_amplitude <= self.delay[0]:
+        if self.delay is not None and not 0.0 <= self.delay_amplitude <= self.delay[0]:
             raise ValueError("randomize 'delay_amplitude' must be in [0, delay[0]]")
         if not (math.isfinite(self.initial_spread) and self.initial_spread >= 0.0):
             raise ValueError("randomize 'initial_spread' must be >= 0 [m]")
@@ -133,8 +136,8 @@ class RandomizeSpec:
 
     @property
     def max_delay(self) -> float:
-        """Largest delay the spec can draw [s] (sizes the link buffers)."""
-        return self.delay[1] + self.delay_amplitude
+        """Largest delay the spec can draw [s] (sizes the link buffers; 0 keeps the scenario's)."""
+        return 0.0 if self.delay is None else self.delay[1] + self.delay_amplitude
 
 
 def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
@@ -164,11 +167,14 @@ def draw_scenario(base: Scenario, spec: RandomizeSpec, rng: np.random.Generator)
         if j == 0:
             links.append(None)
             continue
-        mean = rng.uniform(*spec.delay)
-        amp = min(spec.delay_amplitude, mean)
-        tau = DelayModel.harmonic(
-            Harmonic.from_parts(bias=mean, cos=[(amp * rng.choice([-1.0, 1.0]), w, 0.0)])
-        )
+        if spec.delay is None:
+            tau = old.delay
+        else:
+            mean = rng.uniform(*spec.delay)
+            amp = min(spec.delay_amplitude, mean)
+            tau = DelayModel.harmonic(
+                Harmonic.from_parts(bias=mean, cos=[(amp * rng.choice([-1.0, 1.0]), w, 0.0)])
+            )
         rate = rng.uniform(*spec.loss)
         if rate <= 0.0:
             loss = LossModel()

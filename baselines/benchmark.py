@@ -1,0 +1,244 @@
+"""The RL-versus-PPC benchmark: a fixed suite of scenario tiers, >= 10 test episodes each.
+
+    python -m baselines.benchmark --suite standard --out runs/benchmark
+
+Test episodes are seeded from :data:`baselines.config.TEST_SEED_BASE` upwards, a range training
+never draws from, so the split is fixed. Compares backstepping + delayed, PPC + delayed,
+PPC + RSIOP, PPC + oracle (an upper bound) and residual RL policies (the shipped PPO policy by
+default). Writes ``table.md`` (mean and 95 % CI), ``results.csv``, ``results.json`` and bar plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_formation_env.env_core import RandomizeSpec
+from auv_formation_env.scenario import Scenario, builtin, generate
+
+from .config import TEST_SEED_BASE
+from .evaluate import evaluate
+
+__all__ = ["Tier", "SUITES", "SHIPPED_POLICY", "run_benchmark", "main"]
+
+SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zip"
+CONTROLLER_POLICIES = ("backstepping", "ppc-delayed", "reference", "ppc-oracle")
+LABELS = {
+    "backstepping": "backstepping + delayed",
+    "ppc-delayed": "PPC + delayed",
+    "reference": "PPC + RSIOP",
+    "ppc-oracle": "PPC + oracle (bound)",
+}
+
+
+@dataclass(frozen=True)
+class Tier:
+    """A benchmark tier: a base scenario and what is drawn per test episode."""
+
+    name: str
+    description: str
+    n_auv: int = 4
+    randomize: RandomizeSpec | None = None
+
+    def scenario(self) -> Scenario:
+        if self.n_auv == 4:
+            return builtin("paper")
+        return generate(self.n_auv, shape="wedge", graph="layered", name=f"wedge{self.n_auv}")
+
+
+def _spec(**kw: Any) -> RandomizeSpec:
+    base = dict(
+        delay=None, loss=(0.0, 0.0), current_scale=(1.0, 1.0), shapes=(), initial_spread=0.0
+    )
+    base.update(kw)
+    return RandomizeSpec(**base)
+
+
+TIERS = {
+    "paper": Tier("paper", "the paper's scenario (Section 5)"),
+    "long_delays": Tier("long_delays", "delays 3-5 s", randomize=_spec(delay=(3.0, 5.0))),
+    "loss_20": Tier("loss_20", "20 % bursty packet loss", randomize=_spec(loss=(0.2, 0.2))),
+    "loss_50": Tier("loss_50", "50 % bursty packet loss", randomize=_spec(loss=(0.5, 0.5))),
+    "currents_3x": Tier(
+        "currents_3x", "currents 3x stronger", randomize=_spec(current_scale=(3.0, 3.0))
+    ),
+    "n8": Tier("n8", "N = 8 (wedge, layered graph)", n_auv=8, randomize=_spec(initial_spread=1.0)),
+    "n16": Tier(
+        "n16", "N = 16 (wedge, layered graph)", n_auv=16, randomize=_spec(initial_spread=1.0)
+    ),
+    "combined": Tier(
+        "combined",
+        "N = 8, delays 3-5 s, 50 % loss, currents 3x",
+        n_auv=8,
+        randomize=_spec(
+            delay=(3.0, 5.0), loss=(0.5, 0.5), current_scale=(3.0, 3.0), initial_spread=1.0
+        ),
+    ),
+}
+
+#: suite name -> (tiers, episodes per tier, horizon [s])
+SUITES = {
+    "standard": (list(TIERS), 10, 300.0),
+    "quick": (["paper", "loss_50"], 2, 10.0),
+}
+
+
+def run_benchmark(
+    suite: str = "standard",
+    policies: list[str] | None = None,
+    out: str | Path = "runs/benchmark",
+    episodes: int | None = None,
+    horizon: float | None = None,
+) -> list[dict[str, Any]]:
+    """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``."""
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r}; available: {sorted(SUITES)}")
+    tiers, n_ep, hor = SUITES[suite]
+    n_ep = n_ep if episodes is None else int(episodes)
+    hor = hor if horizon is None else float(horizon)
+    if policies is None:
+        policies = list(CONTROLLER_POLICIES)
+        if SHIPPED_POLICY.exists():
+            policies.append(str(SHIPPED_POLICY))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for tname in tiers:
+        tier = TIERS[tname]
+        for pol in policies:
+            t0 = time.perf_counter()
+            res = evaluate(
+                pol,
+                tier.scenario(),
+                episodes=n_ep,
+                seed=TEST_SEED_BASE,
+                horizon=hor,
+                randomize=tier.randomize,
+                record=False,
+            )
+            label = LABELS.get(pol, "residual RL: " + Path(pol).parent.name)
+            rows.append(
+                {
+                    "tier": tname,
+                    "policy": label,
+                    "summary": res["summary"],
+                    "episodes": n_ep,
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
+            s = res["summary"]
+            print(
+                f"{tname:12s} {label:32s} IAE {s['iae_total']['mean']:9.1f} "
+                f"+- {s['iae_total']['ci95']:7.1f}  exits {s['funnel_exit_steps']['mean']:8.0f}  "
+                f"diverged {s['diverged']['mean']:.1f}"
+            )
+    _write(rows, out, suite, hor)
+    return rows
+
+
+def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> None:
+    (out / "results.json").write_text(json.dumps(rows, indent=1, allow_nan=False))
+    keys = [
+        "iae_x",
+        "iae_y",
+        "iae_z",
+        "iae_total",
+        "funnel_exit_steps",
+        "mean_return",
+        "cost",
+        "diverged",
+    ]
+    with open(out / "results.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["tier", "policy", "episodes"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")]
+        )
+        for r in rows:
+            w.writerow(
+                [r["tier"], r["policy"], r["episodes"]]
+                + [r["summary"][k][s] for k in keys for s in ("mean", "ci95")]
+            )
+    lines = [
+        f"Suite `{suite}`: {rows[0]['episodes']} test episodes per tier (seeds from "
+        f"{TEST_SEED_BASE}), {horizon:g} s each; mean +- 95 % CI. IAE is the sum over AUVs and "
+        "axes of the integral of the TRUE |e| [m s]; exits are AUV-steps (0.01 s) outside the "
+        "funnel; diverged is the fraction of episodes in which a vehicle pitched over.",
+        "",
+        "| tier | policy | IAE total [m s] | IAE x | IAE y | IAE z | funnel exits | diverged "
+        "| return |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["summary"]
+
+        def f(k, nd=1, s=s):
+            return f"{s[k]['mean']:.{nd}f} +- {s[k]['ci95']:.{nd}f}"
+
+        lines.append(
+            f"| {r['tier']} | {r['policy']} | {f('iae_total')} | {s['iae_x']['mean']:.1f} | "
+            f"{s['iae_y']['mean']:.1f} | {s['iae_z']['mean']:.1f} | {f('funnel_exit_steps', 0)} | "
+            f"{s['diverged']['mean']:.1f} | {s['mean_return']['mean']:.1f} |"
+        )
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tiers = list(dict.fromkeys(r["tier"] for r in rows))
+    pols = list(dict.fromkeys(r["policy"] for r in rows))
+    fig, ax = plt.subplots(figsize=(max(8, 1.3 * len(tiers)), 4.5))
+    width = 0.8 / len(pols)
+    for k, pol in enumerate(pols):
+        vals = [
+            next(r for r in rows if r["tier"] == t and r["policy"] == pol)["summary"]["iae_total"]
+            for t in tiers
+        ]
+        ax.bar(
+            np.arange(len(tiers)) + k * width,
+            [v["mean"] for v in vals],
+            width,
+            yerr=[v["ci95"] for v in vals],
+            label=pol,
+        )
+    ax.set_xticks(np.arange(len(tiers)) + 0.4 - width / 2)
+    ax.set_xticklabels(tiers, rotation=20)
+    ax.set_yscale("log")
+    ax.set_ylabel("IAE total [m s] (log)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "iae.png", dpi=100)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="benchmark", description="RL versus the reference controllers."
+    )
+    p.add_argument("--suite", default="standard", choices=sorted(SUITES))
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--policy", action="append", default=None, help="extra policy .zip (repeatable)")
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--horizon", type=float, default=None)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    policies = None
+    if args.policy:
+        policies = list(CONTROLLER_POLICIES) + list(args.policy)
+    run_benchmark(args.suite, policies, args.out, args.episodes, args.horizon)
+    print(f"wrote {args.out}/table.md, results.csv, results.json, iae.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

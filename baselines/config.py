@@ -1,0 +1,93 @@
+"""Every argument of a training run, in one dataclass (printed at start, saved beside the model)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+__all__ = ["TrainConfig", "TRAIN_SEED_BASE", "TEST_SEED_BASE"]
+
+#: Training episodes draw their seeds below this; the benchmark's test seeds start at
+#: TEST_SEED_BASE, so the split is fixed and training never sees a test scenario.
+TRAIN_SEED_BASE = 0
+TEST_SEED_BASE = 1_000_000_000
+
+
+@dataclass
+class TrainConfig:
+    """A residual-RL training run.
+
+    Attributes:
+        algo: ``"ppo"`` or ``"sac"`` (stable-baselines3).
+        scenario: ``"randomized"`` (the training distribution of :func:`train_distribution`),
+            ``"paper"``, or a scenario TOML path.
+        steps: total training timesteps (AUV-steps: one slot advanced one control period).
+        out: output directory (model, config, checkpoints, TensorBoard logs).
+        seed: seed of the policy's initialisation, the sampling and the episodes.
+        num_formations: formations simulated in parallel (slots = formations x AUVs).
+        horizon: training episode length [s].
+        control_period: agent control period [s].
+        residual_authority: residual scale, a fraction of each channel's limit.
+        checkpoint_every: save a checkpoint every this many timesteps.
+        resume: a checkpoint ``.zip`` to continue from (the step count continues).
+        tensorboard: write TensorBoard logs under ``out/tb``.
+        threads: torch threads (set once, at start).
+        learning_rate: optimiser step size.
+        n_steps: PPO rollout length per slot.
+        batch_size: minibatch size.
+        n_epochs: PPO epochs per rollout.
+        gamma: discount factor.
+        net_arch: hidden layer sizes of the policy and value networks.
+        buffer_size: SAC replay buffer size.
+        learning_starts: SAC steps before learning starts.
+        train_freq: SAC environment steps (of all slots) between gradient steps.
+    """
+
+    algo: str = "ppo"
+    scenario: str = "randomized"
+    steps: int = 200_000
+    out: str = "runs/ppo"
+    seed: int = 0
+    num_formations: int = 16
+    horizon: float = 60.0
+    control_period: float = 0.1
+    residual_authority: float = 0.2
+    checkpoint_every: int = 1_000_000
+    resume: str | None = None
+    tensorboard: bool = True
+    threads: int = 2
+    learning_rate: float = 3e-4
+    n_steps: int = 128
+    batch_size: int = 4096
+    n_epochs: int = 5
+    gamma: float = 0.99
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    buffer_size: int = 300_000
+    learning_starts: int = 5_000
+    train_freq: int = 1
+
+    def __post_init__(self) -> None:
+        if self.algo not in ("ppo", "sac"):
+            raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
+        for name in ("steps", "num_formations", "checkpoint_every", "threads", "n_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not self.horizon > 0:
+            raise ValueError(f"horizon must be > 0 [s], got {self.horizon}")
+
+    def to_dict(self) -> dict:
+        """Plain dict (for JSON)."""
+        return asdict(self)
+
+    def save(self, path: str | Path) -> None:
+        """Write the config as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        """Read a config written by :meth:`save`."""
+        return cls(**json.loads(Path(path).read_text()))

@@ -1,0 +1,252 @@
+"""Score any policy through the same env and the same metrics as the closed-loop runner.
+
+    python -m baselines.evaluate --policy reference --scenario paper --episodes 10 --seed 0 \\
+        --out runs/eval
+
+Policies: ``reference`` (PPC + RSIOP, zero residual), ``ppc-delayed``, ``ppc-oracle``,
+``backstepping`` (backstepping + delayed samples, the paper's comparison), or a path to an SB3
+``.zip`` (PPO or SAC) acting as the residual of PPC + RSIOP. All episodes of a call run in one
+batched core (one formation each), seeded ``seed, seed + 1, ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_formation_env.controllers import ControllerConfig
+from auv_formation_env.env_core import FormationCore, RandomizeSpec
+from auv_formation_env.estimators import EstimatorConfig
+from auv_formation_env.metrics import summarize
+
+__all__ = ["CONTROLLERS", "evaluate", "load_policy", "summarize_episodes", "main"]
+
+#: reference policies: name -> (controller kind, estimator kind)
+CONTROLLERS = {
+    "reference": ("ppc", "rsiop"),
+    "ppc-rsiop": ("ppc", "rsiop"),
+    "ppc-delayed": ("ppc", "delayed"),
+    "ppc-oracle": ("ppc", "oracle"),
+    "backstepping": ("backstepping", "delayed"),
+}
+
+
+def load_policy(path: str | Path):
+    """An SB3 model from a ``.zip`` (PPO or SAC), on the CPU."""
+    from stable_baselines3 import PPO, SAC
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no policy file {str(path)!r}")
+    errors = []
+    for algo in (PPO, SAC):
+        try:
+            return algo.load(path, device="cpu")
+        except Exception as exc:  # noqa: BLE001 - try the next algorithm
+            errors.append(f"{algo.__name__}: {exc}")
+    raise ValueError(f"cannot load {str(path)!r} as PPO or SAC ({'; '.join(errors)})")
+
+
+def _ci95(values: np.ndarray) -> float:
+    """Half-width of the 95 % confidence interval of the mean (Student t)."""
+    n = values.size
+    if n < 2:
+        return 0.0
+    from statistics import NormalDist
+
+    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26}.get(
+        n, NormalDist().inv_cdf(0.975) * (1 + 2.5 / n)
+    )
+    return float(t * np.std(values, ddof=1) / math.sqrt(n))
+
+
+def evaluate(
+    policy: str,
+    scenario: Any = "paper",
+    episodes: int = 10,
+    seed: int = 0,
+    horizon: float | None = None,
+    randomize: RandomizeSpec | None = None,
+    record: bool = True,
+    residual_authority: float = 0.2,
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
+
+    Returns:
+        ``{"policy", "episodes": [metrics + mean_return + cost + diverged], "summary": {key:
+        {"mean", "ci95"}}, "traces": (T, K, N, 3) true errors, "funnel": (T, K, N, 3, 2)}``.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    model = None
+    slots = None
+    if policy in CONTROLLERS:
+        ck, ek = CONTROLLERS[policy]
+        mode = "reference"
+    else:
+        model = load_policy(policy)
+        ck, ek = "ppc", "rsiop"
+        mode = "residual"
+        # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
+        slots = (int(model.observation_space.shape[0]) - 24) // 8
+    core = FormationCore(
+        scenario=scenario,
+        num_envs=episodes,
+        action_mode=mode,
+        controller=ControllerConfig(kind=ck),
+        estimator=EstimatorConfig(kind=ek),
+        randomize=randomize,
+        horizon=horizon,
+        residual_authority=residual_authority,
+        max_neighbours=slots,
+    )
+    obs = core.reset(seeds=[seed + k for k in range(episodes)])
+    b, n = core.num_envs, core.n_auv
+    returns = np.zeros(b)
+    cost = np.zeros(b)
+    alive = np.ones(b, dtype=bool)
+    zero = np.zeros((b, n, 3))
+    traces, funnel = [], []
+    for _ in range(core.max_steps):
+        if model is None:
+            act = zero
+        else:
+            act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
+            act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
+        r = core.step(act)
+        obs = r.obs
+        returns += np.where(alive, r.reward.mean(axis=1), 0.0)
+        cost += np.where(alive, r.info["cost"].sum(axis=1), 0.0)
+        alive &= ~r.terminated
+        if record:
+            traces.append(r.info["true_error"].copy())
+            funnel.append(np.stack([r.info["funnel_upper"], r.info["funnel_lower"]], axis=-1))
+    rows = []
+    for k in range(b):
+        m = summarize(core.sim, k)
+        m["mean_return"] = float(returns[k])
+        m["cost"] = float(cost[k])
+        m["diverged"] = bool(core.sim.status[k] >= 0)
+        m["seed"] = seed + k
+        rows.append(m)
+    out = {
+        "policy": str(policy),
+        "controller": ck,
+        "estimator": ek,
+        "episodes": rows,
+        "summary": summarize_episodes(rows),
+    }
+    if record:
+        out["traces"] = np.stack(traces)
+        out["funnel"] = np.stack(funnel)
+        out["dt"] = core.control_period
+    return out
+
+
+def _flat(m: dict[str, Any]) -> dict[str, float]:
+    iae = m["iae"]
+    return {
+        "iae_x": iae["x"],
+        "iae_y": iae["y"],
+        "iae_z": iae["z"],
+        "iae_total": iae["x"] + iae["y"] + iae["z"],
+        "max_sum_x": m["max_sum_abs_error"]["x"],
+        "max_sum_y": m["max_sum_abs_error"]["y"],
+        "max_sum_z": m["max_sum_abs_error"]["z"],
+        "funnel_exit_steps": float(m["funnel_exit_steps_total"]),
+        "mean_return": m["mean_return"],
+        "cost": m["cost"],
+        "diverged": float(m["diverged"]),
+    }
+
+
+def summarize_episodes(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean and 95 % CI half-width of each flat metric over episodes."""
+    flat = [_flat(r) for r in rows]
+    return {
+        key: {
+            "mean": float(np.mean([f[key] for f in flat])),
+            "ci95": _ci95(np.array([f[key] for f in flat])),
+        }
+        for key in flat[0]
+    }
+
+
+def write_results(res: dict[str, Any], out: str | Path, plots: bool = True) -> None:
+    """``results.json``, ``results.csv`` and one PNG of true errors per episode."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {k: v for k, v in res.items() if k not in ("traces", "funnel")}
+    (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    with open(out / "results.csv", "w", newline="") as fh:
+        rows = [
+            {"episode": k, "seed": r["seed"], **_flat(r)} for k, r in enumerate(res["episodes"])
+        ]
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    if plots and "traces" in res:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        tr, fu = res["traces"], res["funnel"]
+        t = (np.arange(tr.shape[0]) + 1) * res["dt"]
+        for k in range(tr.shape[1]):
+            fig, axes = plt.subplots(1, 3, figsize=(12, 3.2), sharex=True)
+            for c, ax in enumerate(axes):
+                for i in range(tr.shape[2]):
+                    ax.plot(t, tr[:, k, i, c], lw=0.9, label=f"AUV{i + 1}")
+                ax.plot(t, fu[:, k, 0, c, 0], "r:", lw=0.8)
+                ax.plot(t, -fu[:, k, 0, c, 1], "r:", lw=0.8)
+                ax.set_title(f"{'xyz'[c]} error [m]", fontsize=9)
+                ax.set_xlabel("t [s]")
+            axes[0].legend(fontsize=7)
+            fig.suptitle(f"{res['policy']}: episode {k} (seed {res['episodes'][k]['seed']})")
+            fig.tight_layout()
+            fig.savefig(out / f"episode_{k:03d}.png", dpi=90)
+            plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="evaluate", description="Evaluate a policy.")
+    p.add_argument("--policy", required=True, help=f"{sorted(CONTROLLERS)} or a model .zip")
+    p.add_argument("--scenario", default="paper", help="'paper', 'randomized' or a TOML file")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=float, default=None)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--no-plots", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    scenario, spec = args.scenario, None
+    if scenario == "randomized":
+        from .train import train_distribution
+
+        scenario, spec = "paper", train_distribution()
+    res = evaluate(
+        args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec
+    )
+    write_results(res, args.out, plots=not args.no_plots)
+    s = res["summary"]
+    print(
+        f"{args.policy}: IAE total {s['iae_total']['mean']:.1f} "
+        f"+- {s['iae_total']['ci95']:.1f} m s, "
+        f"funnel exits {s['funnel_exit_steps']['mean']:.0f}, return {s['mean_return']['mean']:.1f} "
+        f"-> {args.out}/results.json"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

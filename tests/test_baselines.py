@@ -1,0 +1,111 @@
+"""Residual RL baselines: the SB3 VecEnv adapter, training, resume, evaluation, benchmark."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.env_checker import check_env  # noqa: E402, F401
+
+from auv_formation_env import scenario as scn  # noqa: E402
+from auv_formation_env.cli import main as cli  # noqa: E402
+from auv_formation_env.runner import run  # noqa: E402
+from baselines.benchmark import run_benchmark  # noqa: E402
+from baselines.config import TrainConfig  # noqa: E402
+from baselines.evaluate import evaluate  # noqa: E402
+from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
+from baselines.train import train  # noqa: E402
+
+
+@pytest.mark.parametrize("n", [2, 4, 8])
+def test_vec_env_shapes_and_sb3_trains_on_it(n):
+    # two neighbour slots whatever N: one policy serves every formation size
+    sc = scn.generate(n, graph="layered")
+    env = FormationSB3VecEnv(num_formations=3, scenario=sc, horizon=2.0, max_neighbours=2)
+    assert env.num_envs == 3 * n
+    obs = env.reset()
+    assert obs.shape == (3 * n, 40) and obs.dtype == np.float32
+    env.step_async(np.zeros((3 * n, 3), dtype=np.float32))
+    o, r, d, infos = env.step_wait()
+    assert o.shape == (3 * n, 40) and r.shape == (3 * n,) and d.shape == (3 * n,)
+    assert len(infos) == 3 * n and "cost" in infos[0]
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=24, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=3 * n * 16)
+    assert model.num_timesteps >= 3 * n * 16
+
+
+def test_vec_env_autoresets_whole_formations():
+    env = FormationSB3VecEnv(num_formations=2, horizon=0.3)
+    first = env.reset()
+    for _ in range(3):
+        env.step_async(np.zeros((8, 3), dtype=np.float32))
+        obs, _, dones, infos = env.step_wait()
+    assert dones.all()
+    assert infos[0]["TimeLimit.truncated"] is True
+    assert "terminal_observation" in infos[5] and infos[5]["episode"]["l"] == 3
+    # the restarted formations begin again at t = 0 (same seeds stream -> new seeds)
+    assert np.all(env.core.sim.kb == 0)
+    assert obs.shape == first.shape
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_train_save_evaluate_and_resume(tmp_path, algo):
+    cfg = TrainConfig(
+        algo=algo,
+        steps=2048,
+        out=str(tmp_path / algo),
+        num_formations=2,
+        horizon=5.0,
+        checkpoint_every=1024,
+        n_steps=64,
+        batch_size=256,
+        learning_starts=256,
+        buffer_size=5000,
+        tensorboard=False,
+    )
+    path = train(cfg, progress=False)
+    assert path.exists()
+    saved = json.loads((tmp_path / algo / "config.json").read_text())
+    assert saved["algo"] == algo and saved["steps"] == 2048
+    res = evaluate(str(path), "paper", episodes=2, seed=0, horizon=3.0)
+    assert len(res["episodes"]) == 2 and np.isfinite(res["summary"]["iae_total"]["mean"])
+    ckpts = sorted((tmp_path / algo / "checkpoints").glob(f"{algo}_*_steps.zip"))
+    assert ckpts
+    resumed = TrainConfig(**{**cfg.to_dict(), "steps": 4096, "resume": str(ckpts[-1])})
+    train(resumed, progress=False)
+    stats = json.loads((tmp_path / algo / "train_stats.json").read_text())
+    assert stats["resumed_from"] >= 1024
+    assert stats["timesteps"] >= 4096
+
+
+def test_evaluate_reference_equals_the_closed_loop_runner():
+    res = evaluate("reference", "paper", episodes=1, seed=0, horizon=30.0, record=False)
+    m = run(scn.paper(), horizon=30.0, seed=0).metrics
+    got = res["episodes"][0]
+    for key in ("iae", "max_sum_abs_error", "max_abs_input", "funnel_exit_steps"):
+        assert got[key] == m[key], key
+
+
+def test_evaluate_cli_writes_results(tmp_path):
+    out = tmp_path / "eval"
+    args = ["evaluate", "--policy", "backstepping", "--episodes", "2", "--horizon", "3"]
+    assert cli(args + ["--out", str(out)]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["controller"] == "backstepping" and len(doc["episodes"]) == 2
+    assert (out / "results.csv").read_text().startswith("episode,seed,iae_x")
+    assert len(list(out.glob("episode_*.png"))) == 2
+    assert cli(["evaluate", "--policy", "missing.zip", "--out", str(out)]) == 2
+
+
+def test_benchmark_quick_suite(tmp_path):
+    rows = run_benchmark("quick", out=tmp_path, episodes=2, horizon=3.0)
+    tiers = {r["tier"] for r in rows}
+    assert tiers == {"paper", "loss_50"}
+    table = (tmp_path / "table.md").read_text()
+    assert "PPC + RSIOP" in table and "+-" in table
+    assert (tmp_path / "iae.png").exists() and (tmp_path / "results.csv").exists()
