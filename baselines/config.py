@@ -39,6 +39,10 @@ class TrainConfig:
         n_epochs: PPO epochs per rollout.
         gamma: discount factor.
         net_arch: hidden layer sizes of the policy and value networks.
+        log_std_init: initial log standard deviation of the Gaussian policy (PPO; -2 gives a
+            residual of ~3 % of the limits at first, so training starts from the reference).
+        normalize_reward: scale rewards by a running estimate of the return's spread
+            (``VecNormalize``, rewards only: observations are already normalised).
         buffer_size: SAC replay buffer size.
         learning_starts: SAC steps before learning starts.
         train_freq: SAC environment steps (of all slots) between gradient steps.
@@ -63,6 +67,8 @@ class TrainConfig:
     n_epochs: int = 5
     gamma: float = 0.99
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    log_std_init: float = -2.0
+    normalize_reward: bool = True
     buffer_size: int = 300_000
     learning_starts: int = 5_000
     train_freq: int = 1

@@ -93,7 +93,20 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     print("training config:\n" + json.dumps(cfg.to_dict(), indent=1))
     cfg.save(out / "config.json")
+    from stable_baselines3.common.vec_env import VecNormalize
+
     env = make_env(cfg)
+    if cfg.normalize_reward:
+        env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+        if cfg.resume:
+            ck = Path(cfg.resume)
+            stats = ck.with_name(
+                ck.stem.replace(f"{cfg.algo}_", f"{cfg.algo}_vecnormalize_", 1) + ".pkl"
+            )
+            if not stats.exists():
+                stats = ck.with_suffix(".vecnormalize.pkl")
+            if stats.exists():
+                env = VecNormalize.load(str(stats), env.venv)
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     tb = str(out / "tb") if cfg.tensorboard else None
     if cfg.resume:
@@ -116,6 +129,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
             device="cpu",
         )
         if cfg.algo == "ppo":
+            common["policy_kwargs"]["log_std_init"] = cfg.log_std_init
             model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
         else:
             model = SAC(
@@ -133,6 +147,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
             save_path=str(out / "checkpoints"),
             name_prefix=cfg.algo,
             save_replay_buffer=cfg.algo == "sac",
+            save_vecnormalize=cfg.normalize_reward,
         )
     ]
     if progress:
@@ -147,6 +162,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     wall = time.perf_counter() - t0
     path = out / "model.zip"
     model.save(path)
+    if cfg.normalize_reward:
+        env.save(str(path.with_suffix(".vecnormalize.pkl")))
     (out / "train_stats.json").write_text(
         json.dumps(
             {"timesteps": int(model.num_timesteps), "wall_s": wall, "resumed_from": start}, indent=1

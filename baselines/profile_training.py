@@ -1,0 +1,66 @@
+"""How much of SB3 PPO's training wall time the environment takes (prints its figures).
+
+    python -m baselines.profile_training [--steps 300000]
+
+Times every ``step_wait``/``reset`` of the VecEnv during a PPO run with the shipped policy's
+settings; the rest is SB3 (rollout bookkeeping, the policy's forward passes, the updates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from .config import TrainConfig
+from .train import make_env, set_threads
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=300_000)
+    p.add_argument("--num-formations", type=int, default=32)
+    args = p.parse_args(argv)
+    cfg = TrainConfig(steps=args.steps, num_formations=args.num_formations, tensorboard=False)
+    set_threads(cfg.threads)
+    from stable_baselines3 import PPO
+
+    env = make_env(cfg)
+    spent = [0.0]
+    step_wait, reset = env.step_wait, env.reset
+
+    def timed_step_wait():
+        t0 = time.perf_counter()
+        out = step_wait()
+        spent[0] += time.perf_counter() - t0
+        return out
+
+    def timed_reset():
+        t0 = time.perf_counter()
+        out = reset()
+        spent[0] += time.perf_counter() - t0
+        return out
+
+    env.step_wait, env.reset = timed_step_wait, timed_reset
+    model = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=list(cfg.net_arch)),
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=cfg.steps)
+    total = time.perf_counter() - t0
+    print(
+        f"PPO {model.num_timesteps} timesteps in {total:.1f} s "
+        f"({model.num_timesteps / total:.0f} timesteps/s); environment {spent[0]:.1f} s "
+        f"= {100 * spent[0] / total:.1f} % of the wall time"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
