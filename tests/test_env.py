@@ -291,3 +291,15 @@ def test_randomized_scenarios_vary_and_stay_inside_the_funnel_at_start():
     assert len(set(np.round(s.lrow[:, 0, 11], 6))) > 8  # delays differ
     assert len(set(np.round(s.dscale, 6))) > 8  # current strength differs
     assert isinstance(s.scenarios[0].links[1].loss, LossModel)
+
+
+def test_human_render_mode_runs_headless():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = afe.parallel_env(render_mode="human", horizon=0.3)
+    env.reset(seed=0)
+    while env.agents:
+        env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
+    assert env.render() is None
+    env.close()
