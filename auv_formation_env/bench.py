@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numba
 
+from . import atomic
 from .controllers import ControllerConfig
 from .core import Simulation
 from .estimators import EstimatorConfig
@@ -86,7 +87,7 @@ def run_benchmark(quick: bool = False, repeat: int = 3, out: Path | None = None)
         )
     res["env"] = _bench_envs(quick)
     if out is not None:
-        Path(out).write_text(json.dumps(res, indent=1))
+        atomic.write_text(out, json.dumps(res, indent=1))
     return res
 
 

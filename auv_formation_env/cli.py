@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import __version__
+from . import __version__, atomic
 
 __all__ = ["main", "build_parser"]
 
@@ -160,7 +160,7 @@ def _cmd_simulate(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {"run": {**res.metrics, "params": res.params, "links": res.links}}
-    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    atomic.write_text(out / "metrics.json", json.dumps(doc, indent=1, allow_nan=False))
     if not args.no_figures:
         plotting.plot_all(res, scenario, out)
     m = res.metrics

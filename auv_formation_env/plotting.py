@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .atomic import save_figure  # noqa: E402
 from .runner import RunResult  # noqa: E402
 from .virtual_point import point  # noqa: E402
 
@@ -55,7 +56,7 @@ def plot_trajectories(result: RunResult, scenario, path: Path, title: str = "") 
     ax2.legend(fontsize=8)
     fig.suptitle(title or "Trajectories of the virtual points")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -76,7 +77,7 @@ def plot_prediction_errors(result: RunResult, path: Path, kind: str = "position"
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{kind.capitalize()} prediction error (estimate - truth)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -97,7 +98,7 @@ def plot_inputs(result: RunResult, scenario, path: Path) -> Path:
     axes[-1].set_xlabel("t [s]")
     fig.suptitle("Applied control inputs (dotted: limits)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -121,7 +122,7 @@ def plot_formation_errors(result: RunResult, path: Path, title: str = "") -> Pat
         axes[-1, c].set_xlabel("t [s]")
     fig.suptitle(title or "Formation errors (true) and the prescribed funnel")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from . import atomic
 from .controllers import ControllerConfig
 from .estimators import EstimatorConfig
 from .runner import RunResult, run
@@ -286,7 +287,7 @@ def write_outputs(
             "prediction_settling_time": "s",
         },
     }
-    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    atomic.write_text(out / "metrics.json", json.dumps(doc, indent=1, allow_nan=False))
     files: list[str] = []
     if figures:
         main, bs = results["ppc_rsiop"], results["backstepping_delayed"]
@@ -316,5 +317,5 @@ def write_outputs(
             ).name,
         ]  # fmt: skip
     wall = {name: res.wall_time for name, res in results.items()}
-    (out / "report.md").write_text(render_report(results, scenario, files, wall))
+    atomic.write_text(out / "report.md", render_report(results, scenario, files, wall))
     return doc

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from . import atomic
 from .actuators import MODELS as ACTUATOR_MODELS
 from .actuators import ActuatorParams
 from .communication import DELAY_MODELS, LOSS_MODELS, DelayModel, LinkConfig, LossModel
@@ -220,7 +221,7 @@ class Scenario:
 
     def save(self, path: str | Path) -> None:
         """Write the scenario to a TOML file."""
-        Path(path).write_text(self.to_toml())
+        atomic.write_text(path, self.to_toml())
 
 
 # ----------------------------------------------------------------------------- validation helpers

@@ -11,7 +11,6 @@ default). Writes ``table.md`` (mean and 95 % CI), ``results.csv``, ``results.jso
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import time
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario, builtin, generate
 
@@ -144,7 +144,7 @@ def run_benchmark(
 
 
 def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> None:
-    (out / "results.json").write_text(json.dumps(rows, indent=1, allow_nan=False))
+    atomic.write_text(out / "results.json", json.dumps(rows, indent=1, allow_nan=False))
     keys = [
         "iae_x",
         "iae_y",
@@ -155,16 +155,13 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         "cost",
         "diverged",
     ]
-    with open(out / "results.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(
-            ["tier", "policy", "episodes"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")]
-        )
-        for r in rows:
-            w.writerow(
-                [r["tier"], r["policy"], r["episodes"]]
-                + [r["summary"][k][s] for k in keys for s in ("mean", "ci95")]
-            )
+    header = ["tier", "policy", "episodes"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")]
+    body = [
+        [r["tier"], r["policy"], r["episodes"]]
+        + [r["summary"][k][s] for k in keys for s in ("mean", "ci95")]
+        for r in rows
+    ]
+    atomic.write_csv(out / "results.csv", header, body)
     lines = [
         f"Suite `{suite}`: {rows[0]['episodes']} test episodes per tier (seeds from "
         f"{TEST_SEED_BASE}), {horizon:g} s each; mean +- 95 % CI. IAE is the sum over AUVs and "
@@ -186,7 +183,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
             f"{s['iae_y']['mean']:.1f} | {s['iae_z']['mean']:.1f} | {f('funnel_exit_steps', 0)} | "
             f"{s['diverged']['mean']:.1f} | {s['mean_return']['mean']:.1f} |"
         )
-    (out / "table.md").write_text("\n".join(lines) + "\n")
+    atomic.write_text(out / "table.md", "\n".join(lines) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -214,7 +211,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
     ax.set_ylabel("IAE total [m s] (log)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "iae.png", dpi=100)
+    atomic.save_figure(fig, out / "iae.png", dpi=100)
     plt.close(fig)
 
 

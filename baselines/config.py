@@ -6,6 +6,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from auv_formation_env import atomic
+
 __all__ = ["TrainConfig", "TRAIN_SEED_BASE", "TEST_SEED_BASE"]
 
 #: Training episodes draw their seeds below this; the benchmark's test seeds start at
@@ -91,7 +93,7 @@ class TrainConfig:
 
     def save(self, path: str | Path) -> None:
         """Write the config as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        atomic.write_text(path, json.dumps(self.to_dict(), indent=1) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:

@@ -12,7 +12,6 @@ batched core (one formation each), seeded ``seed, seed + 1, ...``.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from auv_formation_env import atomic
 from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.estimators import EstimatorConfig
@@ -183,14 +183,9 @@ def write_results(res: dict[str, Any], out: str | Path, plots: bool = True) -> N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {k: v for k, v in res.items() if k not in ("traces", "funnel")}
-    (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
-    with open(out / "results.csv", "w", newline="") as fh:
-        rows = [
-            {"episode": k, "seed": r["seed"], **_flat(r)} for k, r in enumerate(res["episodes"])
-        ]
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    atomic.write_text(out / "results.json", json.dumps(doc, indent=1, allow_nan=False))
+    rows = [{"episode": k, "seed": r["seed"], **_flat(r)} for k, r in enumerate(res["episodes"])]
+    atomic.write_csv(out / "results.csv", list(rows[0]), [list(r.values()) for r in rows])
     if plots and "traces" in res:
         import matplotlib
 
@@ -211,7 +206,7 @@ def write_results(res: dict[str, Any], out: str | Path, plots: bool = True) -> N
             axes[0].legend(fontsize=7)
             fig.suptitle(f"{res['policy']}: episode {k} (seed {res['episodes'][k]['seed']})")
             fig.tight_layout()
-            fig.savefig(out / f"episode_{k:03d}.png", dpi=90)
+            atomic.save_figure(fig, out / f"episode_{k:03d}.png", dpi=90)
             plt.close(fig)
 
 

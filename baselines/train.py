@@ -16,6 +16,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 
 from .config import TrainConfig
@@ -164,10 +165,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     model.save(path)
     if cfg.normalize_reward:
         env.save(str(path.with_suffix(".vecnormalize.pkl")))
-    (out / "train_stats.json").write_text(
+    atomic.write_text(
+        out / "train_stats.json",
         json.dumps(
             {"timesteps": int(model.num_timesteps), "wall_s": wall, "resumed_from": start}, indent=1
-        )
+        ),
     )
     print(f"saved {path} after {model.num_timesteps} timesteps ({wall:.0f} s)")
     return path

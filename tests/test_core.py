@@ -304,3 +304,19 @@ def test_set_scenario_swaps_one_formation():
         sim.set_scenario(0, too_slow)
     with pytest.raises(ValueError, match="graph"):
         sim.set_scenario(0, scn.generate(3))
+
+
+def test_atomic_writes_leave_no_partial_file(tmp_path, monkeypatch):
+    from auv_formation_env import atomic
+
+    target = tmp_path / "metrics.json"
+    atomic.write_text(target, "old")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic.os, "replace", boom)
+    with pytest.raises(KeyboardInterrupt):
+        atomic.write_text(target, "new but interrupted")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]  # no temporary left
