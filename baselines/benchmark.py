@@ -6,6 +6,8 @@ Test episodes are seeded from :data:`baselines.config.TEST_SEED_BASE` upwards, a
 never draws from, so the split is fixed. Compares backstepping + delayed, PPC + delayed,
 PPC + RSIOP, PPC + oracle (an upper bound) and residual RL policies (the shipped PPO policy by
 default). Writes ``table.md`` (mean and 95 % CI), ``results.csv``, ``results.json`` and bar plots.
+Each finished (tier, policy) cell is kept in ``out/cells/``: rerunning an interrupted suite with
+the same arguments reuses them instead of recomputing.
 """
 
 from __future__ import annotations
@@ -113,27 +115,31 @@ def run_benchmark(
     for tname in tiers:
         tier = TIERS[tname]
         for pol in policies:
-            t0 = time.perf_counter()
-            res = evaluate(
-                pol,
-                tier.scenario(),
-                episodes=n_ep,
-                seed=TEST_SEED_BASE,
-                horizon=hor,
-                randomize=tier.randomize,
-                record=False,
-            )
             label = LABELS.get(pol, "residual RL: " + Path(pol).parent.name)
-            rows.append(
-                {
+            key = _cell_key(suite, tname, pol, n_ep, hor)
+            cell = out / "cells" / f"{tname}__{key['id']}.json"
+            row = _load_cell(cell, key)
+            if row is None:
+                t0 = time.perf_counter()
+                res = evaluate(
+                    pol,
+                    tier.scenario(),
+                    episodes=n_ep,
+                    seed=TEST_SEED_BASE,
+                    horizon=hor,
+                    randomize=tier.randomize,
+                    record=False,
+                )
+                row = {
                     "tier": tname,
                     "policy": label,
                     "summary": res["summary"],
                     "episodes": n_ep,
                     "wall_s": time.perf_counter() - t0,
                 }
-            )
-            s = res["summary"]
+                atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
+            rows.append(row)
+            s = row["summary"]
             print(
                 f"{tname:12s} {label:32s} IAE {s['iae_total']['mean']:9.1f} "
                 f"+- {s['iae_total']['ci95']:7.1f}  exits {s['funnel_exit_steps']['mean']:8.0f}  "
@@ -141,6 +147,40 @@ def run_benchmark(
             )
     _write(rows, out, suite, hor)
     return rows
+
+
+def _cell_key(suite: str, tier: str, policy: str, episodes: int, horizon: float) -> dict:
+    """What a finished (tier, policy) cell depends on; a policy file by size and content hash."""
+    import hashlib
+
+    ident = policy
+    digest = ""
+    if Path(policy).exists():
+        digest = hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:16]
+        ident = f"{Path(policy).parent.name}-{digest}"
+    from auv_formation_env import __version__
+
+    return {
+        "suite": suite,
+        "tier": tier,
+        "policy": policy,
+        "digest": digest,
+        "episodes": episodes,
+        "horizon": horizon,
+        "version": __version__,
+        "id": ident.replace("/", "_"),
+    }
+
+
+def _load_cell(path: Path, key: dict) -> dict | None:
+    """A finished cell of an earlier, interrupted run of the same suite (None to compute it)."""
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return doc["row"] if doc.get("key") == key else None
 
 
 def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> None:

@@ -32,7 +32,8 @@ class TrainConfig:
         control_period: agent control period [s].
         residual_authority: residual scale, a fraction of each channel's limit.
         checkpoint_every: save a checkpoint every this many timesteps.
-        resume: a checkpoint ``.zip`` to continue from (the step count continues).
+        resume: a checkpoint ``.zip`` to continue from (the step count continues), or
+            ``"auto"``: the newest checkpoint in ``out/checkpoints`` if any.
         tensorboard: write TensorBoard logs under ``out/tb``.
         threads: torch threads (set once, at start).
         learning_rate: optimiser step size.

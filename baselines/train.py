@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -84,11 +86,70 @@ class _Progress:
         return Bar()
 
 
+def _resolve_resume(cfg: TrainConfig, out: Path) -> str | None:
+    """``--resume auto`` picks the newest checkpoint in ``out/checkpoints`` (None if none)."""
+    if cfg.resume != "auto":
+        if cfg.resume and not Path(cfg.resume).exists():
+            raise FileNotFoundError(f"no checkpoint {cfg.resume!r} to resume from")
+        return cfg.resume
+    found = sorted(
+        (out / "checkpoints").glob(f"{cfg.algo}_*_steps.zip"),
+        key=lambda p: int(p.stem.split("_")[-2]),
+    )
+    return str(found[-1]) if found else None
+
+
+def save_model(model, path: Path) -> Path:
+    """``model.save`` atomically (SB3 writes the zip in place)."""
+    tmp = path.with_name(f".{path.stem}.tmp.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def save_vecnormalize(env, path: Path) -> Path:
+    """The reward-normalisation statistics, atomically."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    env.save(str(tmp))
+    os.replace(tmp, path)
+    return path
+
+
+class _Checkpointer:
+    """Every ``every`` calls (and on a signal), save model, normalisation statistics and SAC's
+    replay buffer atomically as ``{algo}_{steps}_steps.zip`` and friends."""
+
+    def __new__(cls, directory: Path, cfg: TrainConfig, env, every: int, stop: dict):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Checkpointer(BaseCallback):
+            def save(self, model=None) -> Path:
+                model = model or self.model
+                directory.mkdir(parents=True, exist_ok=True)
+                steps = int(model.num_timesteps)
+                path = directory / f"{cfg.algo}_{steps}_steps.zip"
+                save_model(model, path)
+                if cfg.normalize_reward:
+                    save_vecnormalize(env, directory / f"{cfg.algo}_vecnormalize_{steps}_steps.pkl")
+                if cfg.algo == "sac":
+                    tmp = directory / f".{cfg.algo}_replay_buffer_{steps}_steps.tmp.pkl"
+                    model.save_replay_buffer(tmp)
+                    os.replace(tmp, directory / f"{cfg.algo}_replay_buffer_{steps}_steps.pkl")
+                return path
+
+            def _on_step(self) -> bool:
+                if self.n_calls % every == 0:
+                    self.save()
+                return stop["signal"] is None
+
+        return Checkpointer()
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> Path:
     """Run one training; returns the path of the saved model."""
     set_threads(cfg.threads)
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -96,11 +157,12 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     cfg.save(out / "config.json")
     from stable_baselines3.common.vec_env import VecNormalize
 
+    resume = _resolve_resume(cfg, out)
     env = make_env(cfg)
     if cfg.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
-        if cfg.resume:
-            ck = Path(cfg.resume)
+        if resume:
+            ck = Path(resume)
             stats = ck.with_name(
                 ck.stem.replace(f"{cfg.algo}_", f"{cfg.algo}_vecnormalize_", 1) + ".pkl"
             )
@@ -110,11 +172,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
                 env = VecNormalize.load(str(stats), env.venv)
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     tb = str(out / "tb") if cfg.tensorboard else None
-    if cfg.resume:
-        model = algo.load(cfg.resume, env=env, tensorboard_log=tb)
+    if resume:
+        model = algo.load(resume, env=env, tensorboard_log=tb)
         if cfg.algo == "sac":
-            buf = Path(cfg.resume).with_name(
-                Path(cfg.resume).stem.replace(cfg.algo, f"{cfg.algo}_replay_buffer") + ".pkl"
+            buf = Path(resume).with_name(
+                Path(resume).stem.replace(f"{cfg.algo}_", f"{cfg.algo}_replay_buffer_", 1) + ".pkl"
             )
             if buf.exists():
                 model.load_replay_buffer(buf)
@@ -142,35 +204,45 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
                 **common,
             )
     start = int(model.num_timesteps)
-    callbacks = [
-        CheckpointCallback(
-            save_freq=max(1, cfg.checkpoint_every // env.num_envs),
-            save_path=str(out / "checkpoints"),
-            name_prefix=cfg.algo,
-            save_replay_buffer=cfg.algo == "sac",
-            save_vecnormalize=cfg.normalize_reward,
-        )
-    ]
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):  # noqa: ARG001 - signal handler signature
+        stop["signal"] = signum
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    ckpt = _Checkpointer(
+        out / "checkpoints", cfg, env, max(1, cfg.checkpoint_every // env.num_envs), stop
+    )
+    callbacks = [ckpt]
     if progress:
         callbacks.append(_Progress(cfg.steps, start))
     t0 = time.perf_counter()
-    model.learn(
-        total_timesteps=max(0, cfg.steps - start),
-        callback=CallbackList(callbacks),
-        reset_num_timesteps=False,
-        tb_log_name=cfg.algo,
-    )
+    try:
+        model.learn(
+            total_timesteps=max(0, cfg.steps - start),
+            callback=CallbackList(callbacks),
+            reset_num_timesteps=False,
+            tb_log_name=cfg.algo,
+        )
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     wall = time.perf_counter() - t0
+    stats = {"timesteps": int(model.num_timesteps), "wall_s": wall, "resumed_from": start}
+    if stop["signal"] is not None:
+        last = ckpt.save(model)
+        stats["interrupted_by_signal"] = int(stop["signal"])
+        atomic.write_text(out / "train_stats.json", json.dumps(stats, indent=1))
+        print(
+            f"interrupted at {model.num_timesteps} timesteps; checkpoint {last}; "
+            f"continue with --resume {last} (or --resume auto)"
+        )
+        return last
     path = out / "model.zip"
-    model.save(path)
+    save_model(model, path)
     if cfg.normalize_reward:
-        env.save(str(path.with_suffix(".vecnormalize.pkl")))
-    atomic.write_text(
-        out / "train_stats.json",
-        json.dumps(
-            {"timesteps": int(model.num_timesteps), "wall_s": wall, "resumed_from": start}, indent=1
-        ),
-    )
+        save_vecnormalize(env, path.with_suffix(".vecnormalize.pkl"))
+    atomic.write_text(out / "train_stats.json", json.dumps(stats, indent=1))
     print(f"saved {path} after {model.num_timesteps} timesteps ({wall:.0f} s)")
     return path
 

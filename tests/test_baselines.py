@@ -109,3 +109,55 @@ def test_benchmark_quick_suite(tmp_path):
     table = (tmp_path / "table.md").read_text()
     assert "PPC + RSIOP" in table and "+-" in table
     assert (tmp_path / "iae.png").exists() and (tmp_path / "results.csv").exists()
+
+
+def test_sigterm_saves_a_checkpoint_and_auto_resume_continues(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "baselines.train", "--algo", "ppo", "--steps", "50000000",
+        "--num-formations", "2", "--horizon", "5", "--n-steps", "64", "--batch-size", "256",
+        "--tensorboard", "false", "--out", str(out), "--quiet",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while not (out / "config.json").exists() and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(8.0)  # let it learn a little
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 0, stderr
+    assert "interrupted at" in stdout
+    stats = json.loads((out / "train_stats.json").read_text())
+    assert stats["interrupted_by_signal"] == signal.SIGTERM
+    ckpts = list((out / "checkpoints").glob("ppo_*_steps.zip"))
+    assert ckpts and not (out / "model.zip").exists()
+    done = stats["timesteps"]
+    cfg = TrainConfig.load(out / "config.json")
+    cfg.steps = done + 512
+    cfg.resume = "auto"
+    train(cfg, progress=False)
+    stats = json.loads((out / "train_stats.json").read_text())
+    assert stats["resumed_from"] == done and stats["timesteps"] >= done + 512
+    assert (out / "model.zip").exists()
+
+
+def test_benchmark_resumes_finished_cells(tmp_path, monkeypatch):
+    run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
+    cells = sorted((tmp_path / "cells").glob("*.json"))
+    assert len(cells) == 2
+
+    def fail(*a, **k):
+        raise AssertionError("recomputed a finished cell")
+
+    import baselines.benchmark as bm
+
+    monkeypatch.setattr(bm, "evaluate", fail)
+    rows = run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
+    assert len(rows) == 2
+    with pytest.raises(AssertionError, match="recomputed"):  # other settings: not reused
+        run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=3, horizon=2.0)
