@@ -8,6 +8,8 @@ rsiop|delayed|dead-reckoning|oracle --out DIR``
     Any scenario file; writes ``metrics.json`` and the figures.
 ``auv-formation bench [--quick]``
     Times the closed-loop core and prints the figures.
+``auv-formation faults --out DIR``
+    Every shipped fault scenario under every reference controller: exits, IAE, recovery time.
 ``auv-formation train|evaluate|benchmark ...``
     The residual-RL baselines (:mod:`baselines`; ``train`` needs the ``rl`` extra).
 """
@@ -76,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    f = sub.add_parser("faults", help="every shipped fault scenario under every controller")
+    f.add_argument("--out", type=Path, required=True, help="output directory")
+    f.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
 
     for name, helptext in (
         ("train", "train a residual RL policy (baselines.train; needs the rl extra)"),
@@ -210,6 +216,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_reproduce(args)
         if args.command == "simulate":
             return _cmd_simulate(args)
+        if args.command == "faults":
+            from .fault_report import run_faults
+
+            rows = run_faults(args.out, horizon=args.horizon)
+            print(f"wrote {args.out}/faults.md and faults.json ({len(rows)} runs)")
+            return 0
         if args.command == "bench":
             from .bench import run_benchmark
 

@@ -268,6 +268,7 @@ def _kernel(
     ctl,
     est,
     mpar,
+    faults,
     # state
     x,
     x0,
@@ -328,6 +329,7 @@ def _kernel(
     n_b, n_auv = x.shape[0], x.shape[1]
     n_links = link_recv.shape[0]
     n_edges = edge_recv.shape[0]
+    n_faults = faults.shape[1]
     hq = q_send.shape[2]
     rsize = r_send.shape[2]
     p_ord = beta.shape[3]
@@ -419,6 +421,23 @@ def _kernel(
                             aa = min(abs(ucmd[c]), ee)
                             hh = mu * ee * aa - 0.5 * mu * aa * aa
                             tau[c] = hh if ucmd[c] >= 0.0 else -hh
+                    for f in range(n_faults):
+                        fk = faults[b, f, 0]
+                        if fk < 3.0 or int(faults[b, f, 1]) != i:
+                            continue
+                        if not (faults[b, f, 3] <= t < faults[b, f, 4]):
+                            continue
+                        ch = int(faults[b, f, 2])
+                        fv = faults[b, f, 5]
+                        if fk == 3.0:  # actuator_stuck
+                            tau[ch] = fv
+                        elif fk == 4.0:  # actuator_gain
+                            tau[ch] *= fv
+                        elif fk == 5.0:  # actuator_limit
+                            tau[ch] = min(max(tau[ch], -fv), fv)
+                        elif fk == 6.0:  # auv_lost: thrusters off, it drifts
+                            for c in range(3):
+                                tau[c] = 0.0
                     for c in range(5):
                         dist[c] = dscale[b] * sig_value(dsig[b, c], t) + gm_state[b, i, c]
                         if use_dist_tab:
@@ -499,6 +518,22 @@ def _kernel(
                                 ge_bad[b, lk] = 1
                         pl = lrow[b, lk, L_LB] if ge_bad[b, lk] == 1 else lrow[b, lk, L_LG]
                         lost = uniform(lkey, cnt) < pl
+                    extra = 0.0
+                    for f in range(n_faults):
+                        fk = faults[b, f, 0]
+                        if fk < 0.0 or not (faults[b, f, 3] <= t < faults[b, f, 4]):
+                            continue
+                        tg = int(faults[b, f, 1])
+                        if fk == 6.0 and tg == j:  # auv_lost: the sender is silent
+                            lost = True
+                        elif tg == lk:
+                            if fk == 0.0:  # link_outage
+                                lost = True
+                            elif fk == 1.0:  # burst_loss
+                                if uniform(lkey, cnt + 3) < faults[b, f, 5]:
+                                    lost = True
+                            elif fk == 2.0:  # delay_spike
+                                extra += faults[b, f, 5]
                     if lost:
                         lacc[b, lk, LK_LOST] += 1.0
                     else:
@@ -514,6 +549,7 @@ def _kernel(
                                 + lrow[b, lk, L_PROC]
                                 + lrow[b, lk, L_JITTER] * uniform(lkey, cnt + 2)
                             )
+                        arr += extra
                         if arr < last_arr[b, lk]:
                             arr = last_arr[b, lk]
                         if arr - t > lrow[b, lk, L_MAXDELAY] + 1e-9 or q_cnt[b, lk] >= hq:
@@ -896,12 +932,17 @@ class Simulation:
         horizon_steps = max(s.n_steps for s in scs) if max_steps is None else int(max_steps)
         self.max_steps = horizon_steps
         self._tabulate(scs, horizon_steps)
+        n_f = max([len(s.faults) for s in scs] + [1])
+        self.faults = np.stack([_pack_faults(s, n_f) for s in scs])
         self.ctl = self.controller.to_array()
         self.est = self.estimator.to_array()
         self.mpar = self.metrics_config.to_array(min(s.horizon for s in scs))
 
         # Buffers sized from the delay bounds.
         max_delay = float(self.lrow[:, :, 11].max()) if self.n_links else 0.0
+        # delay spikes lengthen packets' flight: size the queues for them
+        spikes = [f.value for s in scs for f in s.faults if f.kind == "delay_spike"]
+        max_delay += max(spikes, default=0.0)
         if buffer_delay is not None:
             if not (math.isfinite(buffer_delay) and buffer_delay >= max_delay):
                 raise ValueError(
@@ -1128,6 +1169,9 @@ class Simulation:
                 )
             dest[b] = 0.0
             dest[b, ..., : arr.shape[-1]] = arr
+        if len(scenario.faults) > self.faults.shape[1]:
+            raise ScenarioError("set_scenario: more faults than the batch was built with")
+        self.faults[b] = _pack_faults(scenario, self.faults.shape[1])
         self.prm[b] = pack_params(list(scenario.vehicles))
         self.act[b] = np.stack([a.to_array() for a in scenario.actuators])
         self.lrow[b] = rows
@@ -1174,6 +1218,7 @@ class Simulation:
             self.prm, self.act, self.lrow, self.lsig, self.dsig, self.dscale, self.gm,
             self.osig, self.leadsig, self.keys,
             self.lead_tab, self.off_tab, self.dist_tab, self.ctl, self.est, self.mpar,
+            self.faults,
             self.x, self.x0, self.u_ext, self.u_ref, self.g0, self.g0m, self.zeta0, self.zeta1,
             self.fresh, self.q_state, self.q_send, self.q_arr, self.q_head, self.q_cnt,
             self.last_arr, self.ge_bad, self.r_state, self.r_send, self.r_newest, self.r_n,
@@ -1305,6 +1350,15 @@ class Simulation:
     def state(self) -> np.ndarray:
         """True states ``(B, N, 10)`` (a view)."""
         return self.x
+
+
+def _pack_faults(sc: Scenario, width: int) -> np.ndarray:
+    from .faults import pack_faults
+
+    try:
+        return pack_faults(sc.faults, sc.graph.edges, sc.n_auv, width)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario key 'faults': {exc}") from exc
 
 
 def sig0(row: np.ndarray) -> float:

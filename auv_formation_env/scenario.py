@@ -71,6 +71,7 @@ class Scenario:
         horizon: duration [s], > 0.
         dt: simulation step [s], > 0 (physics, controller and link clock).
         seed: base seed of the random parts (losses, jitter, Gauss-Markov currents), >= 0.
+        faults: :class:`~auv_formation_env.faults.Fault` injections (default none).
     """
 
     name: str
@@ -86,6 +87,7 @@ class Scenario:
     horizon: float = 300.0
     dt: float = 0.01
     seed: int = 0
+    faults: tuple = ()
 
     def __post_init__(self) -> None:
         n = self.graph.n_auv
@@ -145,6 +147,16 @@ class Scenario:
         ):
             raise ScenarioError(f"scenario key 'seed': must be an integer >= 0, got {self.seed!r}")
         object.__setattr__(self, "seed", int(self.seed))
+        from .faults import Fault, pack_faults
+
+        faults = tuple(self.faults)
+        if not all(isinstance(f, Fault) for f in faults):
+            raise ScenarioError("scenario key 'faults': needs Fault objects")
+        try:
+            pack_faults(faults, self.graph.edges, n)
+        except ValueError as exc:
+            raise ScenarioError(f"scenario key 'faults': {exc}") from exc
+        object.__setattr__(self, "faults", faults)
 
     @property
     def n_auv(self) -> int:
@@ -211,6 +223,8 @@ class Scenario:
         }
         dd.update({"scale": dist.scale, "gm_sigma": list(dist.gm_sigma), "gm_tau": dist.gm_tau})
         d["disturbance"] = dd
+        if self.faults:
+            d["faults"] = [f.to_dict() for f in self.faults]
         return d
 
     def to_toml(self) -> str:
@@ -433,6 +447,7 @@ TOP_KEYS = (
     "links",
     "formation",
     "disturbance",
+    "faults",
 )
 
 
@@ -547,6 +562,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     seed = t.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"scenario key 'seed': must be an integer >= 0, got {seed!r}")
+    faults = _faults(t.get("faults", []))
     return Scenario(
         name=name,
         graph=graph,
@@ -561,7 +577,48 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         horizon=_number(t.get("horizon", 300.0), "horizon", 0.0, strict=True),
         dt=_number(t.get("dt", 0.01), "dt", 0.0, strict=True),
         seed=seed,
+        faults=faults,
     )
+
+
+def _faults(value: Any) -> tuple:
+    from .faults import Fault
+
+    if not isinstance(value, list):
+        raise ScenarioError("scenario key 'faults': must be an array of tables [[faults]]")
+    out = []
+    for k, entry in enumerate(value):
+        key = f"faults[{k}]"
+        e = _table(entry, key, ("kind", "start", "duration", "link", "auv", "channel", "value"))
+        for req in ("kind", "start", "duration"):
+            if req not in e:
+                raise ScenarioError(f"scenario key '{key}.{req}': missing (required)")
+        link = e.get("link")
+        if link is not None and (
+            not isinstance(link, list)
+            or len(link) != 2
+            or not all(isinstance(v, int) for v in link)
+        ):
+            raise ScenarioError(
+                f"scenario key '{key}.link': must be [receiver, sender] AUV numbers"
+            )
+        try:
+            out.append(
+                Fault(
+                    kind=e["kind"],
+                    start=_number(e["start"], f"{key}.start", 0.0),
+                    duration=_number(e["duration"], f"{key}.duration", 0.0, strict=True),
+                    link=tuple(link) if link is not None else None,
+                    auv=e.get("auv"),
+                    channel=e.get("channel"),
+                    value=_number(e.get("value", 0.0), f"{key}.value"),
+                )
+            )
+        except ValueError as exc:
+            if isinstance(exc, ScenarioError):
+                raise
+            raise ScenarioError(f"scenario key '{key}': {exc}") from exc
+    return tuple(out)
 
 
 def loads(text: str) -> Scenario:
@@ -589,7 +646,16 @@ def load(path: str | Path) -> Scenario:
     return loads(text)
 
 
-BUILTIN = ("paper",)
+FAULT_SCENARIOS = (
+    "fault_link_outage",
+    "fault_burst_loss",
+    "fault_delay_spike",
+    "fault_actuator_stuck",
+    "fault_actuator_gain",
+    "fault_actuator_limit",
+    "fault_auv_lost",
+)
+BUILTIN = ("paper", *FAULT_SCENARIOS)
 
 
 def builtin(name: str) -> Scenario:
