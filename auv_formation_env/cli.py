@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -33,8 +34,8 @@ def _positive(v: str) -> float:
         f = float(v)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
-    if not f > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    if not (f > 0 and math.isfinite(f)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {v}")
     return f
 
 

@@ -61,7 +61,7 @@ class Fault:
     value: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
+        if not isinstance(self.kind, str) or self.kind not in KINDS:
             raise ValueError(f"fault 'kind' must be one of {list(KINDS)}, got {self.kind!r}")
         for name in ("start", "duration", "value"):
             v = getattr(self, name)
@@ -82,7 +82,9 @@ class Fault:
                 raise ValueError(f"fault '{self.kind}' needs auv = an AUV number (1-based)")
             if self.link is not None:
                 raise ValueError(f"fault '{self.kind}' takes an auv, not a link")
-        if self.kind in ACTUATOR_KINDS and self.channel not in CHANNELS:
+        if self.kind in ACTUATOR_KINDS and (
+            not isinstance(self.channel, str) or self.channel not in CHANNELS
+        ):
             raise ValueError(f"fault '{self.kind}' needs channel = one of {list(CHANNELS)}")
         if self.kind == "auv_lost" and self.channel is not None:
             raise ValueError("fault 'auv_lost' takes no channel")

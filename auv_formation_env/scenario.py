@@ -343,7 +343,7 @@ def _actuator(value: Any, key: str, base: ActuatorParams) -> ActuatorParams:
     if "horizon" in t:
         kw["horizon"] = tuple(_vector(t["horizon"], 3, f"{key}.horizon"))
     if "model" in t:
-        if t["model"] not in ACTUATOR_MODELS:
+        if not isinstance(t["model"], str) or t["model"] not in ACTUATOR_MODELS:
             raise ScenarioError(
                 f"scenario key '{key}.model': must be one of {sorted(ACTUATOR_MODELS)}, "
                 f"got {t['model']!r}"
@@ -377,7 +377,7 @@ def _delay(value: Any, key: str) -> DelayModel:
         ),
     )
     model = t.get("model", "harmonic" if ("cos" in t or "sin" in t) else "constant")
-    if model not in DELAY_MODELS:
+    if not isinstance(model, str) or model not in DELAY_MODELS:
         raise ScenarioError(
             f"scenario key '{key}.model': must be one of {sorted(DELAY_MODELS)}, got {model!r}"
         )
@@ -417,7 +417,7 @@ def _delay(value: Any, key: str) -> DelayModel:
 def _loss(value: Any, key: str) -> LossModel:
     t = _table(value, key, ("model", "p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"))
     model = t.get("model", "bernoulli" if "p" in t else "none")
-    if model not in LOSS_MODELS:
+    if not isinstance(model, str) or model not in LOSS_MODELS:
         raise ScenarioError(
             f"scenario key '{key}.model': must be one of {sorted(LOSS_MODELS)}, got {model!r}"
         )

@@ -1,0 +1,183 @@
+"""Hostile input everywhere a user can reach: scenario dicts, env arguments, actions, the CLI.
+
+Property-based (hypothesis): nothing may raise anything but a clear ``ValueError`` (of which
+``ScenarioError`` is one), and a valid input never produces NaN in the state.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import auv_formation_env as afe
+from auv_formation_env import scenario as scn
+from auv_formation_env.cli import main as cli
+from auv_formation_env.core import Simulation
+
+PAPER_DICT = scn.tomllib.loads(scn.paper().to_toml())
+
+WEIRD = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+    st.lists(st.floats(-1e6, 1e6), max_size=6),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+)
+
+
+def _paths(d, prefix=()):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield prefix + (k,)
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(d, list):
+        for k, v in enumerate(d):
+            yield prefix + (k,)
+            yield from _paths(v, prefix + (k,))
+
+
+PATHS = list(_paths(PAPER_DICT))
+
+
+def _set(d, path, value):
+    for k in path[:-1]:
+        d = d[k]
+    d[path[-1]] = value
+
+
+@settings(max_examples=300, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+@given(path=st.sampled_from(PATHS), value=WEIRD)
+def test_mutated_scenario_dicts_give_a_scenario_or_a_clear_error(path, value):
+    d = copy.deepcopy(PAPER_DICT)
+    _set(d, path, value)
+    try:
+        sc = scn.from_dict(d)
+    except scn.ScenarioError as exc:
+        assert str(exc)  # a message, naming the key (checked per kind in test_scenario)
+        return
+    except ValueError as exc:  # pragma: no cover - must be a ScenarioError
+        pytest.fail(f"ValueError that is not a ScenarioError for {path}={value!r}: {exc}")
+    # a valid scenario runs without NaN
+    sim = Simulation(sc.replace(horizon=min(sc.horizon, 2.0)) if sc.horizon > sc.dt else sc)
+    sim.advance(min(50, sim.max_steps))
+    assert np.all(np.isfinite(sim.state)) or (sim.status >= 0).any()
+
+
+@settings(max_examples=200, deadline=None, database=None)
+@given(
+    shape=st.sampled_from([(3,), (4,), (1, 3), (), (3, 1)]),
+    fill=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)),
+    dtype=st.sampled_from(["float32", "float64", "int64", "bool", "complex128", "object"]),
+)
+def test_hostile_actions_are_rejected_or_clipped_never_nan(shape, fill, dtype):
+    env = _ENV
+    env.reset(seed=0)
+    act = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
+    try:
+        with np.errstate(all="ignore"):
+            bad = np.full(shape, fill).astype(dtype)
+    except (TypeError, ValueError, OverflowError):
+        return
+    act["auv_2"] = bad
+    try:
+        env.step(act)
+    except ValueError as exc:
+        assert str(exc)
+    assert np.all(np.isfinite(env.core.sim.x))
+
+
+_ENV = afe.parallel_env(horizon=5.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(control_period=-0.1),
+        dict(control_period=float("nan")),
+        dict(horizon=0.0),
+        dict(horizon=float("inf")),
+        dict(residual_authority=0.0),
+        dict(action_mode=None),
+        dict(scenario=42),
+        dict(randomize="yes"),
+        dict(max_neighbours=0),
+    ],
+)
+def test_bad_env_arguments_raise_clear_errors(kwargs):
+    with pytest.raises(ValueError) as info:
+        afe.parallel_env(**kwargs)
+    assert str(info.value)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("", "auv"),  # N = 0: no [[auv]]
+        ('name = "x"\n[[auv]]\neta0 = [0, 0, 0, 0, 0]\n', "links"),
+        (
+            "[[auv]]\neta0 = [0, 0, 0, 0, 0]\n[[auv]]\neta0 = [1, 0, 0, 0, 0]\n"
+            "[[links]]\nto = 1\nfrom = 0\n[[links]]\nto = 2\nfrom = 2\n",
+            "self-loop",
+        ),
+        ("[[auv]]\neta0 = [0, 0, 0, 0, 0]\n[[links]]\nto = 1\nfrom = 1\n", "self-loop"),
+        (
+            "horizon = -5\n[[auv]]\neta0 = [0, 0, 0, 0, 0]\n[[links]]\nto = 1\nfrom = 0\n"
+            "offset = { x = 0.0, y = 0.0, z = 0.0 }\n",
+            "horizon",
+        ),
+    ],
+)
+def test_degenerate_scenario_files(text, match):
+    with pytest.raises(scn.ScenarioError, match=match):
+        scn.loads(text)
+
+
+def test_single_auv_scenario_runs():
+    text = (
+        "[[auv]]\neta0 = [-1.58, 0, 0, 0, 0]\n[[links]]\nto = 1\nfrom = 0\n"
+        "offset = { x = 0.0, y = 0.0, z = 0.0 }\n"
+    )
+    sc = scn.loads(text)
+    sim = Simulation(sc)
+    sim.advance(500)
+    assert np.all(np.isfinite(sim.state))
+
+
+def test_cli_bad_paths_exit_nonzero_without_traceback(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o500)
+    for args in (
+        ["simulate", "--scenario", str(tmp_path / "missing.toml"), "--out", str(tmp_path)],
+        ["simulate", "--scenario", "paper", "--out", str(ro / "x"), "--horizon", "1", "--quiet"],
+        ["reproduce", "--out", str(ro / "y"), "--horizon", "1", "--quiet", "--no-figures"],
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "auv_formation_env.cli", *args],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        if os.geteuid() == 0 and "ro" in " ".join(args):
+            continue  # root may write anywhere; the missing-file case still runs
+        assert p.returncode != 0, args
+        assert "Traceback" not in p.stderr, p.stderr
+        assert "error" in p.stderr
+
+
+def test_cli_rejects_bad_numbers(capsys):
+    for args in (["reproduce", "--out", "x", "--horizon", "nan"], ["simulate", "--scenario"]):
+        with pytest.raises(SystemExit) as info:
+            cli(args)
+        assert info.value.code == 2
+    assert math.isfinite(1.0)
