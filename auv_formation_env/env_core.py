@@ -512,8 +512,15 @@ class FormationCore:
             "prediction_error": pred,
             "time": s.times.copy(),
             "diverged": diverged,
+            "faults_active": self.faults_active(),
         }
         return StepResult(obs, reward.astype(np.float64), terminated, truncated, info)
+
+    def faults_active(self) -> np.ndarray:
+        """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""
+        f = self.sim.faults
+        t = self.sim.times[:, None]
+        return ((f[..., 0] >= 0) & (f[..., 3] <= t) & (t < f[..., 4])).sum(axis=1)
 
     def state(self) -> np.ndarray:
         """Global state ``(B, N * 16 + 1)`` float32 for centralised critics: true poses and

@@ -145,6 +145,7 @@ class FormationParallelEnv(ParallelEnv):
                 "cost": float(r.info["cost"][0, i]),
                 "saturation": float(r.info["saturation"][0, i]),
                 "prediction_error": float(r.info["prediction_error"][0, i]),
+                "faults_active": int(r.info["faults_active"][0]),
             }
             for i, a in enumerate(self.agents)
         }

@@ -147,3 +147,16 @@ def test_oracle_ignores_link_faults():
     a.advance(1000)
     b.advance(1000)
     np.testing.assert_array_equal(a.state, b.state)
+
+
+def test_env_info_reports_active_faults():
+    import auv_formation_env as afe
+
+    sc = PAPER.replace(faults=(Fault("link_outage", 0.2, 0.3, link=(2, 1)),), horizon=1.0)
+    env = afe.parallel_env(scenario=sc)
+    env.reset(seed=0)
+    seen = []
+    while env.agents:
+        _, _, _, _, info = env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
+        seen.append(info["auv_1"]["faults_active"])
+    assert seen == [0, 1, 1, 1, 0, 0, 0, 0, 0, 0]  # active on [0.2, 0.5) s, seen at 0.1 s steps
