@@ -206,7 +206,9 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         f"Suite `{suite}`: {rows[0]['episodes']} test episodes per tier (seeds from "
         f"{TEST_SEED_BASE}), {horizon:g} s each; mean +- 95 % CI. IAE is the sum over AUVs and "
         "axes of the integral of the TRUE |e| [m s]; exits are AUV-steps (0.01 s) outside the "
-        "funnel; diverged is the fraction of episodes in which a vehicle pitched over.",
+        "funnel; diverged is the fraction of episodes in which a vehicle pitched over (a "
+        "diverged formation is frozen, so its IAE and exits stop growing there: compare those "
+        "rows with care).",
         "",
         "| tier | policy | IAE total [m s] | IAE x | IAE y | IAE z | funnel exits | diverged "
         "| return |",
