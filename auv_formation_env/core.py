@@ -80,6 +80,9 @@ MODES = {"reference": 0, "residual": 1, "direct": 2}
 
 _LINK_KEY = np.uint64(0x632BE59BD9B4E019)
 
+#: Largest memory the link buffers of one Simulation may take [bytes].
+MAX_BUFFER_BYTES = 4 * 2**30
+
 # Accumulator layouts.
 A_IAE, A_EXIT, A_LASTV, A_SSMAX, A_MAXT, A_SAT, A_TV, A_PREVT = 0, 3, 6, 9, 12, 15, 18, 21
 N_ACC = 24
@@ -954,6 +957,16 @@ class Simulation:
         self.queue_size = int(math.ceil(max_delay / (self.dt * min_period))) + 3
         span = max_delay * (self.estimator.order + 2) / self.estimator.steps
         self.history_size = int(math.ceil(span / self.estimator.spacing)) + 8
+        need = (
+            8.0 * len(scs) * max(1, self.n_links) * N_STATE * (self.queue_size + self.history_size)
+        )
+        if need > MAX_BUFFER_BYTES:
+            raise ScenarioError(
+                f"link buffers would need {need / 2**30:.3g} GiB: a delay bound of "
+                f"{max_delay:.4g} s at dt = {self.dt:.4g} s (message period {min_period} steps) "
+                f"for {len(scs)} formations x {self.n_links} links; shorten the delays (or "
+                "max_delay), lengthen dt or the message period, or use fewer formations"
+            )
         p = self.estimator.order
         nl = self.n_links
         self.x = np.zeros((b, n, N_STATE))
@@ -1002,8 +1015,17 @@ class Simulation:
     # ---------------------------------------------------------------------------- set-up
 
     def _tabulate(self, scs: list[Scenario], n_steps: int) -> None:
-        times = np.arange(n_steps + 1) * self.dt
         n = self.n_auv
+        needs = (
+            any(not s.leader.is_harmonic for s in scs)
+            or any(not o.is_harmonic for s in scs for o in s.offsets)
+            or any(s.disturbance.function is not None for s in scs)
+        )
+        if needs and n_steps > 50_000_000:
+            raise ScenarioError(
+                f"user-function signals are tabulated on the step grid; {n_steps} steps is too many"
+            )
+        times = np.arange(n_steps + 1) * self.dt if needs else np.zeros(0)
         self.lead_tab = np.zeros((0, 6))
         self.off_tab = np.zeros((0, self.n_edges, 6))
         self.dist_tab = np.zeros((0, n, 5))

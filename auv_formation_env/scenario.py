@@ -140,6 +140,12 @@ class Scenario:
             object.__setattr__(self, key, float(v))
         if self.dt > self.horizon:
             raise ScenarioError(f"scenario key 'dt': {self.dt} s is longer than the horizon")
+        if not 1e-5 <= self.dt <= 1.0:
+            raise ScenarioError(f"scenario key 'dt': must be in [1e-5, 1] s, got {self.dt!r}")
+        if self.horizon / self.dt > 1e10:
+            raise ScenarioError(
+                f"scenario keys 'horizon'/'dt': {self.horizon / self.dt:.3g} steps; at most 1e10"
+            )
         if (
             isinstance(self.seed, bool)
             or not isinstance(self.seed, (int, np.integer))

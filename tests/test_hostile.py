@@ -67,8 +67,13 @@ def test_mutated_scenario_dicts_give_a_scenario_or_a_clear_error(path, value):
         return
     except ValueError as exc:  # pragma: no cover - must be a ScenarioError
         pytest.fail(f"ValueError that is not a ScenarioError for {path}={value!r}: {exc}")
-    # a valid scenario runs without NaN
-    sim = Simulation(sc.replace(horizon=min(sc.horizon, 2.0)) if sc.horizon > sc.dt else sc)
+    # a valid scenario runs without NaN, or the core refuses it clearly (e.g. buffers for a
+    # delay of a day would not fit in memory)
+    try:
+        sim = Simulation(sc.replace(horizon=min(sc.horizon, 2.0)) if sc.horizon > sc.dt else sc)
+    except scn.ScenarioError as exc:
+        assert str(exc)
+        return
     sim.advance(min(50, sim.max_steps))
     assert np.all(np.isfinite(sim.state)) or (sim.status >= 0).any()
 
