@@ -44,6 +44,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -320,6 +321,8 @@ class FormationCore:
         horizon: episode length [s] (default the scenario's); episodes truncate there.
         max_neighbours: neighbour slots ``K`` in the observation (default: the graph's largest
             in-degree).
+        faults: extra :class:`~auv_formation_env.faults.Fault` injections (objects or dicts of
+            their fields, as in a scenario file's ``[[faults]]``), added to the scenario's.
     """
 
     def __init__(
@@ -336,8 +339,19 @@ class FormationCore:
         randomize: bool | RandomizeSpec | None = None,
         horizon: float | None = None,
         max_neighbours: int | None = None,
+        faults: Sequence[Any] | None = None,
     ) -> None:
         base = resolve_scenario(scenario)
+        if faults is not None:
+            from .faults import Fault
+
+            try:
+                fl = tuple(f if isinstance(f, Fault) else Fault(**dict(f)) for f in faults)
+            except TypeError as exc:
+                raise ValueError(
+                    f"faults: each entry is a Fault or its fields as a dict ({exc})"
+                ) from exc
+            base = base.replace(faults=base.faults + fl)
         if horizon is not None:
             if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
                 raise ValueError(f"horizon must be a number > 0 [s], got {horizon!r}")

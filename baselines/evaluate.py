@@ -224,6 +224,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    done = args.out / "results.json"
+    key = {k: str(v) for k, v in sorted(vars(args).items()) if k != "no_plots"}
+    if Path(args.policy).exists():
+        import hashlib
+
+        key["policy_sha256"] = hashlib.sha256(Path(args.policy).read_bytes()).hexdigest()
+    if done.exists():
+        try:
+            if json.loads(done.read_text()).get("args") == key:
+                print(f"{done} is complete for these arguments; nothing to do")
+                return 0
+        except (OSError, ValueError):
+            pass
     scenario, spec = args.scenario, None
     if scenario == "randomized":
         from .train import train_distribution
@@ -232,6 +245,7 @@ def main(argv=None) -> int:
     res = evaluate(
         args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec
     )
+    res["args"] = key
     write_results(res, args.out, plots=not args.no_plots)
     s = res["summary"]
     print(

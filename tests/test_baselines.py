@@ -161,3 +161,13 @@ def test_benchmark_resumes_finished_cells(tmp_path, monkeypatch):
     assert len(rows) == 2
     with pytest.raises(AssertionError, match="recomputed"):  # other settings: not reused
         run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=3, horizon=2.0)
+
+
+def test_evaluate_cli_skips_a_finished_run(tmp_path, capsys):
+    out = tmp_path / "e"
+    args = ["evaluate", "--policy", "reference", "--episodes", "1", "--horizon", "1"]
+    assert cli(args + ["--out", str(out), "--no-plots"]) == 0
+    first = (out / "results.json").stat().st_mtime_ns
+    assert cli(args + ["--out", str(out), "--no-plots"]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+    assert (out / "results.json").stat().st_mtime_ns == first

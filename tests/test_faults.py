@@ -160,3 +160,17 @@ def test_env_info_reports_active_faults():
         _, _, _, _, info = env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
         seen.append(info["auv_1"]["faults_active"])
     assert seen == [0, 1, 1, 1, 0, 0, 0, 0, 0, 0]  # active on [0.2, 0.5) s, seen at 0.1 s steps
+
+
+def test_env_takes_faults_as_an_argument():
+    import auv_formation_env as afe
+
+    env = afe.parallel_env(
+        horizon=1.0,
+        faults=[{"kind": "auv_lost", "start": 0.0, "duration": 1.0, "auv": 2}],
+    )
+    env.reset(seed=0)
+    env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
+    np.testing.assert_array_equal(env.core.sim.o_app[0, 1], 0.0)
+    with pytest.raises(ValueError, match="faults"):
+        afe.parallel_env(faults=[{"kind": "auv_lost", "begin": 0.0}])
