@@ -166,7 +166,7 @@ def _cmd_simulate(args) -> int:
         scenario = scenario.replace(horizon=args.horizon)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"run": {**res.metrics, "params": res.params, "links": res.links}}
+    doc = {"run": {**res.metrics, "params": res.params, "link_names": res.links}}
     atomic.write_text(out / "metrics.json", json.dumps(doc, indent=1, allow_nan=False))
     if not args.no_figures:
         plotting.plot_all(res, scenario, out)

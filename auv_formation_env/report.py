@@ -273,7 +273,7 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     doc = {
         "runs": {
-            name: {**res.metrics, "params": res.params, "links": res.links}
+            name: {**res.metrics, "params": res.params, "link_names": res.links}
             for name, res in results.items()
         },
         "claims": claims(results, scenario),

@@ -131,3 +131,11 @@ def test_cli_simulate_and_its_errors(tmp_path, capsys):
 if __name__ == "__main__":
     GOLDEN.write_text(json.dumps(golden_metrics(), indent=1) + "\n")
     print(f"wrote {GOLDEN}")
+
+
+def test_metrics_json_keeps_per_link_statistics(tmp_path):
+    assert main(["simulate", "--scenario", "paper", "--out", str(tmp_path), "--horizon", "3",
+                 "--quiet", "--no-figures"]) == 0  # fmt: skip
+    doc = json.loads((tmp_path / "metrics.json").read_text())["run"]
+    assert doc["link_names"] == ["2<-1", "3<-1", "4<-2", "4<-3"]
+    assert doc["links"]["4<-2"]["sent"] == 301  # sent at t = 0, 0.01, ..., 3.0 s
