@@ -93,7 +93,7 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
     """
     if not 0 <= b < sim.n_b:
         raise IndexError(f"formation index {b} outside the batch of {sim.n_b}")
-    steps = sim.k
+    steps = int(sim.kb[b])  # this formation's own steps (a diverged one stopped early)
     if steps < 1:
         raise ValueError("summarize needs a simulation advanced by at least one step")
     dt = sim.dt

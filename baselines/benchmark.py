@@ -98,6 +98,8 @@ def run_benchmark(
     out: str | Path = "runs/benchmark",
     episodes: int | None = None,
     horizon: float | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``."""
     if suite not in SUITES:
@@ -121,7 +123,11 @@ def run_benchmark(
             row = _load_cell(cell, key)
             if row is None:
                 t0 = time.perf_counter()
-                res = evaluate(
+                if backend == "ray":
+                    from .ray_backend import evaluate_ray as run_eval
+                else:
+                    run_eval = evaluate
+                res = run_eval(
                     pol,
                     tier.scenario(),
                     episodes=n_ep,
@@ -129,6 +135,7 @@ def run_benchmark(
                     horizon=hor,
                     randomize=tier.randomize,
                     record=False,
+                    **({"address": address} if backend == "ray" else {}),
                 )
                 row = {
                     "tier": tname,
@@ -266,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", action="append", default=None, help="extra policy .zip (repeatable)")
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--horizon", type=float, default=None)
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     return p
 
 
@@ -274,7 +283,9 @@ def main(argv=None) -> int:
     policies = None
     if args.policy:
         policies = list(CONTROLLER_POLICIES) + list(args.policy)
-    run_benchmark(args.suite, policies, args.out, args.episodes, args.horizon)
+    run_benchmark(
+        args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address
+    )
     print(f"wrote {args.out}/table.md, results.csv, results.json, iae.png")
     return 0
 

@@ -4,8 +4,9 @@
         --out runs/eval
 
 Policies: ``reference`` (PPC + RSIOP, zero residual), ``ppc-delayed``, ``ppc-oracle``,
-``backstepping`` (backstepping + delayed samples, the paper's comparison), or a path to an SB3
-``.zip`` (PPO or SAC) acting as the residual of PPC + RSIOP. All episodes of a call run in one
+``backstepping`` (backstepping + delayed samples, the paper's comparison), a path to an SB3
+``.zip`` (PPO or SAC), or an RLlib checkpoint directory of :mod:`baselines.rllib_ppo`; learned
+policies act as the residual of PPC + RSIOP. All episodes of a call run in one
 batched core (one formation each), seeded ``seed, seed + 1, ...``.
 """
 
@@ -44,6 +45,10 @@ def load_policy(path: str | Path):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no policy file {str(path)!r}")
+    if path.is_dir() and (path / "AUV_FORMATION_RLLIB").exists():
+        from .rllib_ppo import RLlibPolicy  # an RLlib checkpoint (baselines.rllib_ppo)
+
+        return RLlibPolicy(path)
     errors = []
     for algo in (PPO, SAC):
         try:
@@ -95,6 +100,8 @@ def evaluate(
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
         slots = (int(model.observation_space.shape[0]) - 24) // 8
+        if hasattr(model, "n_auv"):
+            model.n_auv = None  # set below, once the formation size is known
     core = FormationCore(
         scenario=scenario,
         num_envs=episodes,
@@ -108,6 +115,8 @@ def evaluate(
     )
     obs = core.reset(seeds=[seed + k for k in range(episodes)])
     b, n = core.num_envs, core.n_auv
+    if model is not None and hasattr(model, "n_auv"):
+        model.n_auv = n
     returns = np.zeros(b)
     cost = np.zeros(b)
     alive = np.ones(b, dtype=bool)
@@ -219,13 +228,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=float, default=None)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     done = args.out / "results.json"
-    key = {k: str(v) for k, v in sorted(vars(args).items()) if k != "no_plots"}
+    key = {
+        k: str(v)
+        for k, v in sorted(vars(args).items())
+        if k not in ("no_plots", "backend", "address")
+    }
     if Path(args.policy).exists():
         import hashlib
 
@@ -242,9 +257,17 @@ def main(argv=None) -> int:
         from .train import train_distribution
 
         scenario, spec = "paper", train_distribution()
-    res = evaluate(
-        args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec
-    )
+    if args.backend == "ray":
+        from .ray_backend import evaluate_ray
+
+        res = evaluate_ray(
+            args.policy, scenario, args.episodes, args.seed, args.horizon, spec,
+            address=args.address,
+        )  # fmt: skip
+    else:
+        res = evaluate(
+            args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec
+        )
     res["args"] = key
     write_results(res, args.out, plots=not args.no_plots)
     s = res["summary"]

@@ -320,3 +320,18 @@ def test_atomic_writes_leave_no_partial_file(tmp_path, monkeypatch):
         atomic.write_text(target, "new but interrupted")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]  # no temporary left
+
+
+def test_metrics_of_a_diverged_formation_do_not_depend_on_the_batch():
+    from auv_formation_env.metrics import summarize
+
+    sim = Simulation(PAPER, batch=2, mode="direct", controller=ControllerConfig(kind="none"))
+    action = np.zeros((2, 4, 3))
+    action[1, :, 1] = 50.0  # formation 1 pitches over, formation 0 does not
+    for _ in range(40):
+        sim.advance(100, action=action)
+    alone = Simulation(PAPER, mode="direct", controller=ControllerConfig(kind="none"), seeds=[1])
+    for _ in range(40):
+        alone.advance(100, action=action[1:])
+    assert sim.status[1] >= 0 and sim.status[0] < 0
+    assert summarize(sim, 1) == summarize(alone, 0)

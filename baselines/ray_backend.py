@@ -1,0 +1,74 @@
+"""Ray backend for ``evaluate`` and ``benchmark``: one Ray task per episode (optional extra
+``distributed``: ``pip install -e '.[distributed]'``).
+
+A formation's result does not depend on which batch it runs in (the core is bit-for-bit the same
+alone or batched), so one episode per task gives exactly the local backend's numbers for the
+same seeds (for reference controllers exactly; a neural policy's batched forward pass may round
+differently from a one-episode batch, so its numbers can differ in the last bits). ``address``
+connects to a running cluster (``ray start --head`` ...); without it Ray
+starts locally.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from auv_formation_env.env_core import RandomizeSpec
+
+from .evaluate import evaluate, summarize_episodes
+
+__all__ = ["evaluate_ray", "init"]
+
+
+def init(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Start or join Ray once per process."""
+    import ray
+
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+
+
+def _chunk(policy, scenario, seed, count, horizon, randomize, record):
+    return evaluate(
+        policy, scenario, episodes=count, seed=seed, horizon=horizon, randomize=randomize,
+        record=record,
+    )  # fmt: skip
+
+
+def evaluate_ray(
+    policy: str,
+    scenario: Any = "paper",
+    episodes: int = 10,
+    seed: int = 0,
+    horizon: float | None = None,
+    randomize: RandomizeSpec | None = None,
+    record: bool = True,
+    address: str | None = None,
+    episodes_per_task: int = 1,
+) -> dict[str, Any]:
+    """:func:`baselines.evaluate.evaluate` with one Ray task per episode (same result), or per
+    chunk of ``episodes_per_task`` episodes, batched in one core (less per-task overhead)."""
+    import numpy as np
+    import ray
+
+    init(address)
+    task = ray.remote(_chunk)
+    starts = list(range(0, episodes, max(1, int(episodes_per_task))))
+    futures = [
+        task.remote(policy, scenario, seed + a, min(episodes_per_task, episodes - a), horizon,
+                    randomize, record)
+        for a in starts
+    ]  # fmt: skip
+    parts = ray.get(futures)
+    rows = [row for p in parts for row in p["episodes"]]
+    out = {k: parts[0][k] for k in ("policy", "controller", "estimator")}
+    out["episodes"] = rows
+    out["summary"] = summarize_episodes(rows)
+    if record:
+        out["traces"] = np.concatenate([p["traces"] for p in parts], axis=1)
+        out["funnel"] = np.concatenate([p["funnel"] for p in parts], axis=1)
+        out["dt"] = parts[0]["dt"]
+    return out
