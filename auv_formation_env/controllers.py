@@ -196,6 +196,19 @@ def mapping_pq(
 
 
 @nb.njit(cache=True, inline="always")
+def funnel_sides(ctl: np.ndarray, e: np.ndarray, g0: np.ndarray) -> None:
+    """Table 4: initial half-widths ``g0 (3, 2)`` (upper, lower), ``g0_large`` on the side of
+    the initial error ``e (3,)``'s sign and ``g0_small`` on the other."""
+    for c in range(3):
+        if e[c] > 0.0:
+            g0[c, 0] = ctl[C_G0L]
+            g0[c, 1] = ctl[C_G0S]
+        else:
+            g0[c, 0] = ctl[C_G0S]
+            g0[c, 1] = ctl[C_G0L]
+
+
+@nb.njit(cache=True, inline="always")
 def control_step(
     ctl: np.ndarray,
     x: np.ndarray,
@@ -252,13 +265,7 @@ def control_step(
     qq = cs[6:9]
     if kind == 1.0:
         if first:
-            for c in range(3):
-                if e[c] > 0.0:
-                    g0[c, 0] = ctl[C_G0L]
-                    g0[c, 1] = ctl[C_G0S]
-                else:
-                    g0[c, 0] = ctl[C_G0S]
-                    g0[c, 1] = ctl[C_G0L]
+            funnel_sides(ctl, e, g0)
         ginf, s = ctl[C_GINF], ctl[C_DECAY]
         ex = math.exp(-s * t)
         for c in range(3):

@@ -58,13 +58,12 @@ from .communication import (
 )
 from .controllers import (
     C_DECAY,
-    C_G0L,
-    C_G0S,
     C_GINF,
     C_HOLD,
     C_START,
     ControllerConfig,
     control_step,
+    funnel_sides,
 )
 from .dynamics import N_STATE, pack_params, rk4_inplace
 from .estimators import E_KIND, E_MODEL, E_N, E_SMOOTH, E_SPACING, EstimatorConfig, rsiop_component
@@ -768,13 +767,7 @@ def _kernel(
                 # metrics funnel: from the true initial error's sign (the same as the
                 # controller's at t = 0, where every estimate equals the truth)
                 if k == 0:
-                    for c in range(3):
-                        if e_true[c] > 0.0:
-                            g0m[b, i, c, 0] = ctl[C_G0L]
-                            g0m[b, i, c, 1] = ctl[C_G0S]
-                        else:
-                            g0m[b, i, c, 0] = ctl[C_G0S]
-                            g0m[b, i, c, 1] = ctl[C_G0L]
+                    funnel_sides(ctl, e_true, g0m[b, i])
                 exf = math.exp(-ctl[C_DECAY] * tf)
                 for c in range(3):
                     u_ref[b, i, c] = ukern[c]

@@ -56,6 +56,7 @@ from .estimators import EstimatorConfig
 from .formation import SHAPES, shape_offsets, shape_positions
 from .scenario import Scenario, ScenarioError, builtin, load
 from .signals import sig_value_rate
+from .virtual_point import point_kernel
 
 __all__ = ["FormationCore", "RewardConfig", "RandomizeSpec", "ACTION_MODES", "OBS_BOUND"]
 
@@ -246,16 +247,7 @@ def _observe(
                 o[15 + c] = fun[b, i, c, 1] / g0l
                 o[18 + c] = w1[b, i, c] / (1.0 + abs(w1[b, i, c]))
                 o[21 + c] = uref[b, i, c] / act[b, i, c]
-            # own virtual point and its rate
-            ell = prm[b, i, 16]
-            cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
-            u, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
-            yi[0] = x[b, i, 0] + ell * cth * cps
-            yi[1] = x[b, i, 1] + ell * cth * sps
-            yi[2] = x[b, i, 2] - ell * sth
-            yid[0] = cth * cps * u - ell * sth * cps * q - ell * sps * r - v * sps + w * sth * cps
-            yid[1] = cth * sps * u - ell * sth * sps * q + ell * cps * r + v * cps + w * sth * sps
-            yid[2] = -sth * u - ell * cth * q + w * cth
+            point_kernel(x[b, i], prm[b, i, 16], yi, yid)  # own virtual point and rate
             slot = 0
             for qq in range(auv_ptr[i], auv_ptr[i + 1]):
                 if slot >= n_slots:
@@ -268,19 +260,7 @@ def _observe(
                         yh[c], yhd[c] = sig_value_rate(leadsig[b, c], t)
                 else:
                     lk = edge_link[ed]
-                    ph = est[b, lk]
-                    ellj = prm[b, j, 16]
-                    th2, ps2 = ph[3], ph[4]
-                    c2, s2, c3, s3 = math.cos(th2), math.sin(th2), math.cos(ps2), math.sin(ps2)
-                    u2, v2, w2, q2, r2 = ph[5], ph[6], ph[7], ph[8], ph[9]
-                    yh[0] = ph[0] + ellj * c2 * c3
-                    yh[1] = ph[1] + ellj * c2 * s3
-                    yh[2] = ph[2] - ellj * s2
-                    yhd[0] = c2 * c3 * u2 - ellj * s2 * c3 * q2 - ellj * s3 * r2 - v2 * s3
-                    yhd[0] += w2 * s2 * c3
-                    yhd[1] = c2 * s3 * u2 - ellj * s2 * s3 * q2 + ellj * c3 * r2 + v2 * c3
-                    yhd[1] += w2 * s2 * s3
-                    yhd[2] = -s2 * u2 - ellj * c2 * q2 + w2 * c2
+                    point_kernel(est[b, lk], prm[b, j, 16], yh, yhd)
                     a = age[b, lk]
                 base = OWN + SLOT * slot
                 for c in range(3):
@@ -571,3 +551,60 @@ def render_data(core: FormationCore, b: int = 0):
     e = s.o_err[b]
     rho = np.where(e >= 0.0, s.o_fun[b, ..., 0], s.o_fun[b, ..., 1])
     return t, pts, lead, e / rho
+
+
+class LazyRendering:
+    """Rendering shared by the env adapters: nothing is drawn (nor matplotlib imported) until
+    the first :meth:`render`; from then on every reset and step extends the trail.
+
+    Args:
+        mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    """
+
+    MODES = (None, "rgb_array", "human")
+
+    def __init__(self, mode: str | None) -> None:
+        if mode not in self.MODES:
+            raise ValueError(f"render_mode must be None, 'rgb_array' or 'human', got {mode!r}")
+        self.mode = mode
+        self.renderer = None
+        self._ax = None
+
+    def reset(self, core: FormationCore) -> None:
+        """A new episode: restart the trail."""
+        if self.renderer is not None:
+            self.renderer.clear()
+            self.renderer.push(*render_data(core))
+
+    def step(self, core: FormationCore) -> None:
+        """Extend the trail after a step."""
+        if self.renderer is not None:
+            self.renderer.push(*render_data(core))
+
+    def render(self, core: FormationCore):
+        """The frame ``(H, W, 3)`` uint8 (``rgb_array``), or show it (``human``: ``None``)."""
+        if self.mode is None:
+            return None
+        if self.renderer is None:
+            from .render import Renderer
+
+            self.renderer = Renderer(core.n_auv)
+            self.renderer.push(*render_data(core))
+        frame = self.renderer.frame()
+        if self.mode == "human":
+            import matplotlib.pyplot as plt
+
+            if self._ax is None:
+                _, self._ax = plt.subplots()
+            self._ax.clear()
+            self._ax.imshow(frame)
+            self._ax.axis("off")
+            plt.pause(0.001)
+            return None
+        return frame
+
+    def close(self) -> None:
+        """Release the figure."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None

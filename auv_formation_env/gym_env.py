@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env_core import OBS_BOUND, FormationCore, render_data
+from .env_core import OBS_BOUND, FormationCore, LazyRendering
 
 __all__ = [
     "FormationEnv",
@@ -90,10 +90,7 @@ class _GymBase(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
     def __init__(self, learner: int | None, render_mode: str | None = None, **kwargs: Any):
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(
-                f"render_mode must be None, 'rgb_array' or 'human', got {render_mode!r}"
-            )
+        self._rendering = LazyRendering(render_mode)
         kwargs.pop("max_episode_steps", None)
         self.render_mode = render_mode
         self._kwargs = dict(kwargs, learner=learner)
@@ -103,7 +100,6 @@ class _GymBase(gym.Env):
             -OBS_BOUND, OBS_BOUND, shape=self.view.obs_shape, dtype=np.float32
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=self.view.act_shape, dtype=np.float32)
-        self._renderer = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -111,15 +107,12 @@ class _GymBase(gym.Env):
         # envs seeded s0, s1, ...); otherwise the env's generator draws one
         s = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         obs = self.core.reset(seeds=[s])
-        if self._renderer is not None:
-            self._renderer.clear()
-            self._renderer.push(*render_data(self.core))
+        self._rendering.reset(self.core)
         return self.view.obs(obs)[0], {}
 
     def step(self, action):
         r = self.core.step(self.view.action(np.asarray(action)[None]))
-        if self._renderer is not None:
-            self._renderer.push(*render_data(self.core))
+        self._rendering.step(self.core)
         # the time limit comes from registration (TimeLimit); the core's own is not used here
         info = self.view.info(r.info, 0)
         return (
@@ -131,27 +124,10 @@ class _GymBase(gym.Env):
         )
 
     def render(self):
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            from .render import Renderer
-
-            self._renderer = Renderer(self.core.n_auv)
-            self._renderer.push(*render_data(self.core))
-        frame = self._renderer.frame()
-        if self.render_mode == "human":
-            import matplotlib.pyplot as plt
-
-            plt.imshow(frame)
-            plt.axis("off")
-            plt.pause(0.001)
-            return None
-        return frame
+        return self._rendering.render(self.core)
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._rendering.close()
 
 
 class FormationEnv(_GymBase):

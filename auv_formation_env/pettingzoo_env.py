@@ -14,7 +14,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
-from .env_core import OBS_BOUND, FormationCore, RandomizeSpec, render_data
+from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec
 from .scenario import generate
 
 __all__ = ["FormationParallelEnv", "parallel_env", "env"]
@@ -39,10 +39,7 @@ class FormationParallelEnv(ParallelEnv):
     }
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(
-                f"render_mode must be None, 'rgb_array' or 'human', got {render_mode!r}"
-            )
+        self._rendering = LazyRendering(render_mode)
         self.render_mode = render_mode
         self._kwargs = dict(kwargs)
         spec = kwargs.get("randomize")
@@ -65,7 +62,6 @@ class FormationParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, shape=(len(self.possible_agents) * 19 + 1,), dtype=np.float32
         )
-        self._renderer = None
         self._np_random_seed: int | None = None
 
     def _make_core(self, n: int) -> FormationCore:
@@ -105,9 +101,7 @@ class FormationParallelEnv(ParallelEnv):
                 self.core = self._make_core(n)
         obs = self.core.reset(seeds=[s])
         self.agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
-        if self._renderer is not None:
-            self._renderer.clear()
-            self._renderer.push(*render_data(self.core))
+        self._rendering.reset(self.core)
         return self._split_obs(obs), {a: {} for a in self.agents}
 
     def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
@@ -149,8 +143,7 @@ class FormationParallelEnv(ParallelEnv):
             }
             for i, a in enumerate(self.agents)
         }
-        if self._renderer is not None:
-            self._renderer.push(*render_data(self.core))
+        self._rendering.step(self.core)
         if self.render_mode == "human":
             self.render()
         if term or trunc:
@@ -166,30 +159,10 @@ class FormationParallelEnv(ParallelEnv):
         return out
 
     def render(self):
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            from .render import Renderer
-
-            self._renderer = Renderer(self.core.n_auv)
-            self._renderer.push(*render_data(self.core))
-        frame = self._renderer.frame()
-        if self.render_mode == "human":
-            import matplotlib.pyplot as plt
-
-            if not hasattr(self, "_human_fig"):
-                self._human_fig, self._human_ax = plt.subplots()
-            self._human_ax.clear()
-            self._human_ax.imshow(frame)
-            self._human_ax.axis("off")
-            plt.pause(0.001)
-            return None
-        return frame
+        return self._rendering.render(self.core)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._rendering.close()
 
 
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:

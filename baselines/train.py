@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import time
 from dataclasses import fields
@@ -103,16 +102,14 @@ def save_model(model, path: Path) -> Path:
     """``model.save`` atomically (SB3 writes the zip in place)."""
     tmp = path.with_name(f".{path.stem}.tmp.zip")
     model.save(tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic.replace_from(tmp, path)
 
 
 def save_vecnormalize(env, path: Path) -> Path:
     """The reward-normalisation statistics, atomically."""
     tmp = path.with_name(f".{path.name}.tmp")
     env.save(str(tmp))
-    os.replace(tmp, path)
-    return path
+    return atomic.replace_from(tmp, path)
 
 
 class _Checkpointer:
@@ -134,7 +131,9 @@ class _Checkpointer:
                 if cfg.algo == "sac":
                     tmp = directory / f".{cfg.algo}_replay_buffer_{steps}_steps.tmp.pkl"
                     model.save_replay_buffer(tmp)
-                    os.replace(tmp, directory / f"{cfg.algo}_replay_buffer_{steps}_steps.pkl")
+                    atomic.replace_from(
+                        tmp, directory / f"{cfg.algo}_replay_buffer_{steps}_steps.pkl"
+                    )
                 return path
 
             def _on_step(self) -> bool:
