@@ -274,6 +274,42 @@ def _observe(
                 o[c] = min(max(o[c], -bound), bound)
 
 
+@nb.njit(cache=True)
+def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w_x, rew, out, pred):
+    """Reward (module docstring), funnel-exit flags and mean position-prediction error of each
+    AUV's incoming links, in one pass: ``rew, pred (B, N)`` float, ``out (B, N)`` bool."""
+    n_b, n_auv = err.shape[0], err.shape[1]
+    n_links = link_send.shape[0]
+    cnt = np.zeros(n_auv)
+    for lk in range(n_links):
+        cnt[link_recv[lk]] += 1.0
+    for b in range(n_b):
+        for i in range(n_auv):
+            ec = 0.0
+            ea = 0.0
+            outside = False
+            for c in range(3):
+                e = err[b, i, c]
+                up, lo = fun[b, i, c, 0], fun[b, i, c, 1]
+                if e >= up or e <= -lo:
+                    outside = True
+                z = e / (up if e >= 0.0 else lo)
+                ec += min(z * z, 4.0)
+                ea += action[b, i, c] * action[b, i, c]
+            out[b, i] = outside
+            r = -w_e * (ec / 3.0) - w_a * (ea / 3.0) - w_x * (1.0 if outside else 0.0)
+            rew[b, i] = -w_x * 10.0 if status[b] >= 0 else r
+            pred[b, i] = 0.0
+        for lk in range(n_links):
+            j, ir = link_send[lk], link_recv[lk]
+            d = 0.0
+            for c in range(3):
+                d += (est[b, lk, c] - x[b, j, c]) ** 2
+            pred[b, ir] += math.sqrt(d)
+        for i in range(n_auv):
+            pred[b, i] /= max(cnt[i], 1.0)
+
+
 @dataclass
 class StepResult:
     """Arrays of one :meth:`FormationCore.step` (``B`` formations, ``N`` agents)."""
@@ -477,26 +513,20 @@ class FormationCore:
         sat = (s.acc[:, :, A_SAT : A_SAT + 3].sum(axis=-1) - sat0) / (3 * self.n_sub)
         obs = self.observe()
         e = s.o_err
-        up, lo = s.o_fun[..., 0], s.o_fun[..., 1]
-        outside = ((e >= up) | (e <= -lo)).any(axis=-1)
         diverged = s.status >= 0
-        rho = np.where(e >= 0.0, up, lo)
         rc = self.reward_config
-        err_cost = np.minimum((e / rho) ** 2, 4.0).mean(axis=-1)
-        effort = (self._last_action**2).mean(axis=-1)
-        reward = -rc.w_error * err_cost - rc.w_effort * effort - rc.exit_penalty * outside
-        reward = np.where(diverged[:, None], -rc.exit_penalty * 10.0, reward)
+        reward = np.empty((self.num_envs, self.n_auv))
+        outside = np.empty((self.num_envs, self.n_auv), dtype=np.bool_)
+        pred = np.empty((self.num_envs, self.n_auv))
+        _rewards(
+            e, s.o_fun, s.status, self._last_action, s.x, s.o_est, s.link_send, s.link_recv,
+            rc.w_error, rc.w_effort, rc.exit_penalty, reward, outside, pred,
+        )  # fmt: skip
         terminated = diverged.copy()
         if self.terminate_on_exit:
             terminated |= outside.any(axis=-1)
         truncated = (self.steps >= self.max_steps) & ~terminated
-        pred = np.zeros((self.num_envs, self.n_auv))
-        if s.n_links:
-            pe = np.linalg.norm(s.o_est[..., :3] - s.x[:, s.link_send, :3], axis=-1)
-            cnt = np.zeros(self.n_auv)
-            np.add.at(cnt, s.link_recv, 1.0)
-            np.add.at(pred, (slice(None), s.link_recv), pe)
-            pred = pred / np.maximum(cnt, 1.0)
+        up, lo = s.o_fun[..., 0], s.o_fun[..., 1]
         info = {
             "true_error": e.copy(),
             "funnel_upper": up.copy(),
@@ -508,7 +538,7 @@ class FormationCore:
             "diverged": diverged,
             "faults_active": self.faults_active(),
         }
-        return StepResult(obs, reward.astype(np.float64), terminated, truncated, info)
+        return StepResult(obs, reward, terminated, truncated, info)
 
     def faults_active(self) -> np.ndarray:
         """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""

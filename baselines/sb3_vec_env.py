@@ -69,10 +69,7 @@ class FormationSB3VecEnv(VecEnv):
         self._ep_return += rew
         self._ep_len += 1
         dones = np.repeat(done_f, self.n_auv)
-        infos: list[dict[str, Any]] = []
-        cost = r.info["cost"].reshape(-1)
-        for k in range(self.num_envs):
-            infos.append({"cost": float(cost[k])})
+        infos: list[dict[str, Any]] = [{"cost": c} for c in r.info["cost"].reshape(-1).tolist()]
         if done_f.any():
             trunc = np.repeat(r.truncated & ~r.terminated, self.n_auv)
             for k in np.flatnonzero(dones):

@@ -75,8 +75,8 @@ class _Progress:
                 self.bar = tqdm(total=total, initial=start, unit="step", desc="train")
 
             def _on_step(self) -> bool:
-                self.bar.n = self.num_timesteps
-                self.bar.refresh()
+                # update() redraws at most every mininterval; refresh() redrew on every call
+                self.bar.update(self.num_timesteps - self.bar.n)
                 return True
 
             def _on_training_end(self) -> None:

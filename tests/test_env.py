@@ -254,6 +254,18 @@ def test_reward_formula():
     np.testing.assert_allclose(r.reward, want)
 
 
+def test_prediction_error_info_is_the_mean_over_incoming_links():
+    core = FormationCore(**SHORT)
+    core.reset(seeds=[0])
+    for _ in range(30):  # 3 s: the forecasts are off while the neighbours accelerate
+        r = core.step(np.zeros((1, 4, 3)))
+    s = core.sim
+    pe = np.linalg.norm(s.o_est[0, :, :3] - s.x[0, s.link_send, :3], axis=-1)  # links 2<-1,
+    want = np.array([0.0, pe[0], pe[1], 0.5 * (pe[2] + pe[3])])  # 3<-1, 4<-2, 4<-3
+    np.testing.assert_allclose(r.info["prediction_error"][0], want, rtol=1e-12)
+    assert want[1] > 0.1  # a real forecast error, not zeros
+
+
 def test_terminate_on_exit_and_cost():
     # direct mode with full reverse thrust drives the formation out of its funnel
     env = afe.parallel_env(action_mode="direct", terminate_on_exit=True, **SHORT)
