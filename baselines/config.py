@@ -28,7 +28,9 @@ class TrainConfig:
         out: output directory (model, config, checkpoints, TensorBoard logs).
         seed: seed of the policy's initialisation, the sampling and the episodes.
         num_formations: formations simulated in parallel (slots = formations x AUVs).
-        horizon: training episode length [s].
+        horizon: training episode length [s]. 300 s, the benchmark's horizon: a policy trained
+            on 60 s episodes never saw the funnel narrower than ~0.35 m and left it after
+            t = 100 s (paper scenario: 9211 exit steps vs 428 when trained on 300 s).
         control_period: agent control period [s].
         residual_authority: residual scale, a fraction of each channel's limit.
         checkpoint_every: save a checkpoint every this many timesteps.
@@ -57,7 +59,7 @@ class TrainConfig:
     out: str = "runs/ppo"
     seed: int = 0
     num_formations: int = 16
-    horizon: float = 60.0
+    horizon: float = 300.0
     control_period: float = 0.1
     residual_authority: float = 0.2
     checkpoint_every: int = 1_000_000
