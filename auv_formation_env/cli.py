@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--estimator", choices=("rsiop", "delayed", "dead-reckoning", "oracle"), default="rsiop"
     )
+    s.add_argument("--order", type=_positive_int, default=2, help="RSIOP AR order p (max with aic)")
+    s.add_argument(
+        "--order-selection", choices=("fixed", "aic"), default="fixed", help="RSIOP order choice"
+    )
     s.add_argument("--out", type=Path, required=True, help="output directory")
     s.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
     s.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
@@ -150,13 +154,16 @@ def _cmd_simulate(args) -> int:
     from .runner import run
 
     scenario = _load_scenario(args.scenario)
+    est = EstimatorConfig(
+        kind=args.estimator, order=args.order, order_selection=args.order_selection
+    )
     ctl = ControllerConfig(kind=args.controller)
     if args.decay is not None:
         ctl = replace(ctl, decay=args.decay)
     res = run(
         scenario,
         ctl,
-        EstimatorConfig(kind=args.estimator),
+        est,
         horizon=args.horizon,
         record_every=args.record_every,
         seed=args.seed,

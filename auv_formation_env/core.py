@@ -66,7 +66,19 @@ from .controllers import (
     funnel_sides,
 )
 from .dynamics import N_STATE, pack_params, rk4_inplace
-from .estimators import E_KIND, E_MODEL, E_N, E_SMOOTH, E_SPACING, EstimatorConfig, rsiop_component
+from .estimators import (
+    E_AICEVERY,
+    E_AICW,
+    E_KIND,
+    E_MODEL,
+    E_N,
+    E_SEL,
+    E_SMOOTH,
+    E_SPACING,
+    EstimatorConfig,
+    aic_order,
+    rsiop_component,
+)
 from .rng import formation_keys, normal_pair, uniform
 from .scenario import Scenario, ScenarioError
 from .signals import sig_value, sig_value_rate
@@ -296,6 +308,7 @@ def _kernel(
     n_send,
     beta,
     qbeta,
+    p_sel,
     gm_state,
     status,
     # last observation
@@ -340,6 +353,10 @@ def _kernel(
     emodel = est[E_MODEL]
     esmooth = est[E_SMOOTH] == 1.0
     spacing = est[E_SPACING]
+    use_aic = est[E_SEL] == 1.0
+    aic_w = int(est[E_AICW])
+    n_aic = aic_w + p_ord + 1 if use_aic else 1  # grid points of the AIC window
+    aic_steps = max(1, int(round(est[E_AICEVERY] / dt)))
     n_rec = rec_t.shape[0]
     use_lead_tab = lead_tab.shape[0] > 0
     use_off_tab = off_tab.shape[0] > 0
@@ -375,6 +392,9 @@ def _kernel(
         gi = np.empty(p_ord + 2, dtype=np.int64)
         gf = np.empty(p_ord + 2)
         work = np.empty(2 * p_ord + 2)
+        gia = np.empty(n_aic, dtype=np.int64)
+        gfa = np.empty(n_aic)
+        ga = np.empty(n_aic)
         vpath = np.empty((N_STATE, n_fc + 1))
         alpha = np.empty(3)
         ukern = np.empty(3)
@@ -639,6 +659,22 @@ def _kernel(
                     nv = r_n[b, lk]
                     dta = 0.0 if prepare else dt
                     c_first = 0 if emodel == 0.0 else 5
+                    if use_aic and not prepare and k % aic_steps == 0:
+                        # Akaike re-selection of each component's order on the same grid
+                        _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
+                        for c in range(c_first, N_STATE):
+                            for mm in range(n_aic):
+                                i0 = gia[mm]
+                                i1 = i0 + 1 if i0 < rsize - 1 else 0
+                                v0 = r_state[b, lk, i0, c]
+                                ga[mm] = v0 + gfa[mm] * (r_state[b, lk, i1, c] - v0)
+                            for mm in range(n_aic - 1):
+                                ga[mm] = ga[mm] - ga[mm + 1]  # increments, newest first
+                            pn = aic_order(ga, p_ord, aic_w)
+                            for mm in range(pn, p_ord):
+                                beta[b, lk, c, mm] = 0.0
+                                qbeta[b, lk, c, mm] = 0.0
+                            p_sel[b, lk, c] = pn
                     _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
                     for c in range(c_first, N_STATE):
                         for mm in range(p_ord + 2):
@@ -646,8 +682,9 @@ def _kernel(
                             i1 = i0 + 1 if i0 < rsize - 1 else 0
                             v0 = r_state[b, lk, i0, c]
                             g[mm] = v0 + gf[mm] * (r_state[b, lk, i1, c] - v0)
+                        ps = p_sel[b, lk, c]
                         phi[lk, c] = rsiop_component(
-                            g, beta[b, lk, c], qbeta[b, lk, c], est, dta, work, vpath[c]
+                            g, beta[b, lk, c, :ps], qbeta[b, lk, c, :ps], est, dta, work, vpath[c]
                         )
                     if emodel == 1.0:
                         # Carry the pose along the forecast velocities: eta_dot = J(eta) nu.
@@ -948,7 +985,10 @@ class Simulation:
         min_period = int(self.lrow[:, :, 4].min()) if self.n_links else 1
         self.max_delay, self.min_period = max_delay, min_period
         self.queue_size = int(math.ceil(max_delay / (self.dt * min_period))) + 3
-        span = max_delay * (self.estimator.order + 2) / self.estimator.steps
+        span_pts = self.estimator.order + 2
+        if self.estimator.order_selection == "aic":
+            span_pts += self.estimator.aic_window
+        span = max_delay * span_pts / self.estimator.steps
         self.history_size = int(math.ceil(span / self.estimator.spacing)) + 8
         need = (
             8.0 * len(scs) * max(1, self.n_links) * N_STATE * (self.queue_size + self.history_size)
@@ -986,6 +1026,7 @@ class Simulation:
         self.n_send = np.zeros((b, nl))
         self.beta = np.zeros((b, nl, N_STATE, p))
         self.qbeta = np.zeros((b, nl, N_STATE, p))
+        self.p_sel = np.full((b, nl, N_STATE), p, dtype=np.int64)  # AR order in use
         self.gm_state = np.zeros((b, n, 5))
         self.status = np.full(b, -1, dtype=np.int64)
         self.o_err = np.zeros((b, n, 3))
@@ -1136,6 +1177,7 @@ class Simulation:
         self._fill_history(sel)
         self.beta[sel] = self.estimator.prior_coefficients()
         self.qbeta[sel] = 0.0
+        self.p_sel[sel] = self.estimator.order
         # Gauss-Markov currents start in their stationary distribution.
         for bb in sel:
             if np.any(self.gm[bb, :5] > 0):
@@ -1238,7 +1280,7 @@ class Simulation:
             self.fresh, self.q_state, self.q_send, self.q_arr, self.q_head, self.q_cnt,
             self.last_arr, self.ge_bad, self.r_state, self.r_send, self.r_newest, self.r_n,
             self.n_state, self.n_send,
-            self.beta, self.qbeta, self.gm_state, self.status,
+            self.beta, self.qbeta, self.p_sel, self.gm_state, self.status,
             self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_zeta, self.o_est, self.o_age,
             self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,
             record_every, rec.t, rec.state, rec.error, rec.seen, rec.upper, rec.lower, rec.w1,

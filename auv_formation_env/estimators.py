@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass
 import numba as nb
 import numpy as np
 
-__all__ = ["EstimatorConfig", "KINDS", "rsiop_forecast"]
+__all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast"]
 
 #: Estimator names and their kernel codes.
 KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
@@ -55,13 +55,15 @@ MAX_ORDER = 8
 
 # Packed layout of the estimator parameters.
 E_KIND, E_P, E_N, E_C1, E_C2, E_GUARD, E_BMAX, E_SPACING, E_DELTA, E_FLOOR = range(10)
-E_PRIOR, E_MODEL, E_SMOOTH = 10, 11, 12
-N_EST = 13
+E_PRIOR, E_MODEL, E_SMOOTH, E_SEL, E_AICW, E_AICEVERY = 10, 11, 12, 13, 14, 15
+N_EST = 16
 
 #: Prior coefficient sets and their kernel codes.
 PRIORS = {"velocity": 0, "acceleration": 1, "hold": 2}
 #: RSIOP model variants and their kernel codes.
 MODELS = {"components": 0, "kinematic": 1}
+#: How the AR order is chosen, and the kernel codes.
+ORDER_SELECTIONS = {"fixed": 0, "aic": 1}
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,14 @@ class EstimatorConfig:
             times. An n-step trend forecast amplifies a sample's noise about ``1 + n sum beta``
             times, and the Levant differentiator's square-root law turns even micrometre ripple
             into input chatter; the pair mean removes the sender's period-2 ripple exactly.
+        order_selection: ``"fixed"`` (default): every component uses ``order``; ``"aic"``: the
+            paper's Akaike selection. Every ``aic_every`` seconds each link re-selects, per
+            component, the order ``p in 1..order`` that minimises
+            ``AIC(p) = M ln(RSS_p / M) + 2 p`` of a least-squares AR(p) fit to the newest
+            ``aic_window`` increments of its resampled history (:func:`aic_order`); the
+            gradient law then adapts the first ``p`` coefficients, the others are zero.
+        aic_window: increments in the AIC fit, ``M``, >= 2 * order.
+        aic_every: re-selection period [s], > 0.
     """
 
     kind: str = "rsiop"
@@ -109,6 +119,9 @@ class EstimatorConfig:
     prior: str = "hold"
     model: str = "kinematic"
     smooth: bool = True
+    order_selection: str = "fixed"
+    aic_window: int = 40
+    aic_every: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -137,6 +150,26 @@ class EstimatorConfig:
             raise ValueError(
                 f"estimator 'model' must be one of {sorted(MODELS)}, got {self.model!r}"
             )
+        if self.order_selection not in ORDER_SELECTIONS:
+            raise ValueError(
+                f"estimator 'order_selection' must be one of {sorted(ORDER_SELECTIONS)}, "
+                f"got {self.order_selection!r}"
+            )
+        if (
+            isinstance(self.aic_window, bool)
+            or not isinstance(self.aic_window, (int, np.integer))
+            or self.aic_window < 2 * int(self.order)
+        ):
+            raise ValueError(
+                f"estimator 'aic_window' must be an integer >= 2 * order = {2 * int(self.order)}, "
+                f"got {self.aic_window!r}"
+            )
+        if not (
+            isinstance(self.aic_every, (int, float))
+            and math.isfinite(self.aic_every)
+            and self.aic_every > 0.0
+        ):
+            raise ValueError(f"estimator 'aic_every' must be > 0 [s], got {self.aic_every!r}")
         if self.prior == "acceleration" and int(self.order) < 2:
             raise ValueError("estimator prior 'acceleration' needs order >= 2")
 
@@ -157,6 +190,9 @@ class EstimatorConfig:
                 PRIORS[self.prior],
                 MODELS[self.model],
                 1.0 if self.smooth else 0.0,
+                ORDER_SELECTIONS[self.order_selection],
+                self.aic_window,
+                self.aic_every,
             ],
             dtype=float,
         )
@@ -257,6 +293,67 @@ def rsiop_component(
         value += d
         path[k] = value
     return value
+
+
+@nb.njit(cache=True)
+def aic_order(d: np.ndarray, p_max: int, m_fit: int) -> int:
+    """Akaike's choice of the AR order of an increment series (the paper's selection of ``p``).
+
+    Args:
+        d: increments ``(>= m_fit + p_max,)``, newest first (``d[0]`` is ``D_1``).
+        p_max: largest order tried, 1..8.
+        m_fit: number of fitted increments ``M``: ``d[t] ~ sum_m beta_m d[t + m]`` for
+            ``t = 0..M-1``, the same samples for every order, so the criteria compare.
+
+    Returns:
+        ``argmin_p M ln(RSS_p / M) + 2 p`` over ``p = 1..p_max`` (least squares by Cholesky on
+        the normal equations with a ridge of 1e-10 of their trace; residuals below 1e-8 of the
+        signal's energy count as zero and ties go to the smaller order, so a held or ramped
+        signal gives 1).
+    """
+    gram = np.zeros((p_max, p_max))
+    rhs = np.zeros(p_max)
+    yy = 0.0
+    for t in range(m_fit):
+        y = d[t]
+        yy += y * y
+        for a in range(p_max):
+            xa = d[t + 1 + a]
+            rhs[a] += xa * y
+            for c in range(a + 1):
+                gram[a, c] += xa * d[t + 1 + c]
+    tr = 0.0
+    for a in range(p_max):
+        tr += gram[a, a]
+    ridge = 1e-10 * tr / p_max + 1e-300
+    best, best_p = math.inf, 1
+    chol = np.zeros((p_max, p_max))
+    z = np.zeros(p_max)
+    for p in range(1, p_max + 1):
+        # the leading p x p block's Cholesky factor extends the previous one by a row
+        a = p - 1
+        for c in range(p):
+            v = gram[a, c] + (ridge if c == a else 0.0)
+            for k in range(c):
+                v -= chol[a, k] * chol[c, k]
+            if c == a:
+                chol[a, a] = math.sqrt(v) if v > 0.0 else math.sqrt(ridge)
+            else:
+                chol[a, c] = v / chol[c, c]
+        # RSS_p = y'y - |L^-1 r|^2 (forward substitution, also extends by one entry)
+        v = rhs[a]
+        for k in range(a):
+            v -= chol[a, k] * z[k]
+        z[a] = v / chol[a, a]
+        explained = 0.0
+        for k in range(p):
+            explained += z[k] * z[k]
+        # a relative floor: fits exact to rounding tie, and the smaller order wins
+        rss = max(yy - explained, 0.0) + 1e-8 * yy + 1e-300
+        crit = m_fit * math.log(rss / m_fit) + 2.0 * p
+        if crit < best - 1e-9:
+            best, best_p = crit, p
+    return best_p
 
 
 @nb.njit(cache=True)

@@ -10,7 +10,7 @@ import pytest
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.core import Simulation
-from auv_formation_env.estimators import EstimatorConfig, rsiop_forecast
+from auv_formation_env.estimators import EstimatorConfig, aic_order, rsiop_forecast
 
 PAPER = scn.paper()
 DT = 0.01
@@ -98,6 +98,9 @@ def test_coefficients_leaving_the_box_reset_to_the_prior():
         (dict(prior="zero"), "prior"),
         (dict(prior="acceleration", order=1), "order >= 2"),
         (dict(model="neural"), "model"),
+        (dict(order_selection="bic"), "order_selection"),
+        (dict(order_selection="aic", order=4, aic_window=7), "aic_window"),
+        (dict(aic_every=0.0), "aic_every"),
     ],
 )
 def test_bad_estimator_settings(kw, match):
@@ -141,3 +144,82 @@ def test_rsiop_copes_with_lossy_irregular_arrivals():
     late = t >= 20.0
     assert np.all(np.isfinite(pos))
     assert pos[late].max() < 0.1
+
+
+# ------------------------------------------------------------------ Akaike order selection
+
+
+def _ar_series(coef, n, rng):
+    """Increments of a stable AR(len(coef)) process, newest first."""
+    p = len(coef)
+    x = np.zeros(n + 200)
+    for t in range(p, x.size):
+        x[t] = np.dot(coef, x[t - p : t][::-1]) + rng.standard_normal()
+    return x[200:][::-1].copy()
+
+
+def _aic_numpy(d, p_max, m):
+    """Independent reference: lstsq fits and the same criterion."""
+    crit = []
+    y = d[:m]
+    for p in range(1, p_max + 1):
+        x = np.stack([d[1 + a : 1 + a + m] for a in range(p)], axis=1)
+        beta, *_ = np.linalg.lstsq(x, y, rcond=None)
+        rss = float(np.sum((y - x @ beta) ** 2))
+        crit.append(m * math.log(rss / m) + 2 * p)
+    return int(np.argmin(crit)) + 1, crit
+
+
+def test_aic_order_matches_an_independent_least_squares_reference():
+    rng = np.random.default_rng(3)
+    for trial in range(30):
+        p_true = 1 + trial % 4
+        coef = rng.uniform(-0.5, 0.5, p_true) / p_true
+        coef[-1] = 0.6 * np.sign(coef[-1] or 1.0) / p_true  # a clearly non-zero last lag
+        d = _ar_series(coef, 300, rng)
+        want, crit = _aic_numpy(d, 6, 200)
+        srt = np.sort(crit)
+        if srt[1] - srt[0] < 1e-6:  # a numerical tie: either answer is right
+            continue
+        assert aic_order(d, 6, 200) == want
+
+
+def test_aic_finds_the_order_of_a_known_ar_process():
+    rng = np.random.default_rng(0)
+    coef = np.array([0.5, -0.3, 0.4])
+    picks = [aic_order(_ar_series(coef, 500, rng), 8, 400) for _ in range(20)]
+    assert min(picks) >= 3  # never under-fits a strong AR(3)
+    assert np.mean(np.array(picks) == 3) >= 0.6  # and mostly picks it exactly
+
+
+def test_aic_of_a_held_signal_is_order_one():
+    assert aic_order(np.zeros(60), 8, 40) == 1
+    assert aic_order(np.full(60, 0.25), 4, 40) == 1  # a ramp: D_1 = D_2 explains it all
+    # constant acceleration: D_1 = 2 D_2 - D_3 exactly, so order 2 and no more
+    assert aic_order(0.01 * np.arange(60.0)[::-1], 8, 40) == 2
+
+
+def test_aic_with_order_one_is_the_fixed_order_one_predictor():
+    short = PAPER.replace(horizon=20.0)
+    a = Simulation(short, estimator=EstimatorConfig(order=1))
+    b = Simulation(short, estimator=EstimatorConfig(order=1, order_selection="aic"))
+    ra, rb = a.run(), b.run()
+    np.testing.assert_array_equal(ra.state, rb.state)
+
+
+def test_aic_selection_in_the_closed_loop():
+    short = PAPER.replace(horizon=30.0)
+    cfg = EstimatorConfig(order=6, order_selection="aic", aic_every=0.5)
+    sim = Simulation(short, estimator=cfg)
+    rec = sim.run()
+    assert np.all(np.isfinite(rec.state))
+    sel = sim.p_sel[0, :, 5:]  # the kinematic model fits the 5 velocities
+    assert sel.min() >= 1 and sel.max() <= 6
+    assert len(np.unique(sel)) > 1  # the components do not all need the same order
+    # coefficients beyond each component's order are zero
+    for lk in range(sim.n_links):
+        for c in range(5, 10):
+            assert np.all(sim.beta[0, lk, c, sim.p_sel[0, lk, c] :] == 0.0)
+    # deterministic
+    again = Simulation(short, estimator=cfg)
+    np.testing.assert_array_equal(again.run().state, rec.state)

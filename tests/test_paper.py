@@ -119,6 +119,12 @@ def test_cli_simulate_and_its_errors(tmp_path, capsys):
     assert main(args + ["--no-figures"]) == 0
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["run"]["params"]["controller"]["kind"] == "backstepping"
+    aic = ["simulate", "--scenario", "paper", "--order", "4", "--order-selection", "aic"]
+    assert main(aic + ["--out", str(tmp_path), "--horizon", "3", "--quiet", "--no-figures"]) == 0
+    est = json.loads((tmp_path / "metrics.json").read_text())["run"]["params"]["estimator"]
+    assert est["order"] == 4 and est["order_selection"] == "aic"
+    assert main(["simulate", "--scenario", "paper", "--order", "9", "--out", str(tmp_path)]) == 2
+    assert "order" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nbogus_key = 1\n')
     assert main(["simulate", "--scenario", str(bad), "--out", str(tmp_path), "--quiet"]) == 2
