@@ -12,7 +12,7 @@ import argparse
 import time
 
 from .config import TrainConfig
-from .train import make_env, set_threads
+from .train import make_env, new_model, normalize, set_threads
 
 
 def main(argv=None) -> int:
@@ -22,8 +22,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     cfg = TrainConfig(steps=args.steps, num_formations=args.num_formations, tensorboard=False)
     set_threads(cfg.threads)
-    from stable_baselines3 import PPO
-
     env = make_env(cfg)
     spent = [0.0]
     step_wait, reset = env.step_wait, env.reset
@@ -41,16 +39,8 @@ def main(argv=None) -> int:
         return out
 
     env.step_wait, env.reset = timed_step_wait, timed_reset
-    model = PPO(
-        "MlpPolicy",
-        env,
-        n_steps=cfg.n_steps,
-        batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs,
-        seed=0,
-        device="cpu",
-        policy_kwargs=dict(net_arch=list(cfg.net_arch)),
-    )
+    # the training's own model and reward normalisation; only the environment is timed
+    model = new_model(cfg, normalize(cfg, env))
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.steps)
     total = time.perf_counter() - t0

@@ -63,6 +63,42 @@ def make_env(cfg: TrainConfig):
     return FormationSB3VecEnv(num_formations=cfg.num_formations, seed=cfg.seed, **kwargs)
 
 
+def normalize(cfg: TrainConfig, env):
+    """``env`` with the config's reward normalisation (``VecNormalize``, rewards only)."""
+    if not cfg.normalize_reward:
+        return env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+
+
+def new_model(cfg: TrainConfig, env, tensorboard_log: str | None = None):
+    """A fresh SB3 PPO or SAC model with every setting of the config, on the CPU."""
+    from stable_baselines3 import PPO, SAC
+
+    common: dict[str, Any] = dict(
+        seed=cfg.seed,
+        learning_rate=cfg.learning_rate,
+        gamma=cfg.gamma,
+        batch_size=cfg.batch_size,
+        tensorboard_log=tensorboard_log,
+        policy_kwargs=dict(net_arch=list(cfg.net_arch)),
+        verbose=0,
+        device="cpu",
+    )
+    if cfg.algo == "ppo":
+        common["policy_kwargs"]["log_std_init"] = cfg.log_std_init
+        return PPO("MlpPolicy", env, n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
+    return SAC(
+        "MlpPolicy",
+        env,
+        buffer_size=cfg.buffer_size,
+        learning_starts=cfg.learning_starts,
+        train_freq=cfg.train_freq,
+        **common,
+    )
+
+
 class _Progress:
     """A tqdm progress bar as an SB3 callback (SB3's own needs rich)."""
 
@@ -157,18 +193,16 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     from stable_baselines3.common.vec_env import VecNormalize
 
     resume = _resolve_resume(cfg, out)
-    env = make_env(cfg)
-    if cfg.normalize_reward:
-        env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
-        if resume:
-            ck = Path(resume)
-            stats = ck.with_name(
-                ck.stem.replace(f"{cfg.algo}_", f"{cfg.algo}_vecnormalize_", 1) + ".pkl"
-            )
-            if not stats.exists():
-                stats = ck.with_suffix(".vecnormalize.pkl")
-            if stats.exists():
-                env = VecNormalize.load(str(stats), env.venv)
+    env = normalize(cfg, make_env(cfg))
+    if cfg.normalize_reward and resume:
+        ck = Path(resume)
+        stats = ck.with_name(
+            ck.stem.replace(f"{cfg.algo}_", f"{cfg.algo}_vecnormalize_", 1) + ".pkl"
+        )
+        if not stats.exists():
+            stats = ck.with_suffix(".vecnormalize.pkl")
+        if stats.exists():
+            env = VecNormalize.load(str(stats), env.venv)
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     tb = str(out / "tb") if cfg.tensorboard else None
     if resume:
@@ -180,28 +214,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
             if buf.exists():
                 model.load_replay_buffer(buf)
     else:
-        common = dict(
-            seed=cfg.seed,
-            learning_rate=cfg.learning_rate,
-            gamma=cfg.gamma,
-            batch_size=cfg.batch_size,
-            tensorboard_log=tb,
-            policy_kwargs=dict(net_arch=list(cfg.net_arch)),
-            verbose=0,
-            device="cpu",
-        )
-        if cfg.algo == "ppo":
-            common["policy_kwargs"]["log_std_init"] = cfg.log_std_init
-            model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
-        else:
-            model = SAC(
-                "MlpPolicy",
-                env,
-                buffer_size=cfg.buffer_size,
-                learning_starts=cfg.learning_starts,
-                train_freq=cfg.train_freq,
-                **common,
-            )
+        model = new_model(cfg, env, tensorboard_log=tb)
     start = int(model.num_timesteps)
     stop = {"signal": None}
 
