@@ -17,17 +17,11 @@ MAX_EPISODE_STEPS = 3000
 
 def register_envs() -> None:
     """Register the ids (idempotent)."""
-    if IDS[0] not in gym.registry:
-        gym.register(
-            id=IDS[0],
-            entry_point="auv_formation_env.gym_env:FormationEnv",
-            vector_entry_point="auv_formation_env.gym_env:FormationVectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-        )
-    if IDS[1] not in gym.registry:
-        gym.register(
-            id=IDS[1],
-            entry_point="auv_formation_env.gym_env:FormationSingleEnv",
-            vector_entry_point="auv_formation_env.gym_env:FormationSingleVectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-        )
+    for env_id, cls in zip(IDS, ("Formation", "FormationSingle"), strict=True):
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point=f"auv_formation_env.gym_env:{cls}Env",
+                vector_entry_point=f"auv_formation_env.gym_env:{cls}VectorEnv",
+                max_episode_steps=MAX_EPISODE_STEPS,
+            )
