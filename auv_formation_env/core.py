@@ -246,6 +246,18 @@ def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
             gf[m] = (target - t0) / (t1 - t0) if t1 > t0 else 1.0
 
 
+@nb.njit(cache=True, inline="always")
+def _resample(r_state, b, l, c, gi, gf, out):
+    """Component ``c`` of a link's received history at the grid of :func:`_grid_weights`:
+    ``out[m] = h[gi[m]] + gf[m] (h[gi[m] + 1] - h[gi[m]])`` (ring buffer), ``m < len(gi)``."""
+    rsize = r_state.shape[2]
+    for m in range(gi.shape[0]):
+        i0 = gi[m]
+        i1 = i0 + 1 if i0 < rsize - 1 else 0
+        v0 = r_state[b, l, i0, c]
+        out[m] = v0 + gf[m] * (r_state[b, l, i1, c] - v0)
+
+
 # error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
 # caught by the status check instead)
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -663,11 +675,7 @@ def _kernel(
                         # Akaike re-selection of each component's order on the same grid
                         _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
                         for c in range(c_first, N_STATE):
-                            for mm in range(n_aic):
-                                i0 = gia[mm]
-                                i1 = i0 + 1 if i0 < rsize - 1 else 0
-                                v0 = r_state[b, lk, i0, c]
-                                ga[mm] = v0 + gfa[mm] * (r_state[b, lk, i1, c] - v0)
+                            _resample(r_state, b, lk, c, gia, gfa, ga)
                             for mm in range(n_aic - 1):
                                 ga[mm] = ga[mm] - ga[mm + 1]  # increments, newest first
                             pn = aic_order(ga, p_ord, aic_w)
@@ -677,11 +685,7 @@ def _kernel(
                             p_sel[b, lk, c] = pn
                     _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
                     for c in range(c_first, N_STATE):
-                        for mm in range(p_ord + 2):
-                            i0 = gi[mm]
-                            i1 = i0 + 1 if i0 < rsize - 1 else 0
-                            v0 = r_state[b, lk, i0, c]
-                            g[mm] = v0 + gf[mm] * (r_state[b, lk, i1, c] - v0)
+                        _resample(r_state, b, lk, c, gi, gf, g)
                         if use_aic:
                             ps = p_sel[b, lk, c]
                             bc, qc = beta[b, lk, c, :ps], qbeta[b, lk, c, :ps]
