@@ -259,8 +259,12 @@ def _resample(r_state, b, l, c, gi, gf, out):
 
 
 # error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
-# caught by the status check instead)
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+# caught by the status check instead).
+# fastmath: only the flags that keep IEEE semantics for NaN/inf (the status check needs them) and
+# the order of every sum (reassoc is off): fused multiply-adds, reciprocal multiplication, no
+# signed zeros. 14 % faster on one thread; results move in the last digits (paper run: IAE equal
+# to 7 digits, input total variation to 4-5), and stay bit for bit reproducible on one machine.
+@nb.njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def _kernel(
     kvec,
     active,

@@ -38,8 +38,12 @@ def test_golden_metrics_of_a_30_s_paper_run():
     got = golden_metrics()
     for run_name, metrics in want.items():
         for key, per_axis in metrics.items():
+            # The total variation sums |du| of the differentiator's chattering, so rounding in
+            # the last bit (fused multiply-adds or not) moves it by up to ~1e-4; the rest moves
+            # by < 1e-10. Any change of the model moves them far more.
+            rel = 1e-3 if key == "input_total_variation" else 1e-6
             for ax, v in per_axis.items():
-                assert got[run_name][key][ax] == pytest.approx(v, rel=1e-6, abs=1e-9), (
+                assert got[run_name][key][ax] == pytest.approx(v, rel=rel, abs=1e-9), (
                     run_name,
                     key,
                     ax,
