@@ -209,6 +209,19 @@ def funnel_sides(ctl: np.ndarray, e: np.ndarray, g0: np.ndarray) -> None:
 
 
 @nb.njit(cache=True, inline="always")
+def _levant_substep(
+    z0: float, z1: float, target: float, s0: float, s1: float, h: float
+) -> tuple[float, float, float]:
+    """One explicit Euler substep ``h`` [s] of Levant's differentiator (26) of ``target``:
+    returns the new ``(z0, z1)`` and the rate ``z0_dot`` used."""
+    diff = z0 - target
+    sg = 1.0 if diff > 0.0 else (-1.0 if diff < 0.0 else 0.0)
+    rate = -s0 * math.sqrt(abs(diff)) * sg + z1
+    # sign(zeta1 - zeta0_dot) = sign(zeta0 - zeta)
+    return z0 + h * rate, z1 - h * s1 * sg, rate
+
+
+@nb.njit(cache=True, inline="always")
 def control_step(
     ctl: np.ndarray,
     x: np.ndarray,
@@ -331,22 +344,22 @@ def control_step(
     h = dt / n_sub
     zd = cs[15:18]
     z0old = cs[18:21]
+    # the three channels advance side by side (independent chains of square roots)
+    za, zb, zc = zeta0[0], zeta0[1], zeta0[2]
+    z1a, z1b, z1c = zeta1[0], zeta1[1], zeta1[2]
     for c in range(3):
-        z0 = zeta0[c]
-        z1 = zeta1[c]
-        z0old[c] = z0
-        rate0 = 0.0
-        for sub in range(n_sub):
-            diff = z0 - zeta[c]
-            sg = 1.0 if diff > 0.0 else (-1.0 if diff < 0.0 else 0.0)
-            rate = -s0 * math.sqrt(abs(diff)) * sg + z1
-            if sub == 0:
-                rate0 = rate
-            z0 += h * rate
-            z1 -= h * s1 * sg  # sign(zeta1 - zeta0_dot) = sign(zeta0 - zeta)
-        zd[c] = (z0 - z0old[c]) / dt if dt > 0.0 else rate0
-        zeta0[c] = z0
-        zeta1[c] = z1
+        z0old[c] = zeta0[c]
+    for sub in range(n_sub):
+        za, z1a, ra = _levant_substep(za, z1a, zeta[0], s0, s1, h)
+        zb, z1b, rb = _levant_substep(zb, z1b, zeta[1], s0, s1, h)
+        zc, z1c, rc = _levant_substep(zc, z1c, zeta[2], s0, s1, h)
+        if sub == 0:
+            zd[0], zd[1], zd[2] = ra, rb, rc
+    zeta0[0], zeta0[1], zeta0[2] = za, zb, zc
+    zeta1[0], zeta1[1], zeta1[2] = z1a, z1b, z1c
+    if dt > 0.0:
+        for c in range(3):
+            zd[c] = (zeta0[c] - z0old[c]) / dt
     # J1*^T P W1.
     pw1x, pw1y, pw1z = fb * pw[0] * w1[0], fb * pw[1] * w1[1], fb * pw[2] * w1[2]
     jt0 = cth * cps * pw1x + cth * sps * pw1y - sth * pw1z
