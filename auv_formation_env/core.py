@@ -65,7 +65,7 @@ from .controllers import (
     control_step,
     funnel_sides,
 )
-from .dynamics import N_STATE, pack_params, rk4_inplace
+from .dynamics import N_STATE, pack_params, rk4_inplace, rotate
 from .estimators import (
     E_AICEVERY,
     E_AICW,
@@ -190,19 +190,6 @@ class Records:
 # --------------------------------------------------------------------------------------------
 # Compiled kernel
 # --------------------------------------------------------------------------------------------
-
-
-@nb.njit(cache=True, inline="always")
-def _rotate(c, s, d):
-    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``; Taylor to d^7 for |d| <= 0.1
-    (error < 3e-13), libm beyond."""
-    if abs(d) <= 0.1:
-        d2 = d * d
-        cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
-        sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
-    else:
-        cd, sd = math.cos(d), math.sin(d)
-    return c * cd - s * sd, s * cd + c * sd
 
 
 @nb.njit(cache=True, inline="always")
@@ -715,16 +702,16 @@ def _kernel(
                             qa = 0.5 * (vpath[8, kk] + vpath[8, kk + 1])
                             ra = 0.5 * (vpath[9, kk] + vpath[9, kk + 1])
                             dth = 0.5 * sigma * qa
-                            cth, sth = _rotate(ct, st, dth)
+                            cth, sth = rotate(ct, st, dth)
                             dps = 0.5 * sigma * ra / cth
-                            cps, sps = _rotate(cp, sp, dps)
+                            cps, sps = rotate(cp, sp, dps)
                             px += sigma * (cth * cps * ua - sps * va + sth * cps * wa)
                             py += sigma * (cth * sps * ua + cps * va + sps * sth * wa)
                             pz += sigma * (-sth * ua + cth * wa)
                             th += 2.0 * dth
                             ps += 2.0 * dps
-                            ct, st = _rotate(cth, sth, dth)
-                            cp, sp = _rotate(cps, sps, dps)
+                            ct, st = rotate(cth, sth, dth)
+                            cp, sp = rotate(cps, sps, dps)
                         phi[lk, 0] = px
                         phi[lk, 1] = py
                         phi[lk, 2] = pz

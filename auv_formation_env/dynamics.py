@@ -196,12 +196,32 @@ def pack_params(params: ParamsLike, n: int | None = None) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
-def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """Time derivative of one AUV's state ``x (10,)`` into ``out (10,)``, eqs. (1)-(2)."""
-    th, ps = x[3], x[4]
+def rotate(c: float, s: float, d: float) -> tuple[float, float]:
+    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``; Taylor to d^7 for |d| <= 0.1
+    (error < 3e-13), libm beyond."""
+    if abs(d) <= 0.1:
+        d2 = d * d
+        cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
+        sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
+    else:
+        cd, sd = math.cos(d), math.sin(d)
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@nb.njit(cache=True, inline="always")
+def rhs_trig(
+    x: np.ndarray,
+    cth: float,
+    sth: float,
+    cps: float,
+    sps: float,
+    tau: np.ndarray,
+    dist: np.ndarray,
+    p: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`rhs` with the cosines and sines of pitch ``x[3]`` and yaw ``x[4]`` given."""
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
-    cth, sth = math.cos(th), math.sin(th)
-    cps, sps = math.cos(ps), math.sin(ps)
     # Eq. (1): eta_dot = J(eta) nu.
     out[0] = cth * cps * u - sps * v + sth * cps * w
     out[1] = cth * sps * u + cps * v + sps * sth * w
@@ -219,6 +239,13 @@ def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np
 
 
 @nb.njit(cache=True, inline="always")
+def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """Time derivative of one AUV's state ``x (10,)`` into ``out (10,)``, eqs. (1)-(2)."""
+    th, ps = x[3], x[4]
+    rhs_trig(x, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps), tau, dist, p, out)
+
+
+@nb.njit(cache=True, inline="always")
 def rk4_inplace(
     x: np.ndarray,
     tau: np.ndarray,
@@ -231,17 +258,28 @@ def rk4_inplace(
     k4: np.ndarray,
     tmp: np.ndarray,
 ) -> None:
-    """One classical RK4 step of ``x`` in place, inputs held over the step (zero-order hold)."""
-    rhs(x, tau, dist, p, k1)
+    """One classical RK4 step of ``x`` in place, inputs held over the step (zero-order hold).
+
+    The stages' cosines and sines come from the start's by :func:`rotate` (one libm call per
+    angle and step instead of four)."""
+    ct, st = math.cos(x[3]), math.sin(x[3])
+    cp, sp = math.cos(x[4]), math.sin(x[4])
+    rhs_trig(x, ct, st, cp, sp, tau, dist, p, k1)
     for c in range(N_STATE):
         tmp[c] = x[c] + 0.5 * dt * k1[c]
-    rhs(tmp, tau, dist, p, k2)
+    c2t, s2t = rotate(ct, st, 0.5 * dt * k1[3])
+    c2p, s2p = rotate(cp, sp, 0.5 * dt * k1[4])
+    rhs_trig(tmp, c2t, s2t, c2p, s2p, tau, dist, p, k2)
     for c in range(N_STATE):
         tmp[c] = x[c] + 0.5 * dt * k2[c]
-    rhs(tmp, tau, dist, p, k3)
+    c3t, s3t = rotate(ct, st, 0.5 * dt * k2[3])
+    c3p, s3p = rotate(cp, sp, 0.5 * dt * k2[4])
+    rhs_trig(tmp, c3t, s3t, c3p, s3p, tau, dist, p, k3)
     for c in range(N_STATE):
         tmp[c] = x[c] + dt * k3[c]
-    rhs(tmp, tau, dist, p, k4)
+    c4t, s4t = rotate(ct, st, dt * k3[3])
+    c4p, s4p = rotate(cp, sp, dt * k3[4])
+    rhs_trig(tmp, c4t, s4t, c4p, s4p, tau, dist, p, k4)
     for c in range(N_STATE):
         x[c] = x[c] + dt / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
 

@@ -273,6 +273,35 @@ def test_rk4_converges_at_order_four():
     assert errors[2] < 1e-6
 
 
+@pytest.mark.parametrize("d", [0.0, 1e-9, -3e-4, 0.02, -0.07, 0.1, -0.1, 0.1000001, 0.4, -2.5])
+def test_rotate_is_the_angle_addition(d):
+    """cos/sin of a + d from those of a: Taylor to d^7 for |d| <= 0.1 (error < 3e-13), libm
+    beyond."""
+    for a in (-1.3, 0.0, 0.4, 2.9):
+        c, s = dyn.rotate(math.cos(a), math.sin(a), d)
+        tol = 3e-13 if abs(d) <= 0.1 else 1e-15
+        assert abs(c - math.cos(a + d)) < tol + 1e-16 and abs(s - math.sin(a + d)) < tol + 1e-16
+
+
+def test_rk4_step_matches_numpy_rk4_with_libm_trig():
+    """The stages' trig by rotation changes a step by rounding only."""
+    p = VehicleParams(linear_damping=(1.0, 2.0, 3.0, 4.0, 5.0))
+    x = np.array([1.0, -2.0, 0.5, 0.3, -2.0, 1.4, 0.2, -0.1, 0.6, -0.9])
+    tau = np.array([80.0, 20.0, -15.0])
+    dist = np.array([1.3, -0.9, 0.5, 1.0, -2.0])
+    for dt in (0.01, 0.1, 0.5):
+
+        def f(y):
+            return dyn.rhs_batch(y, tau, dist, p)
+
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        want = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        np.testing.assert_allclose(dyn.step(x, tau, dist, dt, p), want, rtol=1e-12, atol=1e-12)
+
+
 def test_substeps_equal_repeated_steps():
     x0 = np.array([0, 0, 0, 0.1, 0.2, 1.0, 0.2, -0.1, 0.05, 0.1])
     tau, dist = np.array([60.0, 10.0, -5.0]), np.array([1.3, -0.9, 0.5, 1.0, -2.0])
