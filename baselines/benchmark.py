@@ -68,8 +68,12 @@ TIERS = {
     "long_delays": Tier("long_delays", "delays 3-5 s", randomize=_spec(delay=(3.0, 5.0))),
     "loss_20": Tier("loss_20", "20 % bursty packet loss", randomize=_spec(loss=(0.2, 0.2))),
     "loss_50": Tier("loss_50", "50 % bursty packet loss", randomize=_spec(loss=(0.5, 0.5))),
+    # the +-1 m initial offsets make its episodes differ (3x currents alone are deterministic,
+    # and ten copies of one trajectory would show a CI of 0 on a tier this sensitive)
     "currents_3x": Tier(
-        "currents_3x", "currents 3x stronger", randomize=_spec(current_scale=(3.0, 3.0))
+        "currents_3x",
+        "currents 3x stronger, +-1 m initial offsets",
+        randomize=_spec(current_scale=(3.0, 3.0), initial_spread=1.0),
     ),
     "n8": Tier("n8", "N = 8 (wedge, layered graph)", n_auv=8, randomize=_spec(initial_spread=1.0)),
     "n16": Tier(
@@ -118,7 +122,7 @@ def run_benchmark(
         tier = TIERS[tname]
         for pol in policies:
             label = LABELS.get(pol, "residual RL: " + Path(pol).parent.name)
-            key = _cell_key(suite, tname, pol, n_ep, hor)
+            key = _cell_key(suite, tier, pol, n_ep, hor)
             cell = out / "cells" / f"{tname}__{key['id']}.json"
             row = _load_cell(cell, key)
             if row is None:
@@ -156,8 +160,9 @@ def run_benchmark(
     return rows
 
 
-def _cell_key(suite: str, tier: str, policy: str, episodes: int, horizon: float) -> dict:
-    """What a finished (tier, policy) cell depends on; a policy file by size and content hash."""
+def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
+    """What a finished (tier, policy) cell depends on: the tier's whole definition, and a policy
+    file by content hash."""
     import hashlib
 
     ident = policy
@@ -169,7 +174,8 @@ def _cell_key(suite: str, tier: str, policy: str, episodes: int, horizon: float)
 
     return {
         "suite": suite,
-        "tier": tier,
+        "tier": tier.name,
+        "definition": repr(tier),
         "policy": policy,
         "digest": digest,
         "episodes": episodes,

@@ -15,8 +15,8 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402, F401
 from auv_formation_env import scenario as scn  # noqa: E402
 from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
-from baselines.benchmark import run_benchmark  # noqa: E402
-from baselines.config import TrainConfig  # noqa: E402
+from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
+from baselines.config import TEST_SEED_BASE, TrainConfig  # noqa: E402
 from baselines.evaluate import evaluate  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
 from baselines.train import train  # noqa: E402
@@ -161,6 +161,34 @@ def test_benchmark_resumes_finished_cells(tmp_path, monkeypatch):
     assert len(rows) == 2
     with pytest.raises(AssertionError, match="recomputed"):  # other settings: not reused
         run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=3, horizon=2.0)
+
+
+def test_benchmark_recomputes_a_cell_whose_tier_changed(tmp_path, monkeypatch):
+    import baselines.benchmark as bm
+
+    run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
+    changed = dict(bm.TIERS)
+    changed["paper"] = bm.Tier("paper", "other", randomize=bm._spec(initial_spread=0.5))
+    monkeypatch.setattr(bm, "TIERS", changed)
+
+    def fail(*a, **k):
+        raise AssertionError("recomputed")
+
+    monkeypatch.setattr(bm, "evaluate", fail)
+    with pytest.raises(AssertionError, match="recomputed"):
+        run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
+
+
+@pytest.mark.parametrize("tier", [t for t in TIERS if t != "paper"])
+def test_every_tier_but_the_papers_draws_distinct_episodes(tier):
+    """Ten copies of one trajectory would show a CI of 0: each test episode must differ."""
+    t = TIERS[tier]
+    res = evaluate(
+        "reference", t.scenario(), episodes=2, seed=TEST_SEED_BASE, horizon=8.0,
+        randomize=t.randomize, record=False,
+    )  # fmt: skip
+    a, b = (ep["iae"] for ep in res["episodes"])
+    assert a != b
 
 
 def test_evaluate_cli_skips_a_finished_run(tmp_path, capsys):
