@@ -65,7 +65,7 @@ from .controllers import (
     control_step,
     funnel_sides,
 )
-from .dynamics import N_STATE, pack_params, rk4_inplace, rotate
+from .dynamics import N_STATE, cis, pack_params, rk4_inplace
 from .estimators import (
     E_AICEVERY,
     E_AICW,
@@ -701,17 +701,20 @@ def _kernel(
                             wa = 0.5 * (vpath[7, kk] + vpath[7, kk + 1])
                             qa = 0.5 * (vpath[8, kk] + vpath[8, kk + 1])
                             ra = 0.5 * (vpath[9, kk] + vpath[9, kk + 1])
+                            # each half-step rotation is computed once and applied twice
                             dth = 0.5 * sigma * qa
-                            cth, sth = rotate(ct, st, dth)
+                            cdt, sdt = cis(dth)
+                            cth, sth = ct * cdt - st * sdt, st * cdt + ct * sdt
                             dps = 0.5 * sigma * ra / cth
-                            cps, sps = rotate(cp, sp, dps)
+                            cdp, sdp = cis(dps)
+                            cps, sps = cp * cdp - sp * sdp, sp * cdp + cp * sdp
                             px += sigma * (cth * cps * ua - sps * va + sth * cps * wa)
                             py += sigma * (cth * sps * ua + cps * va + sps * sth * wa)
                             pz += sigma * (-sth * ua + cth * wa)
                             th += 2.0 * dth
                             ps += 2.0 * dps
-                            ct, st = rotate(cth, sth, dth)
-                            cp, sp = rotate(cps, sps, dps)
+                            ct, st = cth * cdt - sth * sdt, sth * cdt + cth * sdt
+                            cp, sp = cps * cdp - sps * sdp, sps * cdp + cps * sdp
                         phi[lk, 0] = px
                         phi[lk, 1] = py
                         phi[lk, 2] = pz

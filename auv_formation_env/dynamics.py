@@ -196,15 +196,21 @@ def pack_params(params: ParamsLike, n: int | None = None) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
-def rotate(c: float, s: float, d: float) -> tuple[float, float]:
-    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``; Taylor to d^7 for |d| <= 0.1
-    (error < 3e-13), libm beyond."""
+def cis(d: float) -> tuple[float, float]:
+    """``(cos d, sin d)`` of a small angle [rad]: Taylor to d^7 for |d| <= 0.1 (error < 3e-13),
+    libm beyond."""
     if abs(d) <= 0.1:
         d2 = d * d
         cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
         sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
-    else:
-        cd, sd = math.cos(d), math.sin(d)
+        return cd, sd
+    return math.cos(d), math.sin(d)
+
+
+@nb.njit(cache=True, inline="always")
+def rotate(c: float, s: float, d: float) -> tuple[float, float]:
+    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``, ``d`` by :func:`cis`."""
+    cd, sd = cis(d)
     return c * cd - s * sd, s * cd + c * sd
 
 

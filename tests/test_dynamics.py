@@ -277,9 +277,11 @@ def test_rk4_converges_at_order_four():
 def test_rotate_is_the_angle_addition(d):
     """cos/sin of a + d from those of a: Taylor to d^7 for |d| <= 0.1 (error < 3e-13), libm
     beyond."""
+    tol = 3e-13 if abs(d) <= 0.1 else 1e-15
+    cd, sd = dyn.cis(d)
+    assert abs(cd - math.cos(d)) < tol + 1e-16 and abs(sd - math.sin(d)) < tol + 1e-16
     for a in (-1.3, 0.0, 0.4, 2.9):
         c, s = dyn.rotate(math.cos(a), math.sin(a), d)
-        tol = 3e-13 if abs(d) <= 0.1 else 1e-15
         assert abs(c - math.cos(a + d)) < tol + 1e-16 and abs(s - math.sin(a + d)) < tol + 1e-16
 
 
