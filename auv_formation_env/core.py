@@ -377,6 +377,7 @@ def _kernel(
         tau = np.empty(3)
         ucmd = np.empty(3)
         dist = np.empty(5)
+        dbase = np.empty(5)
         y0 = np.empty(3)
         y0d = np.empty(3)
         yi = np.empty(3)
@@ -425,6 +426,9 @@ def _kernel(
                         if t >= t_ss - 1e-9:
                             acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
                     facc[b, c] = max(facc[b, c], fs)
+                # the formation's current (the same for every AUV), once per step
+                for c in range(5):
+                    dbase[c] = dscale[b] * sig_value(dsig[b, c], t)
                 for i in range(n_auv):
                     mo = mode
                     for c in range(3):
@@ -464,7 +468,7 @@ def _kernel(
                             for c in range(3):
                                 tau[c] = 0.0
                     for c in range(5):
-                        dist[c] = dscale[b] * sig_value(dsig[b, c], t) + gm_state[b, i, c]
+                        dist[c] = dbase[c] + gm_state[b, i, c]
                         if use_dist_tab:
                             dist[c] += dist_tab[rowd, i, c]
                     rk4_inplace(x[b, i], tau, dist, prm[b, i], dt, k1, k2, k3, k4, tmp)
