@@ -279,6 +279,21 @@ def rsiop_component(
         h[m] = work[m]
     value = g[0]
     path[0] = value
+    if p == 2:
+        # the default order in registers (the general loop reloads beta and h after every
+        # store, since the arrays may alias)
+        b0, b1, h0, h1 = beta[0], beta[1], work[0], work[1]
+        for k in range(1, n + 1):
+            d = b0 * h0 + b1 * h1
+            if d > lim:
+                d = lim
+            elif d < -lim:
+                d = -lim
+            h1 = h0
+            h0 = d
+            value += d
+            path[k] = value
+        return value
     for k in range(1, n + 1):
         d = 0.0
         for m in range(p):

@@ -76,6 +76,30 @@ def test_forecast_guard_bounds_an_explosive_fit():
     assert abs(f - values[-1]) <= cfg.steps * (cfg.guard * d_max + cfg.floor) + 1e-12
 
 
+@pytest.mark.parametrize("order", [1, 2, 3, 5])
+def test_forecast_recursion_matches_an_independent_eq18(order):
+    """n recursive one-step forecasts on increments, each clamped by the guard, against a plain
+    Python eq. (18) (order 2 has its own compiled path)."""
+    rng = np.random.default_rng(order)
+    cfg = EstimatorConfig(model="components", order=order, steps=7, guard=1.5)
+    times = np.arange(0.0, 3.0, 0.1)
+    for _ in range(5):
+        values = np.cumsum(rng.normal(size=times.size))
+        beta = rng.uniform(-1.2, 1.2, order)
+        t_now = times[-1] + rng.uniform(0.3, 2.5)
+        got = rsiop_forecast(times, values, t_now, beta.copy(), np.zeros(order), cfg)
+        sigma = (t_now - times[-1]) / cfg.steps
+        g = np.interp(times[-1] - sigma * np.arange(order + 2), times, values)
+        inc = list(g[:-1] - g[1:])  # D_1 .. D_{p+1}, newest first
+        lim = cfg.guard * max(abs(v) for v in inc) + cfg.floor
+        h, want = inc[:order], g[0]
+        for _ in range(cfg.steps):
+            d = min(max(sum(b * x for b, x in zip(beta, h, strict=True)), -lim), lim)
+            h = [d] + h[:-1]
+            want += d
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
 def test_coefficients_leaving_the_box_reset_to_the_prior():
     cfg = EstimatorConfig(model="components", prior="acceleration", beta_max=4.0)
     times = np.arange(0.0, 1.0, DT)
