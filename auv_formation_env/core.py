@@ -369,10 +369,6 @@ def _kernel(
     for b in nb.prange(n_b):
         if not active[b]:
             continue
-        k1 = np.empty(N_STATE)
-        k2 = np.empty(N_STATE)
-        k3 = np.empty(N_STATE)
-        k4 = np.empty(N_STATE)
         tmp = np.empty(N_STATE)
         tau = np.empty(3)
         ucmd = np.empty(3)
@@ -471,7 +467,7 @@ def _kernel(
                         dist[c] = dbase[c] + gm_state[b, i, c]
                         if use_dist_tab:
                             dist[c] += dist_tab[rowd, i, c]
-                    rk4_inplace(x[b, i], tau, dist, prm[b, i], dt, k1, k2, k3, k4, tmp)
+                    rk4_inplace(x[b, i], tau, dist, prm[b, i], dt)
                     # metrics on the applied input
                     for c in range(3):
                         o_cmd[b, i, c] = ucmd[c]

@@ -215,40 +215,37 @@ def rotate(c: float, s: float, d: float) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, inline="always")
-def rhs_trig(
-    x: np.ndarray,
-    cth: float,
-    sth: float,
-    cps: float,
-    sps: float,
-    tau: np.ndarray,
-    dist: np.ndarray,
-    p: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """:func:`rhs` with the cosines and sines of pitch ``x[3]`` and yaw ``x[4]`` given."""
-    u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
-    # Eq. (1): eta_dot = J(eta) nu.
-    out[0] = cth * cps * u - sps * v + sth * cps * w
-    out[1] = cth * sps * u + cps * v + sps * sth * w
-    out[2] = -sth * u + cth * w
-    out[3] = q
-    out[4] = r / cth
+def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma: no cover
+    """Eqs. (1)-(2) on scalars: ``nu = (u, v, w, q, r)``, the cos/sin of pitch and yaw, the
+    body forces ``f = (T1 + D_u, D_v, D_w, T4 + D_q, T5 + D_r)`` and the packed parameters."""
     m11, m22, m33, mq, mr = p[0], p[1], p[2], p[3], p[4]
     au = abs(u)
-    # Eq. (2) with the skew-symmetric C of MODEL-NOTES and dissipative D.
-    out[5] = (tau[0] + dist[0] - (m33 * w * q - m22 * v * r) - (p[5] * au + p[10]) * u) / m11
-    out[6] = (dist[1] - m11 * u * r - (p[6] * au + p[11]) * v) / m22
-    out[7] = (dist[2] + m11 * u * q - (p[7] * au + p[12]) * w) / m33
-    out[8] = (tau[1] + dist[3] - (m11 - m33) * u * w - (p[8] * au + p[13]) * q - p[15] * sth) / mq
-    out[9] = (tau[2] + dist[4] - (m22 - m11) * u * v - (p[9] * au + p[14]) * r) / mr
+    return (
+        # Eq. (1): eta_dot = J(eta) nu.
+        cth * cps * u - sps * v + sth * cps * w,
+        cth * sps * u + cps * v + sps * sth * w,
+        -sth * u + cth * w,
+        q,
+        r / cth,
+        # Eq. (2) with the skew-symmetric C of MODEL-NOTES and dissipative D.
+        (f0 - (m33 * w * q - m22 * v * r) - (p[5] * au + p[10]) * u) / m11,
+        (f1 - m11 * u * r - (p[6] * au + p[11]) * v) / m22,
+        (f2 + m11 * u * q - (p[7] * au + p[12]) * w) / m33,
+        (f3 - (m11 - m33) * u * w - (p[8] * au + p[13]) * q - p[15] * sth) / mq,
+        (f4 - (m22 - m11) * u * v - (p[9] * au + p[14]) * r) / mr,
+    )
 
 
 @nb.njit(cache=True, inline="always")
 def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Time derivative of one AUV's state ``x (10,)`` into ``out (10,)``, eqs. (1)-(2)."""
     th, ps = x[3], x[4]
-    rhs_trig(x, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps), tau, dist, p, out)
+    k = _deriv(
+        x[5], x[6], x[7], x[8], x[9], math.cos(th), math.sin(th), math.cos(ps), math.sin(ps),
+        tau[0] + dist[0], dist[1], dist[2], tau[1] + dist[3], tau[2] + dist[4], p,
+    )  # fmt: skip
+    for c in range(N_STATE):
+        out[c] = k[c]
 
 
 @nb.njit(cache=True, inline="always")
@@ -258,36 +255,41 @@ def rk4_inplace(
     dist: np.ndarray,
     p: np.ndarray,
     dt: float,
-    k1: np.ndarray,
-    k2: np.ndarray,
-    k3: np.ndarray,
-    k4: np.ndarray,
-    tmp: np.ndarray,
 ) -> None:
     """One classical RK4 step of ``x`` in place, inputs held over the step (zero-order hold).
 
-    The stages' cosines and sines come from the start's by :func:`rotate` (one libm call per
-    angle and step instead of four)."""
+    The stages run on scalars (nothing goes through memory between them). The derivative
+    depends on the pose only through pitch and yaw, whose stage cosines and sines come from the
+    start's by :func:`rotate` (one libm call per angle and step instead of four).
+    """
+    f0, f1, f2 = tau[0] + dist[0], dist[1], dist[2]
+    f3, f4 = tau[1] + dist[3], tau[2] + dist[4]
+    u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     ct, st = math.cos(x[3]), math.sin(x[3])
     cp, sp = math.cos(x[4]), math.sin(x[4])
-    rhs_trig(x, ct, st, cp, sp, tau, dist, p, k1)
-    for c in range(N_STATE):
-        tmp[c] = x[c] + 0.5 * dt * k1[c]
-    c2t, s2t = rotate(ct, st, 0.5 * dt * k1[3])
-    c2p, s2p = rotate(cp, sp, 0.5 * dt * k1[4])
-    rhs_trig(tmp, c2t, s2t, c2p, s2p, tau, dist, p, k2)
-    for c in range(N_STATE):
-        tmp[c] = x[c] + 0.5 * dt * k2[c]
-    c3t, s3t = rotate(ct, st, 0.5 * dt * k2[3])
-    c3p, s3p = rotate(cp, sp, 0.5 * dt * k2[4])
-    rhs_trig(tmp, c3t, s3t, c3p, s3p, tau, dist, p, k3)
-    for c in range(N_STATE):
-        tmp[c] = x[c] + dt * k3[c]
-    c4t, s4t = rotate(ct, st, dt * k3[3])
-    c4p, s4p = rotate(cp, sp, dt * k3[4])
-    rhs_trig(tmp, c4t, s4t, c4p, s4p, tau, dist, p, k4)
-    for c in range(N_STATE):
-        x[c] = x[c] + dt / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
+    a = _deriv(u, v, w, q, r, ct, st, cp, sp, f0, f1, f2, f3, f4, p)
+    h = 0.5 * dt
+    c2t, s2t = rotate(ct, st, h * a[3])
+    c2p, s2p = rotate(cp, sp, h * a[4])
+    b = _deriv(
+        u + h * a[5], v + h * a[6], w + h * a[7], q + h * a[8], r + h * a[9],
+        c2t, s2t, c2p, s2p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+    c3t, s3t = rotate(ct, st, h * b[3])
+    c3p, s3p = rotate(cp, sp, h * b[4])
+    c = _deriv(
+        u + h * b[5], v + h * b[6], w + h * b[7], q + h * b[8], r + h * b[9],
+        c3t, s3t, c3p, s3p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+    c4t, s4t = rotate(ct, st, dt * c[3])
+    c4p, s4p = rotate(cp, sp, dt * c[4])
+    d = _deriv(
+        u + dt * c[5], v + dt * c[6], w + dt * c[7], q + dt * c[8], r + dt * c[9],
+        c4t, s4t, c4p, s4p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+    w6 = dt / 6.0
+    for m in range(N_STATE):
+        x[m] = x[m] + w6 * (a[m] + 2.0 * b[m] + 2.0 * c[m] + d[m])
 
 
 @nb.njit(cache=True)
@@ -298,15 +300,10 @@ def _rhs_flat(x, tau, dist, p, out):  # pragma: no cover - thin compiled loop
 
 @nb.njit(cache=True)
 def _step_flat(x, tau, dist, p, dt, n_sub):  # pragma: no cover - thin compiled loop
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
     h = dt / n_sub
     for m in range(x.shape[0]):
         for _ in range(n_sub):
-            rk4_inplace(x[m], tau[m], dist[m], p[m], h, k1, k2, k3, k4, tmp)
+            rk4_inplace(x[m], tau[m], dist[m], p[m], h)
 
 
 def _flatten_inputs(state, tau, disturbance, params):
