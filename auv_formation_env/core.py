@@ -677,12 +677,10 @@ def _kernel(
                     _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
                     for c in range(c_first, N_STATE):
                         _resample(r_state, b, lk, c, gi, gf, g)
-                        if use_aic:
-                            ps = p_sel[b, lk, c]
-                            bc, qc = beta[b, lk, c, :ps], qbeta[b, lk, c, :ps]
-                        else:  # whole rows: ~8 % faster kernel than with the views
-                            bc, qc = beta[b, lk, c], qbeta[b, lk, c]
-                        phi[lk, c] = rsiop_component(g, bc, qc, est, dta, work, vpath[c])
+                        ps = p_sel[b, lk, c] if use_aic else p_ord
+                        phi[lk, c] = rsiop_component(
+                            g, beta, qbeta, b, lk, c, ps, est, dta, work, vpath
+                        )
                     if emodel == 1.0:
                         # Carry the pose along the forecast velocities: eta_dot = J(eta) nu.
                         px, py, pz = (

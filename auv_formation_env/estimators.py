@@ -212,16 +212,18 @@ class EstimatorConfig:
 
 
 @nb.njit(cache=True, inline="always")
-def set_prior(beta: np.ndarray, qb: np.ndarray, est: np.ndarray) -> None:
-    """Reset one component's coefficients ``beta (p,)`` to the prior, ``Q = 0``."""
-    for m in range(beta.shape[0]):
-        beta[m] = 0.0
-        qb[m] = 0.0
+def set_prior(beta: np.ndarray, qb: np.ndarray, b: int, l: int, c: int, p: int, est) -> None:
+    """Reset the first ``p`` coefficients ``beta[b, l, c, :p]`` (of ``(B, L, 10, P)``) to the
+    prior, ``Q = 0``. (Full arrays and indices, not views: a view costs two atomic reference
+    count updates in the compiled loop.)"""
+    for m in range(p):
+        beta[b, l, c, m] = 0.0
+        qb[b, l, c, m] = 0.0
     if est[E_PRIOR] == 0.0:
-        beta[0] = 1.0
-    elif est[E_PRIOR] == 1.0 and beta.shape[0] >= 2:
-        beta[0] = 2.0
-        beta[1] = -1.0
+        beta[b, l, c, 0] = 1.0
+    elif est[E_PRIOR] == 1.0 and p >= 2:
+        beta[b, l, c, 0] = 2.0
+        beta[b, l, c, 1] = -1.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -229,25 +231,29 @@ def rsiop_component(
     g: np.ndarray,
     beta: np.ndarray,
     qb: np.ndarray,
+    b: int,
+    l: int,
+    c: int,
+    p: int,
     est: np.ndarray,
     dt_adapt: float,
     work: np.ndarray,
     path: np.ndarray,
 ) -> float:
-    """Adapt and forecast one component.
+    """Adapt and forecast one component: link ``l`` of formation ``b``, state component ``c``.
 
     Args:
         g: resampled window ``(p + 2,)``: ``g[m] = Phi(s - m sigma)``, ``g[0]`` the newest.
-        beta, qb: the AR coefficients and the transition state ``Q`` of eq. (12)-(13), ``(p,)``,
-            updated in place by one Euler step of length ``dt_adapt`` [s] (0 skips adaptation).
+        beta, qb: the AR coefficients and the transition state ``Q`` of eq. (12)-(13),
+            ``(B, L, 10, P)``; the first ``p <= P`` of ``[b, l, c]`` are used and updated in
+            place by one Euler step of length ``dt_adapt`` [s] (0 skips adaptation).
         est: packed :class:`EstimatorConfig`.
         work: scratch ``(>= 2p + 2,)``.
-        path: output ``(>= n + 1,)``: ``path[k]`` is the forecast ``k`` grid steps ahead.
+        path: output ``(10, >= n + 1)``: ``path[c, k]`` is the forecast ``k`` grid steps ahead.
 
     Returns:
         ``Phi_hat(s + n sigma)``, the forecast ``n`` grid steps ahead of the newest sample.
     """
-    p = beta.shape[0]
     n = int(est[E_N])
     # Increments D_1..D_{p+1} (work[0..p]).
     dmax = 0.0
@@ -261,28 +267,29 @@ def rsiop_component(
         pred = 0.0
         norm = est[E_DELTA]
         for m in range(p):
-            pred += beta[m] * work[m + 1]
+            pred += beta[b, l, c, m] * work[m + 1]
             norm += work[m + 1] * work[m + 1]
         err = (work[0] - pred) / norm
         ok = True
         for m in range(p):
-            qb[m] += dt_adapt * (-est[E_C1] * qb[m] + est[E_C2] * work[m + 1] * err)
-            beta[m] += dt_adapt * qb[m]
-            if not (abs(beta[m]) <= est[E_BMAX]):
+            q = qb[b, l, c, m] + dt_adapt * (
+                -est[E_C1] * qb[b, l, c, m] + est[E_C2] * work[m + 1] * err
+            )
+            qb[b, l, c, m] = q
+            bm = beta[b, l, c, m] + dt_adapt * q
+            beta[b, l, c, m] = bm
+            if not (abs(bm) <= est[E_BMAX]):
                 ok = False
         if not ok:
-            set_prior(beta, qb, est)
+            set_prior(beta, qb, b, l, c, p, est)
     # n recursive one-step forecasts, eq. (18), on increments with the guard.
     lim = est[E_GUARD] * dmax + est[E_FLOOR]
-    h = work[p + 1 : 2 * p + 1]
-    for m in range(p):
-        h[m] = work[m]
     value = g[0]
-    path[0] = value
+    path[c, 0] = value
     if p == 2:
         # the default order in registers (the general loop reloads beta and h after every
         # store, since the arrays may alias)
-        b0, b1, h0, h1 = beta[0], beta[1], work[0], work[1]
+        b0, b1, h0, h1 = beta[b, l, c, 0], beta[b, l, c, 1], work[0], work[1]
         for k in range(1, n + 1):
             d = b0 * h0 + b1 * h1
             if d > lim:
@@ -292,21 +299,24 @@ def rsiop_component(
             h1 = h0
             h0 = d
             value += d
-            path[k] = value
+            path[c, k] = value
         return value
+    h0 = p + 1  # the history h[m] is work[h0 + m]
+    for m in range(p):
+        work[h0 + m] = work[m]
     for k in range(1, n + 1):
         d = 0.0
         for m in range(p):
-            d += beta[m] * h[m]
+            d += beta[b, l, c, m] * work[h0 + m]
         if d > lim:
             d = lim
         elif d < -lim:
             d = -lim
         for m in range(p - 1, 0, -1):
-            h[m] = h[m - 1]
-        h[0] = d
+            work[h0 + m] = work[h0 + m - 1]
+        work[h0] = d
         value += d
-        path[k] = value
+        path[c, k] = value
     return value
 
 
@@ -377,12 +387,14 @@ def _forecast_series(times, values, t_now, beta, qb, est, dt_adapt):  # pragma: 
     n = int(est[E_N])
     g = np.empty(p + 2)
     work = np.empty(2 * p + 2)
-    path = np.empty(n + 1)
+    path = np.empty((1, n + 1))
     age = t_now - times[-1]
     sigma = age / n
     for m in range(p + 2):
         g[m] = np.interp(times[-1] - m * sigma, times, values)
-    return rsiop_component(g, beta, qb, est, dt_adapt, work, path)
+    return rsiop_component(
+        g, beta.reshape(1, 1, 1, p), qb.reshape(1, 1, 1, p), 0, 0, 0, p, est, dt_adapt, work, path
+    )
 
 
 def rsiop_forecast(
@@ -415,6 +427,13 @@ def rsiop_forecast(
         raise ValueError("t_now must not precede the newest sample")
     if beta.shape != (config.order,) or qb.shape != (config.order,):
         raise ValueError(f"beta and qb must have shape ({config.order},)")
-    return float(
-        _forecast_series(times, values, float(t_now), beta, qb, config.to_array(), float(dt_adapt))
+    bc = np.ascontiguousarray(beta, dtype=float)
+    qc = np.ascontiguousarray(qb, dtype=float)
+    out = float(
+        _forecast_series(times, values, float(t_now), bc, qc, config.to_array(), float(dt_adapt))
     )
+    if bc is not beta:  # a copy was made (non-contiguous or another dtype): write back
+        beta[...] = bc
+    if qc is not qb:
+        qb[...] = qc
+    return out
