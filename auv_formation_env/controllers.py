@@ -196,16 +196,17 @@ def mapping_pq(
 
 
 @nb.njit(cache=True, inline="always")
-def funnel_sides(ctl: np.ndarray, e: np.ndarray, g0: np.ndarray) -> None:
-    """Table 4: initial half-widths ``g0 (3, 2)`` (upper, lower), ``g0_large`` on the side of
-    the initial error ``e (3,)``'s sign and ``g0_small`` on the other."""
+def funnel_sides(ctl: np.ndarray, e: np.ndarray, g0: np.ndarray, b: int, i: int) -> None:
+    """Table 4: initial half-widths ``g0[b, i] (3, 2)`` (upper, lower) of ``g0 (B, N, 3, 2)``,
+    ``g0_large`` on the side of the initial error ``e (3,)``'s sign and ``g0_small`` on the
+    other."""
     for c in range(3):
         if e[c] > 0.0:
-            g0[c, 0] = ctl[C_G0L]
-            g0[c, 1] = ctl[C_G0S]
+            g0[b, i, c, 0] = ctl[C_G0L]
+            g0[b, i, c, 1] = ctl[C_G0S]
         else:
-            g0[c, 0] = ctl[C_G0S]
-            g0[c, 1] = ctl[C_G0L]
+            g0[b, i, c, 0] = ctl[C_G0S]
+            g0[b, i, c, 1] = ctl[C_G0L]
 
 
 @nb.njit(cache=True, inline="always")
@@ -226,6 +227,8 @@ def control_step(
     ctl: np.ndarray,
     x: np.ndarray,
     prm: np.ndarray,
+    b: int,
+    i: int,
     alpha: np.ndarray,
     e: np.ndarray,
     ff: np.ndarray,
@@ -241,29 +244,33 @@ def control_step(
     info: np.ndarray,
     cs: np.ndarray,
 ) -> None:
-    """One step of the PPC or backstepping law for one AUV.
+    """One step of the PPC or backstepping law for AUV ``i`` of formation ``b``.
+
+    The per-AUV arrays are passed whole with the indices ``(b, i)``: in the compiled loop a view
+    costs two atomic reference-count updates.
 
     Args:
         ctl: packed :class:`ControllerConfig`.
-        x: the AUV's own state ``(10,)``; prm: its packed vehicle parameters.
+        x: states ``(B, N, 10)``; prm: packed vehicle parameters ``(B, N, P)``.
+        b, i: the formation and the AUV.
         alpha: actuator ``alpha`` ``(3,)`` of eq. (9).
         e: the perceived formation error (19) ``(3,)`` [m].
         ff: ``sum_j (y_hat_j_dot + d_ij_dot)`` ``(3,)`` [m/s].
         b_i: number of neighbours.
         t: funnel time [s] (time since the funnel started); g0: funnel initial half-widths
-            ``(3, 2)`` (upper, lower), set here when
-            ``first``.
-        zeta0, zeta1: Levant differentiator states ``(3,)``, advanced by ``dt`` in place.
+            ``(B, N, 3, 2)`` (upper, lower), set here when ``first``.
+        zeta0, zeta1: Levant differentiator states ``(B, N, 3)``, advanced by ``dt`` in place.
         fb: error-feedback gate in [0, 1] (0 holds during start-up, see ``startup``).
         u: output command ``(3,)`` [N, N m, N m].
         info: output ``(15,)``: W1 (3), upper (3), lower (3), zeta (3), zeta_0 used (3).
-        cs: scratch ``(>= 21,)`` (no allocation on the hot path).
+        cs: scratch ``(>= 21,)`` (no allocation on the hot path): W1 at 0, P at 3, Q at 6,
+            the desired velocity at 9, zeta at 12, zeta_0 rate at 15, old zeta_0 at 18.
     """
     kind = ctl[C_KIND]
-    th, ps = x[3], x[4]
+    th, ps = x[b, i, 3], x[b, i, 4]
     cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
-    uu, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
-    ell = prm[16]
+    uu, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
+    ell = prm[b, i, 16]
     if kind == 0.0:
         for c in range(3):
             u[c] = 0.0
@@ -273,19 +280,17 @@ def control_step(
             info[9 + c] = 0.0
             info[12 + c] = 0.0
         return
-    w1 = cs[0:3]
-    pw = cs[3:6]
-    qq = cs[6:9]
+    W1, PW, QQ, VD, ZE, ZD, Z0 = 0, 3, 6, 9, 12, 15, 18
     if kind == 1.0:
         if first:
-            funnel_sides(ctl, e, g0)
+            funnel_sides(ctl, e, g0, b, i)
         ginf, s = ctl[C_GINF], ctl[C_DECAY]
         ex = math.exp(-s * t)
         for c in range(3):
-            up = (g0[c, 0] - ginf) * ex + ginf
-            lo = (g0[c, 1] - ginf) * ex + ginf
-            dup = -s * (g0[c, 0] - ginf) * ex
-            dlo = -s * (g0[c, 1] - ginf) * ex
+            up = (g0[b, i, c, 0] - ginf) * ex + ginf
+            lo = (g0[b, i, c, 1] - ginf) * ex + ginf
+            dup = -s * (g0[b, i, c, 0] - ginf) * ex
+            dlo = -s * (g0[b, i, c, 1] - ginf) * ex
             ec = e[c]
             hi_lim = up * (1.0 - ctl[C_CLAMP])
             lo_lim = -lo * (1.0 - ctl[C_CLAMP])
@@ -296,19 +301,19 @@ def control_step(
             a = up - ec
             bb = lo + ec
             den = a * bb
-            w1[c] = up * lo * ec / den
+            cs[W1 + c] = up * lo * ec / den
             den2 = den * den
-            pw[c] = (up * up * lo * lo + up * lo * ec * ec) / den2
-            qq[c] = (
+            cs[PW + c] = (up * up * lo * lo + up * lo * ec * ec) / den2
+            cs[QQ + c] = (
                 -(lo * dup + dlo * up) * ec * ec * ec - (lo * lo * dup - up * up * dlo) * ec * ec
             ) / den2
             info[3 + c] = up
             info[6 + c] = lo
     else:
         for c in range(3):
-            w1[c] = e[c]
-            pw[c] = 1.0
-            qq[c] = 0.0
+            cs[W1 + c] = e[c]
+            cs[PW + c] = 1.0
+            cs[QQ + c] = 0.0
             info[3 + c] = math.inf
             info[6 + c] = math.inf
     # Eq. (25): desired virtual-point velocity, then zeta = J1*^-1 (...) with J1*^-1 =
@@ -316,69 +321,66 @@ def control_step(
     j2x = -v * sps + w * sth * cps
     j2y = v * cps + w * sth * sps
     j2z = w * cth
-    vd = cs[9:12]
     for c in range(3):
-        vd[c] = ((-fb * ctl[C_K1 + c] * w1[c] - qq[c]) / pw[c] + ff[c]) / b_i
-    vd[0] -= j2x
-    vd[1] -= j2y
-    vd[2] -= j2z
-    zeta = cs[12:15]
-    zeta[0] = cth * cps * vd[0] + cth * sps * vd[1] - sth * vd[2]
-    zeta[1] = (-sth * cps * vd[0] - sth * sps * vd[1] - cth * vd[2]) / ell
-    zeta[2] = (-sps * vd[0] + cps * vd[1]) / ell
+        cs[VD + c] = ((-fb * ctl[C_K1 + c] * cs[W1 + c] - cs[QQ + c]) / cs[PW + c] + ff[c]) / b_i
+    vd0, vd1, vd2 = cs[VD] - j2x, cs[VD + 1] - j2y, cs[VD + 2] - j2z
+    cs[ZE] = cth * cps * vd0 + cth * sps * vd1 - sth * vd2
+    cs[ZE + 1] = (-sth * cps * vd0 - sth * sps * vd1 - cth * vd2) / ell
+    cs[ZE + 2] = (-sps * vd0 + cps * vd1) / ell
     if ctl[C_ZLIM] > 0.0:
         # optional limits on the virtual control (not in the paper): surge speed [m/s],
         # pitch and yaw rates [rad/s]
         for c in range(3):
             lim = ctl[C_ZLIM + c]
-            zeta[c] = min(max(zeta[c], -lim), lim)
+            cs[ZE + c] = min(max(cs[ZE + c], -lim), lim)
     if first:
         for c in range(3):
-            zeta0[c] = zeta[c]
-            zeta1[c] = 0.0
+            zeta0[b, i, c] = cs[ZE + c]
+            zeta1[b, i, c] = 0.0
     # Levant's differentiator (26), explicit Euler on n_sub substeps with zeta held: the
     # discrete sqrt law chatters with an amplitude ~ s0 h, which M* would turn into input
     # chatter; zeta0_dot is the mean rate over the step.
     s0, s1 = ctl[C_S0], ctl[C_S1]
     n_sub = int(ctl[C_NSUB])
     h = dt / n_sub
-    zd = cs[15:18]
-    z0old = cs[18:21]
     # the three channels advance side by side (independent chains of square roots)
-    za, zb, zc = zeta0[0], zeta0[1], zeta0[2]
-    z1a, z1b, z1c = zeta1[0], zeta1[1], zeta1[2]
+    za, zb, zc = zeta0[b, i, 0], zeta0[b, i, 1], zeta0[b, i, 2]
+    z1a, z1b, z1c = zeta1[b, i, 0], zeta1[b, i, 1], zeta1[b, i, 2]
+    tza, tzb, tzc = cs[ZE], cs[ZE + 1], cs[ZE + 2]
     for c in range(3):
-        z0old[c] = zeta0[c]
+        cs[Z0 + c] = zeta0[b, i, c]
     for sub in range(n_sub):
-        za, z1a, ra = _levant_substep(za, z1a, zeta[0], s0, s1, h)
-        zb, z1b, rb = _levant_substep(zb, z1b, zeta[1], s0, s1, h)
-        zc, z1c, rc = _levant_substep(zc, z1c, zeta[2], s0, s1, h)
+        za, z1a, ra = _levant_substep(za, z1a, tza, s0, s1, h)
+        zb, z1b, rb = _levant_substep(zb, z1b, tzb, s0, s1, h)
+        zc, z1c, rc = _levant_substep(zc, z1c, tzc, s0, s1, h)
         if sub == 0:
-            zd[0], zd[1], zd[2] = ra, rb, rc
-    zeta0[0], zeta0[1], zeta0[2] = za, zb, zc
-    zeta1[0], zeta1[1], zeta1[2] = z1a, z1b, z1c
+            cs[ZD], cs[ZD + 1], cs[ZD + 2] = ra, rb, rc
+    zeta0[b, i, 0], zeta0[b, i, 1], zeta0[b, i, 2] = za, zb, zc
+    zeta1[b, i, 0], zeta1[b, i, 1], zeta1[b, i, 2] = z1a, z1b, z1c
     if dt > 0.0:
         for c in range(3):
-            zd[c] = (zeta0[c] - z0old[c]) / dt
+            cs[ZD + c] = (zeta0[b, i, c] - cs[Z0 + c]) / dt
     # J1*^T P W1.
-    pw1x, pw1y, pw1z = fb * pw[0] * w1[0], fb * pw[1] * w1[1], fb * pw[2] * w1[2]
+    pw1x = fb * cs[PW] * cs[W1]
+    pw1y = fb * cs[PW + 1] * cs[W1 + 1]
+    pw1z = fb * cs[PW + 2] * cs[W1 + 2]
     jt0 = cth * cps * pw1x + cth * sps * pw1y - sth * pw1z
     jt1 = ell * (-sth * cps * pw1x - sth * sps * pw1y - cth * pw1z)
     jt2 = ell * (-sps * pw1x + cps * pw1y)
-    m11, m22, m33, mq, mr = prm[0], prm[1], prm[2], prm[3], prm[4]
+    m11, m22, m33, mq, mr = prm[b, i, 0], prm[b, i, 1], prm[b, i, 2], prm[b, i, 3], prm[b, i, 4]
     au = abs(uu)
     c0 = m33 * w * q - m22 * v * r
     c1 = (m11 - m33) * uu * w
     c2 = (m22 - m11) * uu * v
-    d0 = (prm[5] * au + prm[10]) * uu
-    d1 = (prm[8] * au + prm[13]) * q
-    d2 = (prm[9] * au + prm[14]) * r
-    g1 = prm[15] * sth
-    k2 = ctl[C_K2 : C_K2 + 3]
-    u[0] = (-k2[0] * (uu - z0old[0]) - b_i * jt0 + c0 + d0 + m11 * zd[0]) / alpha[0]
-    u[1] = (-k2[1] * (q - z0old[1]) - b_i * jt1 + c1 + d1 + g1 + mq * zd[1]) / alpha[1]
-    u[2] = (-k2[2] * (r - z0old[2]) - b_i * jt2 + c2 + d2 + mr * zd[2]) / alpha[2]
+    d0 = (prm[b, i, 5] * au + prm[b, i, 10]) * uu
+    d1 = (prm[b, i, 8] * au + prm[b, i, 13]) * q
+    d2 = (prm[b, i, 9] * au + prm[b, i, 14]) * r
+    g1 = prm[b, i, 15] * sth
+    k2u, k2q, k2r = ctl[C_K2], ctl[C_K2 + 1], ctl[C_K2 + 2]
+    u[0] = (-k2u * (uu - cs[Z0]) - b_i * jt0 + c0 + d0 + m11 * cs[ZD]) / alpha[0]
+    u[1] = (-k2q * (q - cs[Z0 + 1]) - b_i * jt1 + c1 + d1 + g1 + mq * cs[ZD + 1]) / alpha[1]
+    u[2] = (-k2r * (r - cs[Z0 + 2]) - b_i * jt2 + c2 + d2 + mr * cs[ZD + 2]) / alpha[2]
     for c in range(3):
-        info[c] = w1[c]
-        info[9 + c] = zeta[c]
-        info[12 + c] = z0old[c]
+        info[c] = cs[W1 + c]
+        info[9 + c] = cs[ZE + c]
+        info[12 + c] = cs[Z0 + c]

@@ -782,16 +782,18 @@ def _kernel(
                     tf = 0.0
                 control_step(
                     ctl,
-                    x[b, i],
-                    prm[b, i],
+                    x,
+                    prm,
+                    b,
+                    i,
                     alpha,
                     e_seen,
                     ff,
                     float(n_nb),
                     tf,
-                    g0[b, i],
-                    zeta0[b, i],
-                    zeta1[b, i],
+                    g0,
+                    zeta0,
+                    zeta1,
                     k == 0,
                     dt,
                     0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0,
@@ -802,7 +804,7 @@ def _kernel(
                 # metrics funnel: from the true initial error's sign (the same as the
                 # controller's at t = 0, where every estimate equals the truth)
                 if k == 0:
-                    funnel_sides(ctl, e_true, g0m[b, i])
+                    funnel_sides(ctl, e_true, g0m, b, i)
                 exf = math.exp(-ctl[C_DECAY] * tf)
                 for c in range(3):
                     u_ref[b, i, c] = ukern[c]
