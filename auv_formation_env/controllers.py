@@ -229,6 +229,10 @@ def control_step(
     prm: np.ndarray,
     b: int,
     i: int,
+    cth: float,
+    sth: float,
+    cps: float,
+    sps: float,
     alpha: np.ndarray,
     e: np.ndarray,
     ff: np.ndarray,
@@ -253,6 +257,7 @@ def control_step(
         ctl: packed :class:`ControllerConfig`.
         x: states ``(B, N, 10)``; prm: packed vehicle parameters ``(B, N, P)``.
         b, i: the formation and the AUV.
+        cth, sth, cps, sps: cosine and sine of its pitch ``x[b, i, 3]`` and yaw ``x[b, i, 4]``.
         alpha: actuator ``alpha`` ``(3,)`` of eq. (9).
         e: the perceived formation error (19) ``(3,)`` [m].
         ff: ``sum_j (y_hat_j_dot + d_ij_dot)`` ``(3,)`` [m/s].
@@ -267,8 +272,6 @@ def control_step(
             the desired velocity at 9, zeta at 12, zeta_0 rate at 15, old zeta_0 at 18.
     """
     kind = ctl[C_KIND]
-    th, ps = x[b, i, 3], x[b, i, 4]
-    cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
     uu, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
     ell = prm[b, i, 16]
     if kind == 0.0:

@@ -82,7 +82,7 @@ from .estimators import (
 from .rng import formation_keys, normal_pair, uniform
 from .scenario import Scenario, ScenarioError
 from .signals import sig_value, sig_value_rate
-from .virtual_point import point_kernel
+from .virtual_point import point_kernel, point_kernel_trig
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
 
@@ -190,6 +190,14 @@ class Records:
 # --------------------------------------------------------------------------------------------
 # Compiled kernel
 # --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def _trig(x, b, i, out):
+    """``out[i] = (cos, sin)`` of pitch and yaw of ``x[b, i]``."""
+    th, ps = x[b, i, 3], x[b, i, 4]
+    out[i, 0], out[i, 1] = math.cos(th), math.sin(th)
+    out[i, 2], out[i, 3] = math.cos(ps), math.sin(ps)
 
 
 @nb.njit(cache=True, inline="always")
@@ -399,6 +407,11 @@ def _kernel(
         alpha = np.empty(3)
         ukern = np.empty(3)
         offv = np.empty((n_edges, 6))
+        # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
+        # points and the controller share them (one libm call per angle and step)
+        trg = np.empty((n_auv, 4))
+        for i in range(n_auv):
+            _trig(x, b, i, trg)
         k = kvec[b]
         for _ in range(n_iter):
             if status[b] >= 0:
@@ -467,7 +480,9 @@ def _kernel(
                         dist[c] = dbase[c] + gm_state[b, i, c]
                         if use_dist_tab:
                             dist[c] += dist_tab[rowd, i, c]
-                    rk4_inplace(x[b, i], tau, dist, prm[b, i], dt)
+                    c_th, s_th, c_ps, s_ps = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
+                    rk4_inplace(x[b, i], tau, dist, prm[b, i], dt, c_th, s_th, c_ps, s_ps)
+                    _trig(x, b, i, trg)
                     # metrics on the applied input
                     for c in range(3):
                         o_cmd[b, i, c] = ucmd[c]
@@ -738,7 +753,8 @@ def _kernel(
                 rec_t[rr] = t
             for i in range(n_auv):
                 ell_i = prm[b, i, 16]
-                point_kernel(x[b, i], ell_i, yi, yid)
+                ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
+                point_kernel_trig(x[b, i], ell_i, ct_i, st_i, cp_i, sp_i, yi, yid)
                 for c in range(3):
                     e_seen[c] = 0.0
                     e_true[c] = 0.0
@@ -755,7 +771,10 @@ def _kernel(
                     else:
                         lk = edge_link[ed]
                         point_kernel(phi[lk], prm[b, j, 16], yh, yhd)
-                        point_kernel(x[b, j], prm[b, j, 16], yj, yjd)
+                        point_kernel_trig(
+                            x[b, j], prm[b, j, 16], trg[j, 0], trg[j, 1], trg[j, 2], trg[j, 3],
+                            yj, yjd,
+                        )  # fmt: skip
                     for c in range(3):
                         e_seen[c] += yi[c] - yh[c] - offv[ed, c]
                         e_true[c] += yi[c] - yj[c] - offv[ed, c]
@@ -786,6 +805,10 @@ def _kernel(
                     prm,
                     b,
                     i,
+                    ct_i,
+                    st_i,
+                    cp_i,
+                    sp_i,
                     alpha,
                     e_seen,
                     ff,

@@ -255,8 +255,13 @@ def rk4_inplace(
     dist: np.ndarray,
     p: np.ndarray,
     dt: float,
+    ct: float,
+    st: float,
+    cp: float,
+    sp: float,
 ) -> None:
-    """One classical RK4 step of ``x`` in place, inputs held over the step (zero-order hold).
+    """One classical RK4 step of ``x`` in place, inputs held over the step (zero-order hold);
+    ``ct, st, cp, sp`` are the cosine and sine of the pitch ``x[3]`` and yaw ``x[4]``.
 
     The stages run on scalars (nothing goes through memory between them). The derivative
     depends on the pose only through pitch and yaw, whose stage cosines and sines come from the
@@ -265,8 +270,6 @@ def rk4_inplace(
     f0, f1, f2 = tau[0] + dist[0], dist[1], dist[2]
     f3, f4 = tau[1] + dist[3], tau[2] + dist[4]
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
-    ct, st = math.cos(x[3]), math.sin(x[3])
-    cp, sp = math.cos(x[4]), math.sin(x[4])
     a = _deriv(u, v, w, q, r, ct, st, cp, sp, f0, f1, f2, f3, f4, p)
     h = 0.5 * dt
     c2t, s2t = rotate(ct, st, h * a[3])
@@ -303,7 +306,9 @@ def _step_flat(x, tau, dist, p, dt, n_sub):  # pragma: no cover - thin compiled 
     h = dt / n_sub
     for m in range(x.shape[0]):
         for _ in range(n_sub):
-            rk4_inplace(x[m], tau[m], dist[m], p[m], h)
+            th, ps = x[m, 3], x[m, 4]
+            ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+            rk4_inplace(x[m], tau[m], dist[m], p[m], h, ct, st, cp, sp)
 
 
 def _flatten_inputs(state, tau, disturbance, params):

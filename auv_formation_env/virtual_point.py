@@ -73,10 +73,18 @@ def point_rate(state: np.ndarray, ell: float | np.ndarray = 1.58) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
-def point_kernel(x: np.ndarray, ell: float, y: np.ndarray, ydot: np.ndarray) -> None:
-    """Compiled ``H(eta)`` and ``y_dot`` of one state ``x (10,)`` into ``y, ydot (3,)``."""
-    th, ps = x[3], x[4]
-    cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+def point_kernel_trig(
+    x: np.ndarray,
+    ell: float,
+    cth: float,
+    sth: float,
+    cps: float,
+    sps: float,
+    y: np.ndarray,
+    ydot: np.ndarray,
+) -> None:
+    """:func:`point_kernel` with the cosines and sines of pitch ``x[3]`` and yaw ``x[4]``
+    given."""
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     y[0] = x[0] + ell * cth * cps
     y[1] = x[1] + ell * cth * sps
@@ -84,3 +92,10 @@ def point_kernel(x: np.ndarray, ell: float, y: np.ndarray, ydot: np.ndarray) -> 
     ydot[0] = cth * cps * u - ell * sth * cps * q - ell * sps * r - v * sps + w * sth * cps
     ydot[1] = cth * sps * u - ell * sth * sps * q + ell * cps * r + v * cps + w * sth * sps
     ydot[2] = -sth * u - ell * cth * q + w * cth
+
+
+@nb.njit(cache=True, inline="always")
+def point_kernel(x: np.ndarray, ell: float, y: np.ndarray, ydot: np.ndarray) -> None:
+    """Compiled ``H(eta)`` and ``y_dot`` of one state ``x (10,)`` into ``y, ydot (3,)``."""
+    th, ps = x[3], x[4]
+    point_kernel_trig(x, ell, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps), y, ydot)
