@@ -412,6 +412,16 @@ def _kernel(
         trg = np.empty((n_auv, 4))
         for i in range(n_auv):
             _trig(x, b, i, trg)
+        # Gauss-Markov currents only when some intensity is non-zero (otherwise they stay 0)
+        gm_on = gm[b, 5] > 0.0 and (
+            gm[b, 0] != 0.0
+            or gm[b, 1] != 0.0
+            or gm[b, 2] != 0.0
+            or gm[b, 3] != 0.0
+            or gm[b, 4] != 0.0
+        )
+        phi_gm = math.exp(-dt / gm[b, 5]) if gm_on else 0.0
+        kick = math.sqrt(max(0.0, 1.0 - phi_gm * phi_gm))
         k = kvec[b]
         for _ in range(n_iter):
             if status[b] >= 0:
@@ -499,9 +509,7 @@ def _kernel(
                             rec_cmd[b, rr, i, c] = ucmd[c]
                             rec_app[b, rr, i, c] = tau[c]
                     # Gauss-Markov currents: exact discretisation of an OU process.
-                    if gm[b, 5] > 0.0:
-                        phi_gm = math.exp(-dt / gm[b, 5])
-                        kick = math.sqrt(max(0.0, 1.0 - phi_gm * phi_gm))
+                    if gm_on:
                         base = (np.int64(k) * n_auv + i) * 6
                         z0, z1 = normal_pair(keys[b], base)
                         z2, z3 = normal_pair(keys[b], base + 2)
