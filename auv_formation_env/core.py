@@ -82,7 +82,7 @@ from .estimators import (
 from .rng import formation_keys, normal_pair, uniform
 from .scenario import Scenario, ScenarioError
 from .signals import sig_value, sig_value_rate
-from .virtual_point import point_kernel, point_kernel_trig
+from .virtual_point import point_kernel_trig
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
 
@@ -410,6 +410,11 @@ def _kernel(
         # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
         # points and the controller share them (one libm call per angle and step)
         trg = np.empty((n_auv, 4))
+        # per link: cos/sin of the newest received pitch and yaw (the forecast's start; valid
+        # while hkey[l] is the newest slot, reset by every delivery) and of the estimate
+        htrig = np.empty((n_links, 4))
+        hkey = np.full(n_links, -1, dtype=np.int64)
+        etrig = np.empty((n_links, 4))
         for i in range(n_auv):
             _trig(x, b, i, trg)
         # Gauss-Markov currents only when some intensity is non-zero (otherwise they stay 0)
@@ -639,6 +644,7 @@ def _kernel(
                         n_state[b, lk, c] = q_state[b, lk, hd, c]
                     q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
                     q_cnt[b, lk] -= 1
+                    hkey[lk] = -1
                     lacc[b, lk, LK_DELIV] += 1.0
                 # before the first real packet: the pre-start packets (initial state, sent at
                 # t - tau(t) < 0 on the send grid) keep arriving, so the age is the delay
@@ -660,9 +666,13 @@ def _kernel(
                 lacc[b, lk, LK_AGESUM] += age
                 lacc[b, lk, LK_AGEMAX] = max(lacc[b, lk, LK_AGEMAX], age)
                 nw = r_newest[b, lk]
+                have_trig = False
                 if ekind == 0.0:
                     for c in range(N_STATE):
                         phi[lk, c] = x[b, j, c]
+                    for c in range(4):
+                        etrig[lk, c] = trg[j, c]
+                    have_trig = True
                 elif ekind == 1.0 or age <= 1e-12:
                     for c in range(N_STATE):
                         phi[lk, c] = n_state[b, lk, c]
@@ -712,10 +722,13 @@ def _kernel(
                             r_state[b, lk, nw, 2],
                         )
                         th, ps = r_state[b, lk, nw, 3], r_state[b, lk, nw, 4]
-                        # midpoint rule; the angles' cos/sin advance by rotations (two trig
-                        # calls per link and step instead of four per forecast step)
-                        ct, st = math.cos(th), math.sin(th)
-                        cp, sp = math.cos(ps), math.sin(ps)
+                        # midpoint rule; the angles' cos/sin advance by rotations (libm only
+                        # when a new sample arrives, none per forecast step)
+                        if hkey[lk] != nw:
+                            htrig[lk, 0], htrig[lk, 1] = math.cos(th), math.sin(th)
+                            htrig[lk, 2], htrig[lk, 3] = math.cos(ps), math.sin(ps)
+                            hkey[lk] = nw
+                        ct, st, cp, sp = htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3]
                         for kk in range(n_fc):
                             ua = 0.5 * (vpath[5, kk] + vpath[5, kk + 1])
                             va = 0.5 * (vpath[6, kk] + vpath[6, kk + 1])
@@ -741,6 +754,13 @@ def _kernel(
                         phi[lk, 2] = pz
                         phi[lk, 3] = th
                         phi[lk, 4] = ps
+                        # the estimate's cos/sin: the rotations' (equal to libm's to 1e-12)
+                        etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
+                        have_trig = True
+                if not have_trig:
+                    th, ps = phi[lk, 3], phi[lk, 4]
+                    etrig[lk, 0], etrig[lk, 1] = math.cos(th), math.sin(th)
+                    etrig[lk, 2], etrig[lk, 3] = math.cos(ps), math.sin(ps)
                 pe_p = 0.0
                 pe_v = 0.0
                 for c in range(N_STATE):
@@ -778,7 +798,10 @@ def _kernel(
                             yj[c] = y0[c]
                     else:
                         lk = edge_link[ed]
-                        point_kernel(phi[lk], prm[b, j, 16], yh, yhd)
+                        point_kernel_trig(
+                            phi[lk], prm[b, j, 16], etrig[lk, 0], etrig[lk, 1], etrig[lk, 2],
+                            etrig[lk, 3], yh, yhd,
+                        )  # fmt: skip
                         point_kernel_trig(
                             x[b, j], prm[b, j, 16], trg[j, 0], trg[j, 1], trg[j, 2], trg[j, 3],
                             yj, yjd,
