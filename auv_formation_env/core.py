@@ -242,15 +242,18 @@ def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
 
 
 @nb.njit(cache=True, inline="always")
-def _resample(r_state, b, l, c, gi, gf, out):
-    """Component ``c`` of a link's received history at the grid of :func:`_grid_weights`:
-    ``out[m] = h[gi[m]] + gf[m] (h[gi[m] + 1] - h[gi[m]])`` (ring buffer), ``m < len(gi)``."""
+def _resample(r_state, b, l, c0, gi, gf, out):
+    """Components ``c0..9`` of a link's received history at the grid of :func:`_grid_weights`:
+    ``out[c, m] = h[gi[m], c] + gf[m] (h[gi[m] + 1, c] - h[gi[m], c])`` (ring buffer),
+    ``m < len(gi)``; one pass over the grid (a sample's components are contiguous)."""
     rsize = r_state.shape[2]
     for m in range(gi.shape[0]):
         i0 = gi[m]
         i1 = i0 + 1 if i0 < rsize - 1 else 0
-        v0 = r_state[b, l, i0, c]
-        out[m] = v0 + gf[m] * (r_state[b, l, i1, c] - v0)
+        f = gf[m]
+        for c in range(c0, N_STATE):
+            v0 = r_state[b, l, i0, c]
+            out[c, m] = v0 + f * (r_state[b, l, i1, c] - v0)
 
 
 # error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
@@ -396,13 +399,13 @@ def _kernel(
         info = np.empty(15)
         cscr = np.empty(21)
         phi = np.empty((n_links, N_STATE))
-        g = np.empty(p_ord + 2)
+        g = np.empty((N_STATE, p_ord + 2))
         gi = np.empty(p_ord + 2, dtype=np.int64)
         gf = np.empty(p_ord + 2)
         work = np.empty(2 * p_ord + 2)
         gia = np.empty(n_aic, dtype=np.int64)
         gfa = np.empty(n_aic)
-        ga = np.empty(n_aic)
+        ga = np.empty((N_STATE, n_aic))
         vpath = np.empty((N_STATE, n_fc + 1))
         alpha = np.empty(3)
         ukern = np.empty(3)
@@ -698,18 +701,18 @@ def _kernel(
                     if use_aic and not prepare and k % aic_steps == 0:
                         # Akaike re-selection of each component's order on the same grid
                         _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
+                        _resample(r_state, b, lk, c_first, gia, gfa, ga)
                         for c in range(c_first, N_STATE):
-                            _resample(r_state, b, lk, c, gia, gfa, ga)
                             for mm in range(n_aic - 1):
-                                ga[mm] = ga[mm] - ga[mm + 1]  # increments, newest first
-                            pn = aic_order(ga, p_ord, aic_w)
+                                ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
+                            pn = aic_order(ga[c], p_ord, aic_w)
                             for mm in range(pn, p_ord):
                                 beta[b, lk, c, mm] = 0.0
                                 qbeta[b, lk, c, mm] = 0.0
                             p_sel[b, lk, c] = pn
                     _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
+                    _resample(r_state, b, lk, c_first, gi, gf, g)
                     for c in range(c_first, N_STATE):
-                        _resample(r_state, b, lk, c, gi, gf, g)
                         ps = p_sel[b, lk, c] if use_aic else p_ord
                         phi[lk, c] = rsiop_component(
                             g, beta, qbeta, b, lk, c, ps, est, dta, work, vpath

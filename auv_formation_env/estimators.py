@@ -243,7 +243,8 @@ def rsiop_component(
     """Adapt and forecast one component: link ``l`` of formation ``b``, state component ``c``.
 
     Args:
-        g: resampled window ``(p + 2,)``: ``g[m] = Phi(s - m sigma)``, ``g[0]`` the newest.
+        g: resampled windows ``(10, >= p + 2)``: ``g[c, m] = Phi_c(s - m sigma)``, ``g[c, 0]``
+            the newest.
         beta, qb: the AR coefficients and the transition state ``Q`` of eq. (12)-(13),
             ``(B, L, 10, P)``; the first ``p <= P`` of ``[b, l, c]`` are used and updated in
             place by one Euler step of length ``dt_adapt`` [s] (0 skips adaptation).
@@ -258,7 +259,7 @@ def rsiop_component(
     # Increments D_1..D_{p+1} (work[0..p]).
     dmax = 0.0
     for m in range(p + 1):
-        d = g[m] - g[m + 1]
+        d = g[c, m] - g[c, m + 1]
         work[m] = d
         if abs(d) > dmax:
             dmax = abs(d)
@@ -284,7 +285,7 @@ def rsiop_component(
             set_prior(beta, qb, b, l, c, p, est)
     # n recursive one-step forecasts, eq. (18), on increments with the guard.
     lim = est[E_GUARD] * dmax + est[E_FLOOR]
-    value = g[0]
+    value = g[c, 0]
     path[c, 0] = value
     if p == 2:
         # the default order in registers (the general loop reloads beta and h after every
@@ -385,13 +386,13 @@ def aic_order(d: np.ndarray, p_max: int, m_fit: int) -> int:
 def _forecast_series(times, values, t_now, beta, qb, est, dt_adapt):  # pragma: no cover - glue
     p = beta.shape[0]
     n = int(est[E_N])
-    g = np.empty(p + 2)
+    g = np.empty((1, p + 2))
     work = np.empty(2 * p + 2)
     path = np.empty((1, n + 1))
     age = t_now - times[-1]
     sigma = age / n
     for m in range(p + 2):
-        g[m] = np.interp(times[-1] - m * sigma, times, values)
+        g[0, m] = np.interp(times[-1] - m * sigma, times, values)
     return rsiop_component(
         g, beta.reshape(1, 1, 1, p), qb.reshape(1, 1, 1, p), 0, 0, 0, p, est, dt_adapt, work, path
     )
