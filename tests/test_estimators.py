@@ -247,3 +247,17 @@ def test_aic_selection_in_the_closed_loop():
     # deterministic
     again = Simulation(short, estimator=cfg)
     np.testing.assert_array_equal(again.run().state, rec.state)
+
+
+def test_rsiop_forecast_updates_non_contiguous_coefficients_in_place():
+    cfg = EstimatorConfig(order=2, model="components")
+    t = np.arange(0.0, 3.0, 0.1)
+    v = 0.5 * t
+    b, q = np.zeros(4)[::2], np.zeros(4)[::2]  # strided views
+    b2, q2 = np.zeros(2), np.zeros(2)
+    f1 = rsiop_forecast(t, v, 4.0, b, q, cfg, dt_adapt=0.01)
+    f2 = rsiop_forecast(t, v, 4.0, b2, q2, cfg, dt_adapt=0.01)
+    assert f1 == f2
+    assert np.any(b2 != 0.0)
+    np.testing.assert_array_equal(b, b2)
+    np.testing.assert_array_equal(q, q2)
