@@ -65,7 +65,7 @@ from .controllers import (
     control_step,
     funnel_sides,
 )
-from .dynamics import N_STATE, cis, pack_params, rk4_inplace
+from .dynamics import N_STATE, cis, pack_params, pose_trig, rk4_inplace
 from .estimators import (
     E_AICEVERY,
     E_AICW,
@@ -195,9 +195,7 @@ class Records:
 @nb.njit(cache=True, inline="always")
 def _trig(x, b, i, out):
     """``out[i] = (cos, sin)`` of pitch and yaw of ``x[b, i]``."""
-    th, ps = x[b, i, 3], x[b, i, 4]
-    out[i, 0], out[i, 1] = math.cos(th), math.sin(th)
-    out[i, 2], out[i, 3] = math.cos(ps), math.sin(ps)
+    out[i, 0], out[i, 1], out[i, 2], out[i, 3] = pose_trig(x[b, i, 3], x[b, i, 4])
 
 
 @nb.njit(cache=True, inline="always")
@@ -683,7 +681,7 @@ def _kernel(
                     for c in range(N_STATE):
                         tmp[c] = n_state[b, lk, c]
                     th, ps = tmp[3], tmp[4]
-                    cth, sth, cps, sps = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+                    cth, sth, cps, sps = pose_trig(th, ps)
                     uu, vv, ww = tmp[5], tmp[6], tmp[7]
                     phi[lk, 0] = tmp[0] + age * (cth * cps * uu - sps * vv + sth * cps * ww)
                     phi[lk, 1] = tmp[1] + age * (cth * sps * uu + cps * vv + sps * sth * ww)
@@ -728,8 +726,9 @@ def _kernel(
                         # midpoint rule; the angles' cos/sin advance by rotations (libm only
                         # when a new sample arrives, none per forecast step)
                         if hkey[lk] != nw:
-                            htrig[lk, 0], htrig[lk, 1] = math.cos(th), math.sin(th)
-                            htrig[lk, 2], htrig[lk, 3] = math.cos(ps), math.sin(ps)
+                            htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3] = pose_trig(
+                                th, ps
+                            )
                             hkey[lk] = nw
                         ct, st, cp, sp = htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3]
                         for kk in range(n_fc):
@@ -761,9 +760,9 @@ def _kernel(
                         etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
                         have_trig = True
                 if not have_trig:
-                    th, ps = phi[lk, 3], phi[lk, 4]
-                    etrig[lk, 0], etrig[lk, 1] = math.cos(th), math.sin(th)
-                    etrig[lk, 2], etrig[lk, 3] = math.cos(ps), math.sin(ps)
+                    etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = pose_trig(
+                        phi[lk, 3], phi[lk, 4]
+                    )
                 pe_p = 0.0
                 pe_v = 0.0
                 for c in range(N_STATE):

@@ -196,6 +196,12 @@ def pack_params(params: ParamsLike, n: int | None = None) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
+def pose_trig(th: float, ps: float) -> tuple[float, float, float, float]:
+    """``(cos th, sin th, cos ps, sin ps)`` of pitch ``th`` and yaw ``ps`` [rad] (libm)."""
+    return math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+
+
+@nb.njit(cache=True, inline="always")
 def cis(d: float) -> tuple[float, float]:
     """``(cos d, sin d)`` of a small angle [rad]: Taylor to d^7 for |d| <= 0.1 (error < 3e-13),
     libm beyond."""
@@ -237,11 +243,23 @@ def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma:
 
 
 @nb.njit(cache=True, inline="always")
+def _stage(u, v, w, q, r, ct, st, cp, sp, k, h, f0, f1, f2, f3, f4, p):  # pragma: no cover
+    """The derivative at the RK4 stage ``x + h k``: ``nu + h k_nu``, pitch and yaw rotated by
+    ``h k[3]`` and ``h k[4]`` from the start's cos/sin."""
+    c_t, s_t = rotate(ct, st, h * k[3])
+    c_p, s_p = rotate(cp, sp, h * k[4])
+    return _deriv(
+        u + h * k[5], v + h * k[6], w + h * k[7], q + h * k[8], r + h * k[9],
+        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
 def rhs(x: np.ndarray, tau: np.ndarray, dist: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Time derivative of one AUV's state ``x (10,)`` into ``out (10,)``, eqs. (1)-(2)."""
-    th, ps = x[3], x[4]
+    ct, st, cp, sp = pose_trig(x[3], x[4])
     k = _deriv(
-        x[5], x[6], x[7], x[8], x[9], math.cos(th), math.sin(th), math.cos(ps), math.sin(ps),
+        x[5], x[6], x[7], x[8], x[9], ct, st, cp, sp,
         tau[0] + dist[0], dist[1], dist[2], tau[1] + dist[3], tau[2] + dist[4], p,
     )  # fmt: skip
     for c in range(N_STATE):
@@ -272,24 +290,9 @@ def rk4_inplace(
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     a = _deriv(u, v, w, q, r, ct, st, cp, sp, f0, f1, f2, f3, f4, p)
     h = 0.5 * dt
-    c2t, s2t = rotate(ct, st, h * a[3])
-    c2p, s2p = rotate(cp, sp, h * a[4])
-    b = _deriv(
-        u + h * a[5], v + h * a[6], w + h * a[7], q + h * a[8], r + h * a[9],
-        c2t, s2t, c2p, s2p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
-    c3t, s3t = rotate(ct, st, h * b[3])
-    c3p, s3p = rotate(cp, sp, h * b[4])
-    c = _deriv(
-        u + h * b[5], v + h * b[6], w + h * b[7], q + h * b[8], r + h * b[9],
-        c3t, s3t, c3p, s3p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
-    c4t, s4t = rotate(ct, st, dt * c[3])
-    c4p, s4p = rotate(cp, sp, dt * c[4])
-    d = _deriv(
-        u + dt * c[5], v + dt * c[6], w + dt * c[7], q + dt * c[8], r + dt * c[9],
-        c4t, s4t, c4p, s4p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
+    b = _stage(u, v, w, q, r, ct, st, cp, sp, a, h, f0, f1, f2, f3, f4, p)
+    c = _stage(u, v, w, q, r, ct, st, cp, sp, b, h, f0, f1, f2, f3, f4, p)
+    d = _stage(u, v, w, q, r, ct, st, cp, sp, c, dt, f0, f1, f2, f3, f4, p)
     w6 = dt / 6.0
     for m in range(N_STATE):
         x[m] = x[m] + w6 * (a[m] + 2.0 * b[m] + 2.0 * c[m] + d[m])
@@ -306,8 +309,7 @@ def _step_flat(x, tau, dist, p, dt, n_sub):  # pragma: no cover - thin compiled 
     h = dt / n_sub
     for m in range(x.shape[0]):
         for _ in range(n_sub):
-            th, ps = x[m, 3], x[m, 4]
-            ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+            ct, st, cp, sp = pose_trig(x[m, 3], x[m, 4])
             rk4_inplace(x[m], tau[m], dist[m], p[m], h, ct, st, cp, sp)
 
 

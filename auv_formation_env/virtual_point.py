@@ -12,10 +12,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
+
+from .dynamics import pose_trig
 
 __all__ = ["point", "j1_star", "j2_star", "point_rate"]
 
@@ -97,5 +97,5 @@ def point_kernel_trig(
 @nb.njit(cache=True, inline="always")
 def point_kernel(x: np.ndarray, ell: float, y: np.ndarray, ydot: np.ndarray) -> None:
     """Compiled ``H(eta)`` and ``y_dot`` of one state ``x (10,)`` into ``y, ydot (3,)``."""
-    th, ps = x[3], x[4]
-    point_kernel_trig(x, ell, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps), y, ydot)
+    cth, sth, cps, sps = pose_trig(x[3], x[4])
+    point_kernel_trig(x, ell, cth, sth, cps, sps, y, ydot)
