@@ -711,9 +711,9 @@ def _kernel(
                     _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
                     _resample(r_state, b, lk, c_first, gi, gf, g)
                     for c in range(c_first, N_STATE):
-                        ps = p_sel[b, lk, c] if use_aic else p_ord
+                        p_c = p_sel[b, lk, c] if use_aic else p_ord
                         phi[lk, c] = rsiop_component(
-                            g, beta, qbeta, b, lk, c, ps, est, dta, work, vpath
+                            g, beta, qbeta, b, lk, c, p_c, est, dta, work, vpath
                         )
                     if emodel == 1.0:
                         # Carry the pose along the forecast velocities: eta_dot = J(eta) nu.

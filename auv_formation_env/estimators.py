@@ -227,6 +227,16 @@ def set_prior(beta: np.ndarray, qb: np.ndarray, b: int, l: int, c: int, p: int, 
 
 
 @nb.njit(cache=True, inline="always")
+def _guard(d: float, lim: float) -> float:
+    """A forecast increment clamped to ``[-lim, lim]`` (the forecast guard)."""
+    if d > lim:
+        return lim
+    if d < -lim:
+        return -lim
+    return d
+
+
+@nb.njit(cache=True, inline="always")
 def rsiop_component(
     g: np.ndarray,
     beta: np.ndarray,
@@ -292,11 +302,7 @@ def rsiop_component(
         # store, since the arrays may alias)
         b0, b1, h0, h1 = beta[b, l, c, 0], beta[b, l, c, 1], work[0], work[1]
         for k in range(1, n + 1):
-            d = b0 * h0 + b1 * h1
-            if d > lim:
-                d = lim
-            elif d < -lim:
-                d = -lim
+            d = _guard(b0 * h0 + b1 * h1, lim)
             h1 = h0
             h0 = d
             value += d
@@ -309,10 +315,7 @@ def rsiop_component(
         d = 0.0
         for m in range(p):
             d += beta[b, l, c, m] * work[h0 + m]
-        if d > lim:
-            d = lim
-        elif d < -lim:
-            d = -lim
+        d = _guard(d, lim)
         for m in range(p - 1, 0, -1):
             work[h0 + m] = work[h0 + m - 1]
         work[h0] = d
