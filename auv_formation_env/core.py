@@ -331,6 +331,7 @@ def _kernel(
     o_zeta,
     o_est,
     o_age,
+    o_rel,
     o_cmd,
     o_app,
     # accumulators
@@ -809,9 +810,12 @@ def _kernel(
                             yj, yjd,
                         )  # fmt: skip
                     for c in range(3):
-                        e_seen[c] += yi[c] - yh[c] - offv[ed, c]
+                        rel = yi[c] - yh[c] - offv[ed, c]
+                        e_seen[c] += rel
                         e_true[c] += yi[c] - yj[c] - offv[ed, c]
                         ff[c] += yhd[c] + offv[ed, 3 + c]
+                        o_rel[b, ed, c] = rel
+                        o_rel[b, ed, 3 + c] = yhd[c] + offv[ed, 3 + c] - yid[c]
                 for c in range(3):
                     alpha[c] = act[b, i, 6 + c]  # eq. (9); mu E = 1 with the paper's values
                 # funnel clock: from t = 0, or from the first post-start message of every
@@ -1092,6 +1096,8 @@ class Simulation:
         self.o_zeta = np.zeros((b, n, 6))
         self.o_est = np.zeros((b, nl, N_STATE))
         self.o_age = np.zeros((b, nl))
+        # per edge (i <- j): y_i - y_hat_j - d_ij and y_hat_j_dot + d_ij_dot - y_i_dot
+        self.o_rel = np.zeros((b, len(self.edge_recv), 6))
         self.o_cmd = np.zeros((b, n, 3))
         self.o_app = np.zeros((b, n, 3))
         self.acc = np.zeros((b, n, N_ACC))
@@ -1217,6 +1223,7 @@ class Simulation:
             self.o_zeta,
             self.o_est,
             self.o_age,
+            self.o_rel,
             self.o_cmd,
             self.o_app,
         ):
@@ -1338,7 +1345,7 @@ class Simulation:
             self.n_state, self.n_send,
             self.beta, self.qbeta, self.p_sel, self.gm_state, self.status,
             self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_zeta, self.o_est, self.o_age,
-            self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,
+            self.o_rel, self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,
             record_every, rec.t, rec.state, rec.error, rec.seen, rec.upper, rec.lower, rec.w1,
             rec.zeta, rec.zeta0,
             rec.command, rec.applied, rec.pred_error, rec.age,

@@ -55,8 +55,6 @@ from .core import A_SAT, Simulation
 from .estimators import EstimatorConfig
 from .formation import SHAPES, shape_offsets, shape_positions
 from .scenario import Scenario, ScenarioError, builtin, load
-from .signals import sig_value_rate
-from .virtual_point import point_kernel
 
 __all__ = ["FormationCore", "RewardConfig", "RandomizeSpec", "ACTION_MODES", "OBS_BOUND"]
 
@@ -215,21 +213,19 @@ def draw_scenario(base: Scenario, spec: RandomizeSpec, rng: np.random.Generator)
     )
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def _observe(
-    x, seen, fun, w1, uref, est, age, prm, act, kb, dt, leadsig, osig, auv_ptr, auv_edges,
-    edge_send, edge_link, g0l, n_slots, obs,
+    x, seen, fun, w1, uref, age, act, rel, auv_ptr, auv_edges, edge_send, edge_link, g0l, n_slots,
+    obs,
 ):  # fmt: skip
+    """Observations (module docstring) into ``obs (B, N, obs_dim)`` float32. The neighbour slots
+    come from the kernel's per-edge ``rel (B, E, 6)`` of the same phase A (the very values its
+    controllers used), so nothing is evaluated twice."""
     n_b, n_auv = x.shape[0], x.shape[1]
     bound = OBS_BOUND
-    for b in nb.prange(n_b):
-        t = kb[b] * dt
-        yi = np.empty(3)
-        yid = np.empty(3)
-        yh = np.empty(3)
-        yhd = np.empty(3)
+    o = np.empty(obs.shape[2])
+    for b in range(n_b):
         for i in range(n_auv):
-            o = obs[b, i]
             o[:] = 0.0
             th, ps = x[b, i, 3], x[b, i, 4]
             o[0] = math.sin(th)
@@ -247,31 +243,49 @@ def _observe(
                 o[15 + c] = fun[b, i, c, 1] / g0l
                 o[18 + c] = w1[b, i, c] / (1.0 + abs(w1[b, i, c]))
                 o[21 + c] = uref[b, i, c] / act[b, i, c]
-            point_kernel(x[b, i], prm[b, i, 16], yi, yid)  # own virtual point and rate
             slot = 0
             for qq in range(auv_ptr[i], auv_ptr[i + 1]):
                 if slot >= n_slots:
                     break
                 ed = auv_edges[qq]
-                j = edge_send[ed]
-                a = 0.0
-                if j < 0:
-                    for c in range(3):
-                        yh[c], yhd[c] = sig_value_rate(leadsig[b, c], t)
-                else:
-                    lk = edge_link[ed]
-                    point_kernel(est[b, lk], prm[b, j, 16], yh, yhd)
-                    a = age[b, lk]
                 base = OWN + SLOT * slot
                 for c in range(3):
-                    d, dd = sig_value_rate(osig[b, ed, c], t)
-                    o[base + c] = (yi[c] - yh[c] - d) / 10.0
-                    o[base + 3 + c] = (yhd[c] + dd - yid[c]) / 2.0
-                o[base + 6] = a / 5.0
+                    o[base + c] = rel[b, ed, c] / 10.0
+                    o[base + 3 + c] = rel[b, ed, 3 + c] / 2.0
+                o[base + 6] = age[b, edge_link[ed]] / 5.0 if edge_send[ed] >= 0 else 0.0
                 o[base + 7] = 1.0
                 slot += 1
             for c in range(o.shape[0]):
-                o[c] = min(max(o[c], -bound), bound)
+                obs[b, i, c] = min(max(o[c], -bound), bound)
+
+
+@nb.njit(cache=True)
+def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
+    """Clip the action ``a (B, N, 3)`` to ``[-1, 1]`` into ``last`` and scale it into the
+    simulation's external input ``u_ext`` (``mode`` 0 residual: ``a * authority * u_max``, 1
+    direct: ``a * u_max``, 2 reference: zero); ``sat0 (B, N)`` gets the saturation counters
+    before the step. Returns False, writing nothing, when ``a`` holds NaN or inf."""
+    n_b, n_auv = a.shape[0], a.shape[1]
+    for b in range(n_b):
+        for i in range(n_auv):
+            for c in range(3):
+                if not math.isfinite(float(a[b, i, c])):
+                    return False
+    for b in range(n_b):
+        for i in range(n_auv):
+            for c in range(3):
+                v = min(max(float(a[b, i, c]), -1.0), 1.0)
+                if mode == 0:
+                    last[b, i, c] = v
+                    u_ext[b, i, c] = v * authority * u_max[b, i, c]
+                elif mode == 1:
+                    last[b, i, c] = v
+                    u_ext[b, i, c] = v * u_max[b, i, c]
+                else:
+                    last[b, i, c] = 0.0
+                    u_ext[b, i, c] = 0.0
+            sat0[b, i] = acc[b, i, A_SAT] + acc[b, i, A_SAT + 1] + acc[b, i, A_SAT + 2]
+    return True
 
 
 @nb.njit(cache=True)
@@ -308,6 +322,23 @@ def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w
             pred[b, ir] += math.sqrt(d)
         for i in range(n_auv):
             pred[b, i] /= max(cnt[i], 1.0)
+
+
+@nb.njit(cache=True)
+def _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults):
+    """Fraction of saturated channel-steps of the period ``sat (B, N)`` (counters since
+    ``sat0``) and the number of faults active now ``n_faults (B,)``."""
+    n_b, n_auv = acc.shape[0], acc.shape[1]
+    for b in range(n_b):
+        for i in range(n_auv):
+            now = acc[b, i, A_SAT] + acc[b, i, A_SAT + 1] + acc[b, i, A_SAT + 2]
+            sat[b, i] = (now - sat0[b, i]) / (3 * n_sub)
+        t = kb[b] * dt
+        cnt = 0
+        for f in range(faults.shape[1]):
+            if faults[b, f, 0] >= 0 and faults[b, f, 3] <= t and t < faults[b, f, 4]:
+                cnt += 1
+        n_faults[b] = cnt
 
 
 @dataclass
@@ -435,7 +466,6 @@ class FormationCore:
         self.n_auv = self.sim.n_auv
         self.u_max = self.sim.act[..., :3].copy()  # (B, N, 3)
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
-        self._obs = np.zeros((self.num_envs, self.n_auv, self.obs_dim), dtype=np.float64)
         self._last_action = np.zeros((self.num_envs, self.n_auv, 3))
         self._rngs = [np.random.default_rng(i) for i in range(self.num_envs)]
 
@@ -474,69 +504,76 @@ class FormationCore:
     def observe(self) -> np.ndarray:
         """Observations ``(B, N, obs_dim)`` float32 (module docstring)."""
         s = self.sim
+        obs = np.empty((self.num_envs, self.n_auv, self.obs_dim), dtype=np.float32)
         _observe(
-            s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_est, s.o_age, s.prm, s.act, s.kb,
-            s.dt, s.leadsig, s.osig, s.auv_ptr, s.auv_edges, s.edge_send, s.edge_link,
-            self.controller.g0_large, self.n_slots, self._obs,
+            s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_age, s.act, s.o_rel, s.auv_ptr,
+            s.auv_edges, s.edge_send, s.edge_link, self.controller.g0_large, self.n_slots, obs,
         )  # fmt: skip
-        return self._obs.astype(np.float32)
+        return obs
 
-    def scale_action(self, action: np.ndarray) -> np.ndarray:
-        """Validated, clipped action ``(B, N, 3)`` in ``[-1, 1]`` -> force/moment [N, N m]."""
+    def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action)
         if a.shape != (self.num_envs, self.n_auv, 3):
             raise ValueError(
                 f"action must have shape ({self.num_envs}, {self.n_auv}, 3), got {a.shape}"
             )
-        if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
+        if a.dtype.kind not in "fiu":
             raise ValueError(f"action must be numeric, got dtype {a.dtype}")
-        a = a.astype(np.float64)
-        if not np.all(np.isfinite(a)):
+        return a
+
+    def _apply(self, action, u_ext: np.ndarray, sat0: np.ndarray) -> None:
+        a = self._check_action(action)
+        mode = ACTION_MODES.index(self.action_mode)
+        if not _apply_action(
+            a, mode, self.residual_authority, self.u_max, self._last_action, u_ext,
+            self.sim.acc, sat0,
+        ):  # fmt: skip
             raise ValueError("action contains NaN or inf; it is not applied")
-        a = np.clip(a, -1.0, 1.0)
-        self._last_action = a
-        if self.action_mode == "residual":
-            return a * self.residual_authority * self.u_max
-        if self.action_mode == "direct":
-            return a * self.u_max
-        return np.zeros_like(a)
+
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """Validated, clipped action ``(B, N, 3)`` in ``[-1, 1]`` -> force/moment [N, N m]
+        (zero in ``"reference"`` mode)."""
+        force = np.empty((self.num_envs, self.n_auv, 3))
+        self._apply(action, force, np.empty((self.num_envs, self.n_auv)))
+        return force
 
     def step(self, action: np.ndarray) -> StepResult:
         """Advance every formation one control period with ``action (B, N, 3)``."""
-        force = self.scale_action(action)
-        if self.action_mode == "reference":
-            self._last_action = np.zeros_like(self._last_action)
         s = self.sim
-        sat0 = s.acc[:, :, A_SAT : A_SAT + 3].sum(axis=-1)
-        s.advance(self.n_sub, action=None if self.action_mode == "reference" else force)
+        nb_, n = self.num_envs, self.n_auv
+        sat0 = np.empty((nb_, n))
+        # the action goes straight into the simulation's input (validated first)
+        self._apply(action, s.u_ext, sat0)
+        s._call(self.n_sub, prepare=False, records=None)
         self.steps += 1
-        sat = (s.acc[:, :, A_SAT : A_SAT + 3].sum(axis=-1) - sat0) / (3 * self.n_sub)
         obs = self.observe()
         e = s.o_err
         diverged = s.status >= 0
         rc = self.reward_config
-        reward = np.empty((self.num_envs, self.n_auv))
-        outside = np.empty((self.num_envs, self.n_auv), dtype=np.bool_)
-        pred = np.empty((self.num_envs, self.n_auv))
+        reward = np.empty((nb_, n))
+        outside = np.empty((nb_, n), dtype=np.bool_)
+        pred = np.empty((nb_, n))
+        sat = np.empty((nb_, n))
+        n_faults = np.empty(nb_, dtype=np.int64)
         _rewards(
             e, s.o_fun, s.status, self._last_action, s.x, s.o_est, s.link_send, s.link_recv,
             rc.w_error, rc.w_effort, rc.exit_penalty, reward, outside, pred,
         )  # fmt: skip
+        _step_stats(s.acc, sat0, self.n_sub, s.faults, s.kb, s.dt, sat, n_faults)
         terminated = diverged.copy()
         if self.terminate_on_exit:
             terminated |= outside.any(axis=-1)
         truncated = (self.steps >= self.max_steps) & ~terminated
-        up, lo = s.o_fun[..., 0], s.o_fun[..., 1]
         info = {
             "true_error": e.copy(),
-            "funnel_upper": up.copy(),
-            "funnel_lower": lo.copy(),
+            "funnel_upper": s.o_fun[..., 0].copy(),
+            "funnel_lower": s.o_fun[..., 1].copy(),
             "cost": outside.astype(np.float64),
             "saturation": sat,
             "prediction_error": pred,
-            "time": s.times.copy(),
+            "time": s.kb * s.dt,
             "diverged": diverged,
-            "faults_active": self.faults_active(),
+            "faults_active": n_faults,
         }
         return StepResult(obs, reward, terminated, truncated, info)
 

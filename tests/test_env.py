@@ -243,6 +243,28 @@ def test_observation_layout_and_bounds():
     np.testing.assert_allclose(10 * (o[3, 24:27] + o[3, 32:35]), e0[3], atol=1e-5)
 
 
+def test_function_trajectories_are_observed_as_the_controllers_use_them():
+    # A Python-function leader and offsets are tabulated on the step grid; the observation's
+    # neighbour slots must use those tables (as the controllers do), not the harmonic rows.
+    from auv_formation_env.formation import Trajectory
+
+    sc = scn.paper().replace(horizon=20.0)
+    lead, offs = sc.leader, sc.offsets
+
+    def wrap(traj):
+        return Trajectory(function=lambda t: traj(t))
+
+    fn = sc.replace(leader=wrap(lead), offsets=tuple(wrap(o) for o in offs))
+    a, b = FormationCore(sc), FormationCore(fn)
+    np.testing.assert_allclose(b.reset(seeds=[0]), a.reset(seeds=[0]), atol=1e-5)
+    zero = np.zeros((1, 4, 3))
+    for _ in range(20):
+        ra, rb = a.step(zero), b.step(zero)
+    np.testing.assert_allclose(rb.obs, ra.obs, atol=1e-5)
+    o, seen = rb.obs[0], b.sim.o_seen[0]
+    np.testing.assert_allclose(10 * (o[:, 24:27] + o[:, 32:35]), seen, atol=1e-5)
+
+
 def test_reward_formula():
     core = FormationCore(**SHORT)
     core.reset(seeds=[0])
