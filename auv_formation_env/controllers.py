@@ -196,12 +196,12 @@ def mapping_pq(
 
 
 @nb.njit(cache=True, inline="always")
-def funnel_sides(ctl: np.ndarray, e: np.ndarray, g0: np.ndarray, b: int, i: int) -> None:
+def funnel_sides(ctl: np.ndarray, e: np.ndarray, r: int, g0: np.ndarray, b: int, i: int) -> None:
     """Table 4: initial half-widths ``g0[b, i] (3, 2)`` (upper, lower) of ``g0 (B, N, 3, 2)``,
-    ``g0_large`` on the side of the initial error ``e (3,)``'s sign and ``g0_small`` on the
-    other."""
+    ``g0_large`` on the side of the sign of the initial error ``e[r] (3,)`` (row ``r`` of
+    ``e``) and ``g0_small`` on the other."""
     for c in range(3):
-        if e[c] > 0.0:
+        if e[r, c] > 0.0:
             g0[b, i, c, 0] = ctl[C_G0L]
             g0[b, i, c, 1] = ctl[C_G0S]
         else:
@@ -222,8 +222,14 @@ def _levant_substep(
     return z0 + h * rate, z1 - h * s1 * sg, rate
 
 
+#: Layout of a controller's per-AUV scratch (CS_SIZE floats from offset 21 i): W1, P, Q, the
+#: desired velocity, zeta, zeta_0's rate, zeta_0 before the step.
+CS_W1, CS_P, CS_Q, CS_VD, CS_ZE, CS_ZD, CS_Z0 = 0, 3, 6, 9, 12, 15, 18
+CS_SIZE = 21
+
+
 @nb.njit(cache=True, inline="always")
-def control_step(
+def control_begin(
     ctl: np.ndarray,
     x: np.ndarray,
     prm: np.ndarray,
@@ -233,24 +239,24 @@ def control_step(
     sth: float,
     cps: float,
     sps: float,
-    alpha: np.ndarray,
     e: np.ndarray,
     ff: np.ndarray,
     b_i: float,
-    t: float,
+    ex: float,
     g0: np.ndarray,
     zeta0: np.ndarray,
     zeta1: np.ndarray,
     first: bool,
-    dt: float,
     fb: float,
-    u: np.ndarray,
     info: np.ndarray,
     cs: np.ndarray,
 ) -> None:
-    """One step of the PPC or backstepping law for AUV ``i`` of formation ``b``.
+    """First part of one step of the PPC or backstepping law for AUV ``i`` of formation ``b``:
+    the funnel, the mapping (22) and the virtual control (25).
 
-    The per-AUV arrays are passed whole with the indices ``(b, i)``: in the compiled loop a view
+    One step is ``control_begin`` for every AUV, then :func:`levant_steps` (all AUVs of the
+    formation side by side: independent chains of square roots), then :func:`control_finish`
+    for every AUV. The arrays are passed whole with the indices: in the compiled loop a view
     costs two atomic reference-count updates.
 
     Args:
@@ -258,43 +264,41 @@ def control_step(
         x: states ``(B, N, 10)``; prm: packed vehicle parameters ``(B, N, P)``.
         b, i: the formation and the AUV.
         cth, sth, cps, sps: cosine and sine of its pitch ``x[b, i, 3]`` and yaw ``x[b, i, 4]``.
-        alpha: actuator ``alpha`` ``(3,)`` of eq. (9).
-        e: the perceived formation error (19) ``(3,)`` [m].
-        ff: ``sum_j (y_hat_j_dot + d_ij_dot)`` ``(3,)`` [m/s].
+        e: perceived formation errors (19) ``(N, 3)`` [m] (row ``i`` is used).
+        ff: ``sum_j (y_hat_j_dot + d_ij_dot)`` ``(N, 3)`` [m/s] (row ``i``).
         b_i: number of neighbours.
-        t: funnel time [s] (time since the funnel started); g0: funnel initial half-widths
-            ``(B, N, 3, 2)`` (upper, lower), set here when ``first``.
-        zeta0, zeta1: Levant differentiator states ``(B, N, 3)``, advanced by ``dt`` in place.
+        ex: ``exp(-decay t)``, ``t`` the funnel time [s] (since the funnel started; the caller
+            evaluates it once for all AUVs that share ``t``).
+        g0: funnel initial half-widths ``(B, N, 3, 2)`` (upper, lower), set when ``first``.
+        zeta0, zeta1: Levant differentiator states ``(B, N, 3)`` (set here when ``first``).
         fb: error-feedback gate in [0, 1] (0 holds during start-up, see ``startup``).
-        u: output command ``(3,)`` [N, N m, N m].
-        info: output ``(15,)``: W1 (3), upper (3), lower (3), zeta (3), zeta_0 used (3).
-        cs: scratch ``(>= 21,)`` (no allocation on the hot path): W1 at 0, P at 3, Q at 6,
-            the desired velocity at 9, zeta at 12, zeta_0 rate at 15, old zeta_0 at 18.
+        info: output ``(N, 15)``, row ``i``: W1 (3), upper (3), lower (3), zeta (3), zeta_0
+            used (3) (W1 and the zetas written by :func:`control_finish`).
+        cs: scratch ``(>= CS_SIZE N,)``, AUV ``i`` at ``CS_SIZE i`` (layout ``CS_*``).
     """
     kind = ctl[C_KIND]
-    uu, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
-    ell = prm[b, i, 16]
     if kind == 0.0:
         for c in range(3):
-            u[c] = 0.0
-            info[c] = e[c]
-            info[3 + c] = math.inf
-            info[6 + c] = math.inf
-            info[9 + c] = 0.0
-            info[12 + c] = 0.0
+            info[i, c] = e[i, c]
+            info[i, 3 + c] = math.inf
+            info[i, 6 + c] = math.inf
+            info[i, 9 + c] = 0.0
+            info[i, 12 + c] = 0.0
         return
-    W1, PW, QQ, VD, ZE, ZD, Z0 = 0, 3, 6, 9, 12, 15, 18
+    o = CS_SIZE * i
+    W1, PW, QQ, VD, ZE, Z0 = o + CS_W1, o + CS_P, o + CS_Q, o + CS_VD, o + CS_ZE, o + CS_Z0
+    v, w = x[b, i, 6], x[b, i, 7]
+    ell = prm[b, i, 16]
     if kind == 1.0:
         if first:
-            funnel_sides(ctl, e, g0, b, i)
+            funnel_sides(ctl, e, i, g0, b, i)
         ginf, s = ctl[C_GINF], ctl[C_DECAY]
-        ex = math.exp(-s * t)
         for c in range(3):
             up = (g0[b, i, c, 0] - ginf) * ex + ginf
             lo = (g0[b, i, c, 1] - ginf) * ex + ginf
             dup = -s * (g0[b, i, c, 0] - ginf) * ex
             dlo = -s * (g0[b, i, c, 1] - ginf) * ex
-            ec = e[c]
+            ec = e[i, c]
             hi_lim = up * (1.0 - ctl[C_CLAMP])
             lo_lim = -lo * (1.0 - ctl[C_CLAMP])
             if ec > hi_lim:
@@ -310,22 +314,22 @@ def control_step(
             cs[QQ + c] = (
                 -(lo * dup + dlo * up) * ec * ec * ec - (lo * lo * dup - up * up * dlo) * ec * ec
             ) / den2
-            info[3 + c] = up
-            info[6 + c] = lo
+            info[i, 3 + c] = up
+            info[i, 6 + c] = lo
     else:
         for c in range(3):
-            cs[W1 + c] = e[c]
+            cs[W1 + c] = e[i, c]
             cs[PW + c] = 1.0
             cs[QQ + c] = 0.0
-            info[3 + c] = math.inf
-            info[6 + c] = math.inf
+            info[i, 3 + c] = math.inf
+            info[i, 6 + c] = math.inf
     # Eq. (25): desired virtual-point velocity, then zeta = J1*^-1 (...) with J1*^-1 =
     # diag(1, 1/ell^2, 1/ell^2) J1*^T (its columns are orthogonal with norms 1, ell, ell).
     j2x = -v * sps + w * sth * cps
     j2y = v * cps + w * sth * sps
     j2z = w * cth
     for c in range(3):
-        cs[VD + c] = ((-fb * ctl[C_K1 + c] * cs[W1 + c] - cs[QQ + c]) / cs[PW + c] + ff[c]) / b_i
+        cs[VD + c] = ((-fb * ctl[C_K1 + c] * cs[W1 + c] - cs[QQ + c]) / cs[PW + c] + ff[i, c]) / b_i
     vd0, vd1, vd2 = cs[VD] - j2x, cs[VD + 1] - j2y, cs[VD + 2] - j2z
     cs[ZE] = cth * cps * vd0 + cth * sps * vd1 - sth * vd2
     cs[ZE + 1] = (-sth * cps * vd0 - sth * sps * vd1 - cth * vd2) / ell
@@ -340,29 +344,78 @@ def control_step(
         for c in range(3):
             zeta0[b, i, c] = cs[ZE + c]
             zeta1[b, i, c] = 0.0
-    # Levant's differentiator (26), explicit Euler on n_sub substeps with zeta held: the
-    # discrete sqrt law chatters with an amplitude ~ s0 h, which M* would turn into input
-    # chatter; zeta0_dot is the mean rate over the step.
+    for c in range(3):
+        cs[Z0 + c] = zeta0[b, i, c]
+
+
+@nb.njit(cache=True, inline="always")
+def levant_steps(
+    ctl: np.ndarray,
+    zeta0: np.ndarray,
+    zeta1: np.ndarray,
+    b: int,
+    n_auv: int,
+    cs: np.ndarray,
+    dt: float,
+) -> None:
+    """Levant's differentiator (26) of every AUV of formation ``b`` over one step ``dt`` [s]:
+    explicit Euler on ``n_sub`` substeps with the targets zeta (``cs``, from
+    :func:`control_begin`) held. The discrete sqrt law chatters with an amplitude ~ s0 h,
+    which M* would turn into input chatter; zeta_0's rate used is the mean over the step.
+    ``zeta0, zeta1 (B, N, 3)`` advance in place. No-op without a controller."""
+    if ctl[C_KIND] == 0.0:
+        return
     s0, s1 = ctl[C_S0], ctl[C_S1]
     n_sub = int(ctl[C_NSUB])
     h = dt / n_sub
-    # the three channels advance side by side (independent chains of square roots)
-    za, zb, zc = zeta0[b, i, 0], zeta0[b, i, 1], zeta0[b, i, 2]
-    z1a, z1b, z1c = zeta1[b, i, 0], zeta1[b, i, 1], zeta1[b, i, 2]
-    tza, tzb, tzc = cs[ZE], cs[ZE + 1], cs[ZE + 2]
-    for c in range(3):
-        cs[Z0 + c] = zeta0[b, i, c]
+    # every AUV's three channels side by side: 3 N independent chains of square roots
     for sub in range(n_sub):
-        za, z1a, ra = _levant_substep(za, z1a, tza, s0, s1, h)
-        zb, z1b, rb = _levant_substep(zb, z1b, tzb, s0, s1, h)
-        zc, z1c, rc = _levant_substep(zc, z1c, tzc, s0, s1, h)
-        if sub == 0:
-            cs[ZD], cs[ZD + 1], cs[ZD + 2] = ra, rb, rc
-    zeta0[b, i, 0], zeta0[b, i, 1], zeta0[b, i, 2] = za, zb, zc
-    zeta1[b, i, 0], zeta1[b, i, 1], zeta1[b, i, 2] = z1a, z1b, z1c
+        for i in range(n_auv):
+            o = CS_SIZE * i
+            for c in range(3):
+                z, z1, rate = _levant_substep(
+                    zeta0[b, i, c], zeta1[b, i, c], cs[o + CS_ZE + c], s0, s1, h
+                )
+                zeta0[b, i, c] = z
+                zeta1[b, i, c] = z1
+                if sub == 0:
+                    cs[o + CS_ZD + c] = rate
     if dt > 0.0:
+        for i in range(n_auv):
+            o = CS_SIZE * i
+            for c in range(3):
+                cs[o + CS_ZD + c] = (zeta0[b, i, c] - cs[o + CS_Z0 + c]) / dt
+
+
+@nb.njit(cache=True, inline="always")
+def control_finish(
+    ctl: np.ndarray,
+    x: np.ndarray,
+    prm: np.ndarray,
+    b: int,
+    i: int,
+    cth: float,
+    sth: float,
+    cps: float,
+    sps: float,
+    alpha: np.ndarray,
+    b_i: float,
+    fb: float,
+    u: np.ndarray,
+    info: np.ndarray,
+    cs: np.ndarray,
+) -> None:
+    """Last part of one step (see :func:`control_begin`): the control law (28), after
+    :func:`levant_steps`. ``alpha (3,)`` is the actuator's ``alpha`` of eq. (9); ``u (3,)``
+    the output command [N, N m, N m]; ``info (N, 15)`` row ``i`` gets W1 and the zetas."""
+    if ctl[C_KIND] == 0.0:
         for c in range(3):
-            cs[ZD + c] = (zeta0[b, i, c] - cs[Z0 + c]) / dt
+            u[c] = 0.0
+        return
+    o = CS_SIZE * i
+    W1, PW, ZE, ZD, Z0 = o + CS_W1, o + CS_P, o + CS_ZE, o + CS_ZD, o + CS_Z0
+    uu, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
+    ell = prm[b, i, 16]
     # J1*^T P W1.
     pw1x = fb * cs[PW] * cs[W1]
     pw1y = fb * cs[PW + 1] * cs[W1 + 1]
@@ -384,6 +437,6 @@ def control_step(
     u[1] = (-k2q * (q - cs[Z0 + 1]) - b_i * jt1 + c1 + d1 + g1 + mq * cs[ZD + 1]) / alpha[1]
     u[2] = (-k2r * (r - cs[Z0 + 2]) - b_i * jt2 + c2 + d2 + mr * cs[ZD + 2]) / alpha[2]
     for c in range(3):
-        info[c] = cs[W1 + c]
-        info[9 + c] = cs[ZE + c]
-        info[12 + c] = cs[Z0 + c]
+        info[i, c] = cs[W1 + c]
+        info[i, 9 + c] = cs[ZE + c]
+        info[i, 12 + c] = cs[Z0 + c]

@@ -61,9 +61,12 @@ from .controllers import (
     C_GINF,
     C_HOLD,
     C_START,
+    CS_SIZE,
     ControllerConfig,
-    control_step,
+    control_begin,
+    control_finish,
     funnel_sides,
+    levant_steps,
 )
 from .dynamics import N_STATE, cis, pack_params, pose_trig, rk4_inplace
 from .estimators import (
@@ -392,11 +395,14 @@ def _kernel(
         yjd = np.empty(3)
         yh = np.empty(3)
         yhd = np.empty(3)
-        e_seen = np.empty(3)
-        e_true = np.empty(3)
-        ff = np.empty(3)
-        info = np.empty(15)
-        cscr = np.empty(21)
+        # per AUV: perceived and true errors, feed-forward, controller outputs and scratch
+        e_seen = np.empty((n_auv, 3))
+        e_true = np.empty((n_auv, 3))
+        ff = np.empty((n_auv, 3))
+        info = np.empty((n_auv, 15))
+        cscr = np.empty(CS_SIZE * n_auv)
+        tfa = np.empty(n_auv)
+        exa = np.empty(n_auv)
         phi = np.empty((n_links, N_STATE))
         g = np.empty((N_STATE, p_ord + 2))
         gi = np.empty(p_ord + 2, dtype=np.int64)
@@ -787,9 +793,9 @@ def _kernel(
                 ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
                 point_kernel_trig(x[b, i], ell_i, ct_i, st_i, cp_i, sp_i, yi, yid)
                 for c in range(3):
-                    e_seen[c] = 0.0
-                    e_true[c] = 0.0
-                    ff[c] = 0.0
+                    e_seen[i, c] = 0.0
+                    e_true[i, c] = 0.0
+                    ff[i, c] = 0.0
                 n_nb = auv_ptr[i + 1] - auv_ptr[i]
                 for q in range(auv_ptr[i], auv_ptr[i + 1]):
                     ed = auv_edges[q]
@@ -811,13 +817,11 @@ def _kernel(
                         )  # fmt: skip
                     for c in range(3):
                         rel = yi[c] - yh[c] - offv[ed, c]
-                        e_seen[c] += rel
-                        e_true[c] += yi[c] - yj[c] - offv[ed, c]
-                        ff[c] += yhd[c] + offv[ed, 3 + c]
+                        e_seen[i, c] += rel
+                        e_true[i, c] += yi[c] - yj[c] - offv[ed, c]
+                        ff[i, c] += yhd[c] + offv[ed, 3 + c]
                         o_rel[b, ed, c] = rel
                         o_rel[b, ed, 3 + c] = yhd[c] + offv[ed, 3 + c] - yid[c]
-                for c in range(3):
-                    alpha[c] = act[b, i, 6 + c]  # eq. (9); mu E = 1 with the paper's values
                 # funnel clock: from t = 0, or from the first post-start message of every
                 # neighbour (ControllerConfig.funnel_start)
                 if fresh[b, i] < 0.0:
@@ -836,56 +840,53 @@ def _kernel(
                     tf = t - fresh[b, i]
                 else:
                     tf = 0.0
-                control_step(
-                    ctl,
-                    x,
-                    prm,
-                    b,
-                    i,
-                    ct_i,
-                    st_i,
-                    cp_i,
-                    sp_i,
-                    alpha,
-                    e_seen,
-                    ff,
-                    float(n_nb),
-                    tf,
-                    g0,
-                    zeta0,
-                    zeta1,
-                    k == 0,
-                    dt,
-                    0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0,
-                    ukern,
-                    info,
-                    cscr,
-                )
+                # the funnel's exp, once for the AUVs that share a funnel time
+                tfa[i] = tf
+                if i > 0 and tf == tfa[i - 1]:
+                    exa[i] = exa[i - 1]
+                else:
+                    exa[i] = math.exp(-ctl[C_DECAY] * tf)
+                fb_i = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
+                control_begin(
+                    ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, e_seen, ff, float(n_nb), exa[i],
+                    g0, zeta0, zeta1, k == 0, fb_i, info, cscr,
+                )  # fmt: skip
+            # Levant's differentiator: every AUV's channels side by side
+            levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)
+            for i in range(n_auv):
+                ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
+                for c in range(3):
+                    alpha[c] = act[b, i, 6 + c]  # eq. (9); mu E = 1 with the paper's values
+                fb_i = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
+                control_finish(
+                    ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, alpha,
+                    float(auv_ptr[i + 1] - auv_ptr[i]), fb_i, ukern, info, cscr,
+                )  # fmt: skip
                 # metrics funnel: from the true initial error's sign (the same as the
                 # controller's at t = 0, where every estimate equals the truth)
                 if k == 0:
-                    funnel_sides(ctl, e_true, g0m, b, i)
-                exf = math.exp(-ctl[C_DECAY] * tf)
+                    funnel_sides(ctl, e_true, i, g0m, b, i)
+                exf = exa[i]
                 for c in range(3):
                     u_ref[b, i, c] = ukern[c]
                     up = (g0m[b, i, c, 0] - ctl[C_GINF]) * exf + ctl[C_GINF]
                     lo = (g0m[b, i, c, 1] - ctl[C_GINF]) * exf + ctl[C_GINF]
-                    ec = e_true[c]
+                    ec = e_true[i, c]
                     o_err[b, i, c] = ec
-                    o_seen[b, i, c] = e_seen[c]
+                    o_seen[b, i, c] = e_seen[i, c]
                     o_fun[b, i, c, 0] = up
                     o_fun[b, i, c, 1] = lo
-                    o_w1[b, i, c] = info[c]
-                    o_zeta[b, i, c] = info[9 + c]
-                    o_zeta[b, i, 3 + c] = info[12 + c]
+                    o_w1[b, i, c] = info[i, c]
+                    o_zeta[b, i, c] = info[i, 9 + c]
+                    o_zeta[b, i, 3 + c] = info[i, 12 + c]
                     if do_rec:
                         rec_e[b, rr, i, c] = ec
-                        rec_s[b, rr, i, c] = e_seen[c]
+                        rec_s[b, rr, i, c] = e_seen[i, c]
                         rec_up[b, rr, i, c] = up
                         rec_lo[b, rr, i, c] = lo
-                        rec_w1[b, rr, i, c] = info[c]
-                        rec_zeta[b, rr, i, c] = info[9 + c]
-                        rec_zeta0[b, rr, i, c] = info[12 + c]
+                        rec_w1[b, rr, i, c] = info[i, c]
+                        rec_zeta[b, rr, i, c] = info[i, 9 + c]
+                        rec_zeta0[b, rr, i, c] = info[i, 12 + c]
                 if do_rec:
                     for c in range(N_STATE):
                         rec_x[b, rr, i, c] = x[b, i, c]
