@@ -950,6 +950,12 @@ class Simulation:
     Attributes (arrays are views of the core's state; copy before keeping):
         state: ``(B, N, 10)`` true states ``[eta, nu]``.
         t: current time [s]; ``k`` the step index.
+        o_err, o_seen: ``(B, N, 3)`` true and perceived formation errors (19) [m] of the last
+            step; o_est ``(B, L, 10)`` each link's estimate of its sender; o_age ``(B, L)``
+            the age of its newest message [s]; o_rel ``(B, E, 6)`` per edge ``i <- j`` of
+            the graph (``Scenario.graph.edges`` order): ``y_i - y_hat_j - d_ij`` [m] (their
+            sum over the edges into ``i`` is ``o_seen``) and ``y_hat_j_dot + d_ij_dot -
+            y_i_dot`` [m/s].
     """
 
     def __init__(

@@ -214,6 +214,33 @@ def test_user_function_leader_equals_harmonic_leader():
     np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-9)
 
 
+def test_per_edge_relative_errors_sum_to_the_perceived_error_and_match_numpy():
+    # o_rel[b, e] = (y_i - y_hat_j - d_ij, y_hat_j_dot + d_ij_dot - y_i_dot) per graph edge,
+    # from the same phase A as the controllers; checked against the numpy virtual point with the
+    # estimates the kernel reports (o_est), the leader and the offsets.
+    from auv_formation_env.virtual_point import point, point_rate
+
+    sim = Simulation(lossy(), batch=2, seeds=[0, 1])
+    sim.advance(437)
+    t = sim.t
+    ell = sim.prm[0, :, 16]
+    y, yd = point(sim.x[0, :, :5], ell), point_rate(sim.x[0], ell)
+    lead, lead_d = PAPER.leader(t)
+    seen = np.zeros((PAPER.n_auv, 3))
+    for ed, (i, j) in enumerate(PAPER.graph.edges):
+        d, dd = PAPER.offsets[ed](t)
+        if j == 0:
+            yh, yhd = lead, lead_d
+        else:
+            lk = int(sim.edge_link[ed])
+            yh = point(sim.o_est[0, lk, :5], ell[j - 1])
+            yhd = point_rate(sim.o_est[0, lk], ell[j - 1])
+        np.testing.assert_allclose(sim.o_rel[0, ed, :3], y[i - 1] - yh - d, atol=1e-9)
+        np.testing.assert_allclose(sim.o_rel[0, ed, 3:], yhd + dd - yd[i - 1], atol=1e-9)
+        seen[i - 1] += sim.o_rel[0, ed, :3]
+    np.testing.assert_allclose(seen, sim.o_seen[0], rtol=0, atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- errors
 
 
