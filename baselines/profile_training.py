@@ -3,13 +3,16 @@
     python -m baselines.profile_training [--steps 300000]
 
 Times every ``step_wait``/``reset`` of the VecEnv during a PPO run with the shipped policy's
-settings; the rest is SB3 (rollout bookkeeping, the policy's forward passes, the updates).
+settings (after one untimed warm-up step, so that no compilation is counted); the rest is SB3
+(rollout bookkeeping, the policy's forward passes, the updates).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+
+import numpy as np
 
 from .config import TrainConfig
 from .train import make_env, new_model, normalize, set_threads
@@ -23,6 +26,10 @@ def main(argv=None) -> int:
     cfg = TrainConfig(steps=args.steps, num_formations=args.num_formations, tensorboard=False)
     set_threads(cfg.threads)
     env = make_env(cfg)
+    # compile (or load from numba's cache) every kernel of a step before timing
+    env.reset()
+    env.step_async(np.zeros((env.num_envs, *env.action_space.shape), dtype=np.float32))
+    env.step_wait()
     spent = [0.0]
     step_wait, reset = env.step_wait, env.reset
 
@@ -48,6 +55,13 @@ def main(argv=None) -> int:
         f"PPO {model.num_timesteps} timesteps in {total:.1f} s "
         f"({model.num_timesteps / total:.0f} timesteps/s); environment {spent[0]:.1f} s "
         f"= {100 * spent[0] / total:.1f} % of the wall time"
+    )
+    steps = max(1, model.num_timesteps // env.num_envs)
+    env_ms, sb3_ms = 1e3 * spent[0] / steps, 1e3 * (total - spent[0]) / steps
+    print(
+        f"per VecEnv step ({env.num_envs} transitions): environment {env_ms:.2f} ms, "
+        f"SB3 {sb3_ms:.2f} ms (rollout and updates); 25 % would need the environment "
+        f"<= {sb3_ms / 3:.2f} ms"
     )
     return 0
 

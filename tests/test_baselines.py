@@ -199,3 +199,13 @@ def test_evaluate_cli_skips_a_finished_run(tmp_path, capsys):
     assert cli(args + ["--out", str(out), "--no-plots"]) == 0
     assert "nothing to do" in capsys.readouterr().out
     assert (out / "results.json").stat().st_mtime_ns == first
+
+
+def test_profile_training_reports_the_environment_share(capsys):
+    from baselines import profile_training
+
+    assert profile_training.main(["--steps", "256"]) == 0
+    out = capsys.readouterr().out
+    share = float(out.split("environment")[1].split("=")[1].split("%")[0])
+    assert 0.0 < share < 100.0
+    assert "per VecEnv step (128 transitions)" in out
