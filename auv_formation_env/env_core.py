@@ -519,6 +519,8 @@ class FormationCore:
             )
         if a.dtype.kind not in "fiu":
             raise ValueError(f"action must be numeric, got dtype {a.dtype}")
+        if a.dtype not in (np.float32, np.float64) or not a.dtype.isnative:
+            a = a.astype(np.float64)  # float16, integers, non-native byte order
         return a
 
     def _apply(self, action, u_ext: np.ndarray, sat0: np.ndarray) -> None:

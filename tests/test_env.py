@@ -197,6 +197,18 @@ def test_bad_actions():
     big = np.full((1, 4, 3), 1e6)
     one = np.ones((1, 4, 3))
     np.testing.assert_array_equal(a.step(big).obs, b.step(one).obs)
+    # any real dtype and memory layout is accepted and means the same action
+    ref = FormationCore(**SHORT)
+    ref.reset(seeds=[0])
+    want = ref.step(np.full((1, 4, 3), 0.5)).obs
+    for arr in (
+        np.full((1, 4, 3), 0.5, dtype=np.float16),
+        np.full((1, 4, 3), 0.5, dtype=">f8"),
+        np.full((3, 4, 1), 0.5, dtype=np.float32).transpose(2, 1, 0),
+    ):
+        c = FormationCore(**SHORT)
+        c.reset(seeds=[0])
+        np.testing.assert_array_equal(c.step(arr).obs, want)
 
 
 def test_pickle_and_deepcopy_continue_identically():
