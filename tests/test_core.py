@@ -200,6 +200,11 @@ def test_residual_action_changes_the_command():
     sim = Simulation(PAPER, mode="residual", controller=ControllerConfig(kind="none"))
     sim.advance(1, action=np.full((1, 4, 3), 5.0))
     np.testing.assert_allclose(sim.o_cmd[0], 5.0)
+    # without a controller: no reference command, W1 reports the perceived error, no zetas
+    sim.advance(3, action=np.full((1, 4, 3), 5.0))
+    np.testing.assert_array_equal(sim.u_ref, 0.0)
+    np.testing.assert_array_equal(sim.o_w1, sim.o_seen)
+    np.testing.assert_array_equal(sim.o_zeta, 0.0)
 
 
 def test_user_function_leader_equals_harmonic_leader():
