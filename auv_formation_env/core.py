@@ -68,7 +68,15 @@ from .controllers import (
     funnel_sides,
     levant_steps,
 )
-from .dynamics import N_STATE, cis, pack_params, pose_trig, rk4_inplace
+from .dynamics import (
+    N_STATE,
+    cis,
+    pack_params,
+    pose_trig,
+    position_rate,
+    rk4_inplace,
+    rotate_by,
+)
 from .estimators import (
     E_AICEVERY,
     E_AICW,
@@ -403,6 +411,7 @@ def _kernel(
         cscr = np.empty(CS_SIZE * n_auv)
         tfa = np.empty(n_auv)
         exa = np.empty(n_auv)
+        fba = np.empty(n_auv)
         phi = np.empty((n_links, N_STATE))
         g = np.empty((N_STATE, p_ord + 2))
         gi = np.empty(p_ord + 2, dtype=np.int64)
@@ -689,10 +698,10 @@ def _kernel(
                         tmp[c] = n_state[b, lk, c]
                     th, ps = tmp[3], tmp[4]
                     cth, sth, cps, sps = pose_trig(th, ps)
-                    uu, vv, ww = tmp[5], tmp[6], tmp[7]
-                    phi[lk, 0] = tmp[0] + age * (cth * cps * uu - sps * vv + sth * cps * ww)
-                    phi[lk, 1] = tmp[1] + age * (cth * sps * uu + cps * vv + sps * sth * ww)
-                    phi[lk, 2] = tmp[2] + age * (-sth * uu + cth * ww)
+                    xd, yd, zd = position_rate(tmp[5], tmp[6], tmp[7], cth, sth, cps, sps)
+                    phi[lk, 0] = tmp[0] + age * xd
+                    phi[lk, 1] = tmp[1] + age * yd
+                    phi[lk, 2] = tmp[2] + age * zd
                     phi[lk, 3] = tmp[3] + age * tmp[8]
                     phi[lk, 4] = tmp[4] + age * tmp[9] / cth
                     for c in range(5, N_STATE):
@@ -747,17 +756,18 @@ def _kernel(
                             # each half-step rotation is computed once and applied twice
                             dth = 0.5 * sigma * qa
                             cdt, sdt = cis(dth)
-                            cth, sth = ct * cdt - st * sdt, st * cdt + ct * sdt
+                            cth, sth = rotate_by(ct, st, cdt, sdt)
                             dps = 0.5 * sigma * ra / cth
                             cdp, sdp = cis(dps)
-                            cps, sps = cp * cdp - sp * sdp, sp * cdp + cp * sdp
-                            px += sigma * (cth * cps * ua - sps * va + sth * cps * wa)
-                            py += sigma * (cth * sps * ua + cps * va + sps * sth * wa)
-                            pz += sigma * (-sth * ua + cth * wa)
+                            cps, sps = rotate_by(cp, sp, cdp, sdp)
+                            xd, yd, zd = position_rate(ua, va, wa, cth, sth, cps, sps)
+                            px += sigma * xd
+                            py += sigma * yd
+                            pz += sigma * zd
                             th += 2.0 * dth
                             ps += 2.0 * dps
-                            ct, st = cth * cdt - sth * sdt, sth * cdt + cth * sdt
-                            cp, sp = cps * cdp - sps * sdp, sps * cdp + cps * sdp
+                            ct, st = rotate_by(cth, sth, cdt, sdt)
+                            cp, sp = rotate_by(cps, sps, cdp, sdp)
                         phi[lk, 0] = px
                         phi[lk, 1] = py
                         phi[lk, 2] = pz
@@ -846,10 +856,11 @@ def _kernel(
                     exa[i] = exa[i - 1]
                 else:
                     exa[i] = math.exp(-ctl[C_DECAY] * tf)
-                fb_i = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
+                # error feedback gated off during a "hold" start-up
+                fba[i] = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
                 control_begin(
                     ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, e_seen, ff, float(n_nb), exa[i],
-                    g0, zeta0, zeta1, k == 0, fb_i, info, cscr,
+                    g0, zeta0, zeta1, k == 0, fba[i], info, cscr,
                 )  # fmt: skip
             # Levant's differentiator: every AUV's channels side by side
             levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)
@@ -857,10 +868,9 @@ def _kernel(
                 ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
                 for c in range(3):
                     alpha[c] = act[b, i, 6 + c]  # eq. (9); mu E = 1 with the paper's values
-                fb_i = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
                 control_finish(
                     ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, alpha,
-                    float(auv_ptr[i + 1] - auv_ptr[i]), fb_i, ukern, info, cscr,
+                    float(auv_ptr[i + 1] - auv_ptr[i]), fba[i], ukern, info, cscr,
                 )  # fmt: skip
                 # metrics funnel: from the true initial error's sign (the same as the
                 # controller's at t = 0, where every estimate equals the truth)

@@ -214,10 +214,30 @@ def cis(d: float) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, inline="always")
+def rotate_by(c: float, s: float, cd: float, sd: float) -> tuple[float, float]:
+    """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a`` and ``cd = cos d,
+    sd = sin d`` (one rotation by ``d``, for an angle step that is applied more than once)."""
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@nb.njit(cache=True, inline="always")
 def rotate(c: float, s: float, d: float) -> tuple[float, float]:
     """``(cos(a + d), sin(a + d))`` from ``c = cos a, s = sin a``, ``d`` by :func:`cis`."""
     cd, sd = cis(d)
-    return c * cd - s * sd, s * cd + c * sd
+    return rotate_by(c, s, cd, sd)
+
+
+@nb.njit(cache=True, inline="always")
+def position_rate(
+    u: float, v: float, w: float, cth: float, sth: float, cps: float, sps: float
+) -> tuple[float, float, float]:
+    """The position rows of eq. (1), ``(x, y, z)_dot = J(eta) nu`` [m/s], from the body
+    velocities ``u, v, w`` and the cos/sin of pitch and yaw."""
+    return (
+        cth * cps * u - sps * v + sth * cps * w,
+        cth * sps * u + cps * v + sps * sth * w,
+        -sth * u + cth * w,
+    )
 
 
 @nb.njit(cache=True, inline="always")
@@ -226,11 +246,12 @@ def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma:
     body forces ``f = (T1 + D_u, D_v, D_w, T4 + D_q, T5 + D_r)`` and the packed parameters."""
     m11, m22, m33, mq, mr = p[0], p[1], p[2], p[3], p[4]
     au = abs(u)
+    xd, yd, zd = position_rate(u, v, w, cth, sth, cps, sps)
     return (
         # Eq. (1): eta_dot = J(eta) nu.
-        cth * cps * u - sps * v + sth * cps * w,
-        cth * sps * u + cps * v + sps * sth * w,
-        -sth * u + cth * w,
+        xd,
+        yd,
+        zd,
         q,
         r / cth,
         # Eq. (2) with the skew-symmetric C of MODEL-NOTES and dissipative D.

@@ -259,6 +259,12 @@ def _observe(
                 obs[b, i, c] = min(max(o[c], -bound), bound)
 
 
+@nb.njit(cache=True, inline="always")
+def _saturated(acc, b, i):
+    """AUV ``i``'s count of saturated channel-steps so far (the three inputs together)."""
+    return acc[b, i, A_SAT] + acc[b, i, A_SAT + 1] + acc[b, i, A_SAT + 2]
+
+
 @nb.njit(cache=True)
 def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
     """Clip the action ``a (B, N, 3)`` to ``[-1, 1]`` into ``last`` and scale it into the
@@ -284,7 +290,7 @@ def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
                 else:
                     last[b, i, c] = 0.0
                     u_ext[b, i, c] = 0.0
-            sat0[b, i] = acc[b, i, A_SAT] + acc[b, i, A_SAT + 1] + acc[b, i, A_SAT + 2]
+            sat0[b, i] = _saturated(acc, b, i)
     return True
 
 
@@ -325,20 +331,27 @@ def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w
 
 
 @nb.njit(cache=True)
-def _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults):
-    """Fraction of saturated channel-steps of the period ``sat (B, N)`` (counters since
-    ``sat0``) and the number of faults active now ``n_faults (B,)``."""
-    n_b, n_auv = acc.shape[0], acc.shape[1]
-    for b in range(n_b):
-        for i in range(n_auv):
-            now = acc[b, i, A_SAT] + acc[b, i, A_SAT + 1] + acc[b, i, A_SAT + 2]
-            sat[b, i] = (now - sat0[b, i]) / (3 * n_sub)
+def _active_faults(faults, kb, dt, n_faults):
+    """Number of faults active now in each formation into ``n_faults (B,)``: a fault of
+    ``faults (B, F, 6)`` (see :mod:`faults`; kind < 0 is an empty slot) is active on
+    ``[start, end)``."""
+    for b in range(faults.shape[0]):
         t = kb[b] * dt
         cnt = 0
         for f in range(faults.shape[1]):
             if faults[b, f, 0] >= 0 and faults[b, f, 3] <= t and t < faults[b, f, 4]:
                 cnt += 1
         n_faults[b] = cnt
+
+
+@nb.njit(cache=True)
+def _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults):
+    """Fraction of saturated channel-steps of the period ``sat (B, N)`` (counters since
+    ``sat0``) and the number of faults active now ``n_faults (B,)``."""
+    for b in range(acc.shape[0]):
+        for i in range(acc.shape[1]):
+            sat[b, i] = (_saturated(acc, b, i) - sat0[b, i]) / (3 * n_sub)
+    _active_faults(faults, kb, dt, n_faults)
 
 
 @dataclass
@@ -573,7 +586,7 @@ class FormationCore:
             "cost": outside.astype(np.float64),
             "saturation": sat,
             "prediction_error": pred,
-            "time": s.kb * s.dt,
+            "time": s.times,
             "diverged": diverged,
             "faults_active": n_faults,
         }
@@ -581,9 +594,10 @@ class FormationCore:
 
     def faults_active(self) -> np.ndarray:
         """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""
-        f = self.sim.faults
-        t = self.sim.times[:, None]
-        return ((f[..., 0] >= 0) & (f[..., 3] <= t) & (t < f[..., 4])).sum(axis=1)
+        s = self.sim
+        out = np.empty(self.num_envs, dtype=np.int64)
+        _active_faults(s.faults, s.kb, s.dt, out)
+        return out
 
     def state(self) -> np.ndarray:
         """Global state ``(B, N * 16 + 1)`` float32 for centralised critics: true poses and
