@@ -426,13 +426,24 @@ class FormationCore:
             raise ValueError(
                 f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}"
             )
-        if not (isinstance(control_period, (int, float)) and control_period > 0):
-            raise ValueError(f"control_period must be > 0 [s], got {control_period!r}")
+        if not (
+            isinstance(control_period, (int, float, np.floating, np.integer))
+            and not isinstance(control_period, bool)
+            and math.isfinite(control_period)
+            and control_period > 0
+        ):
+            raise ValueError(
+                f"control_period must be a finite number > 0 [s], got {control_period!r}"
+            )
         n_sub = int(round(control_period / base.dt))
         if n_sub < 1 or abs(n_sub * base.dt - control_period) > 1e-9 * max(1.0, control_period):
             raise ValueError(
                 f"control_period {control_period} s must be a multiple of the scenario's dt "
                 f"{base.dt} s"
+            )
+        if base.horizon < n_sub * base.dt - 1e-9:
+            raise ValueError(
+                f"horizon {base.horizon} s is shorter than one control period {n_sub * base.dt} s"
             )
         if not (isinstance(residual_authority, (int, float)) and 0 < residual_authority <= 1):
             raise ValueError(f"residual_authority must be in (0, 1], got {residual_authority!r}")
@@ -456,9 +467,13 @@ class FormationCore:
         self.horizon = base.horizon
         self.max_steps = int(round(base.horizon / self.control_period))
         degree = int(np.max(np.diff(self._ptr(base)))) if base.n_auv else 1
+        if max_neighbours is not None and (
+            isinstance(max_neighbours, bool)
+            or not isinstance(max_neighbours, (int, np.integer))
+            or max_neighbours < 1
+        ):
+            raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
-        if self.n_slots < 1:
-            raise ValueError("max_neighbours must be >= 1")
         self.obs_dim = OWN + SLOT * self.n_slots
         mode = {"residual": "residual", "direct": "direct", "reference": "reference"}[action_mode]
         scs = [base] * self.num_envs
@@ -497,7 +512,16 @@ class FormationCore:
         ``seeds`` holds one integer per restarted formation; ``None`` draws them from the
         formations' own seeded streams (so repeated resets differ but stay reproducible).
         """
-        sel = np.arange(self.num_envs) if only is None else np.flatnonzero(only)
+        if only is None:
+            sel = np.arange(self.num_envs)
+        else:
+            mask = np.asarray(only)
+            if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                raise ValueError(
+                    f"reset's 'only' must be a boolean mask of shape ({self.num_envs},) (one "
+                    f"entry per formation), got dtype {mask.dtype} and shape {mask.shape}"
+                )
+            sel = np.flatnonzero(mask)
         if seeds is None:
             seeds = [int(self._rngs[b].integers(0, 2**31 - 1)) for b in sel]
         seeds = [int(s) for s in seeds]

@@ -326,6 +326,28 @@ def test_bad_env_arguments():
         gym.make("auv_formation_env/FormationSingle-v0", learner=9)
     with pytest.raises(scn.ScenarioError):
         afe.parallel_env(scenario="no/such/file.toml")
+    for cp in (float("inf"), float("nan"), True, 0.0, -0.1):
+        with pytest.raises(ValueError, match="control_period must be a finite number"):
+            FormationCore(control_period=cp)
+    with pytest.raises(ValueError, match="shorter than one control period"):
+        FormationCore(horizon=0.05)
+    for k in (0, 0.5, "2", True):
+        with pytest.raises(ValueError, match="max_neighbours must be an integer"):
+            FormationCore(max_neighbours=k)
+
+
+def test_reset_mask_must_be_one_boolean_per_formation():
+    core = FormationCore(num_envs=3, **SHORT)
+    core.reset(seeds=[0, 1, 2])
+    x0 = core.sim.x.copy()
+    core.step(np.zeros((3, core.n_auv, 3)))
+    # indices (a common slip for a mask) or a short mask would restart the wrong formations
+    for bad in (np.array([2]), np.array([True]), [0, 1, 1], np.ones((3, 1), dtype=bool)):
+        with pytest.raises(ValueError, match="boolean mask of shape \\(3,\\)"):
+            core.reset(only=bad)
+    core.reset(seeds=[1], only=np.array([False, True, False]))
+    assert np.array_equal(core.sim.x[1], x0[1])
+    assert not np.array_equal(core.sim.x[0], x0[0])
 
 
 def test_randomized_scenarios_vary_and_stay_inside_the_funnel_at_start():
