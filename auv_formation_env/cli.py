@@ -49,6 +49,17 @@ def _positive_int(v: str) -> int:
     return i
 
 
+def nonnegative_int(v: str) -> int:
+    """An argparse type: an integer >= 0 (a seed)."""
+    try:
+        i = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
+    if i < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return i
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``auv-formation``."""
     p = argparse.ArgumentParser(
@@ -79,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="output directory")
     s.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
     s.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
-    s.add_argument("--seed", type=int, default=None, help="seed of the random parts")
+    s.add_argument("--seed", type=nonnegative_int, default=None, help="seed of the random parts")
     s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
     s.add_argument("--no-figures", action="store_true", help="skip the figures")
     s.add_argument("--quiet", action="store_true", help="no progress bar")

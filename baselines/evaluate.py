@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env import atomic
+from auv_formation_env.cli import nonnegative_int
 from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.estimators import EstimatorConfig
@@ -224,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help=f"{sorted(CONTROLLERS)} or a model .zip")
     p.add_argument("--scenario", default="paper", help="'paper', 'randomized' or a TOML file")
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--horizon", type=float, default=None)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-plots", action="store_true")

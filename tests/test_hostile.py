@@ -7,7 +7,6 @@ Property-based (hypothesis): nothing may raise anything but a clear ``ValueError
 from __future__ import annotations
 
 import copy
-import math
 import os
 import subprocess
 import sys
@@ -180,9 +179,23 @@ def test_cli_bad_paths_exit_nonzero_without_traceback(tmp_path):
         assert "error" in p.stderr
 
 
-def test_cli_rejects_bad_numbers(capsys):
-    for args in (["reproduce", "--out", "x", "--horizon", "nan"], ["simulate", "--scenario"]):
-        with pytest.raises(SystemExit) as info:
-            cli(args)
-        assert info.value.code == 2
-    assert math.isfinite(1.0)
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reproduce", "--out", "x", "--horizon", "nan"], "--horizon: must be a finite number"),
+        (["reproduce", "--out", "x", "--decay", "-1"], "--decay: must be a finite number"),
+        (["simulate", "--scenario"], "expected one argument"),
+        (["simulate", "--scenario", "paper", "--seed", "-1", "--out", "x"], "--seed: must be >= 0"),
+        (["simulate", "--scenario", "paper", "--seed", "1.5", "--out", "x"], "expected an integer"),
+        (
+            ["evaluate", "--policy", "reference", "--seed", "-3", "--episodes", "1", "--out", "x"],
+            "--seed: must be >= 0",
+        ),
+    ],
+)
+def test_cli_rejects_bad_numbers(capsys, args, message):
+    with pytest.raises(SystemExit) as info:
+        cli(args)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
