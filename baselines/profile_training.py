@@ -1,9 +1,10 @@
 """How much of SB3 PPO's training wall time the environment takes (prints its figures).
 
-    python -m baselines.profile_training [--steps 300000]
+    python -m baselines.profile_training [--steps 300000] [--config PATH]
 
 Times every ``step_wait``/``reset`` of the VecEnv during a PPO run with the shipped policy's
-settings (after one untimed warm-up step, so that no compilation is counted); the rest is SB3
+settings (its saved ``config.json``, by default; only the step count is replaced and TensorBoard
+is off), after one untimed warm-up step so that no compilation is counted. The rest is SB3
 (rollout bookkeeping, the policy's forward passes, the updates).
 """
 
@@ -14,16 +15,28 @@ import time
 
 import numpy as np
 
+from .benchmark import SHIPPED_POLICY
 from .config import TrainConfig
 from .train import make_env, new_model, normalize, set_threads
+
+#: The shipped policy's training settings.
+SHIPPED_CONFIG = SHIPPED_POLICY.parent / "config.json"
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=300_000)
-    p.add_argument("--num-formations", type=int, default=32)
+    p.add_argument("--config", default=str(SHIPPED_CONFIG), help="a training config.json")
+    p.add_argument("--num-formations", type=int, default=None, help="override the config's")
     args = p.parse_args(argv)
-    cfg = TrainConfig(steps=args.steps, num_formations=args.num_formations, tensorboard=False)
+    cfg = TrainConfig.load(args.config)
+    if cfg.algo != "ppo":
+        p.error(f"{args.config} is a {cfg.algo} config; this profiles PPO")
+    over = dict(steps=args.steps, tensorboard=False, resume=None, out="")
+    if args.num_formations is not None:
+        over["num_formations"] = args.num_formations
+    cfg = TrainConfig(**{**cfg.to_dict(), **over})
+    print(f"profiling PPO with {args.config}: {cfg.to_dict()}")
     set_threads(cfg.threads)
     env = make_env(cfg)
     # compile (or load from numba's cache) every kernel of a step before timing

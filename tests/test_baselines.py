@@ -209,3 +209,23 @@ def test_profile_training_reports_the_environment_share(capsys):
     share = float(out.split("environment")[1].split("=")[1].split("%")[0])
     assert 0.0 < share < 100.0
     assert "per VecEnv step (128 transitions)" in out
+    # the shipped policy's own settings, not the dataclass defaults
+    shipped = json.loads(profile_training.SHIPPED_CONFIG.read_text())
+    assert f"'n_epochs': {shipped['n_epochs']}" in out
+    assert f"'num_formations': {shipped['num_formations']}" in out
+
+
+def test_profile_training_takes_any_ppo_config(tmp_path, capsys):
+    from baselines import profile_training
+
+    path = tmp_path / "config.json"
+    TrainConfig(n_epochs=1, num_formations=2, net_arch=[8]).save(path)
+    assert profile_training.main(["--steps", "64", "--config", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "'n_epochs': 1" in out and "'net_arch': [8]" in out
+    assert "per VecEnv step (8 transitions)" in out
+    TrainConfig(algo="sac").save(path)
+    with pytest.raises(SystemExit) as info:
+        profile_training.main(["--config", str(path)])
+    assert info.value.code == 2
+    assert "sac config" in capsys.readouterr().err
