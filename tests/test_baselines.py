@@ -219,7 +219,7 @@ def test_profile_training_takes_any_ppo_config(tmp_path, capsys):
     from baselines import profile_training
 
     path = tmp_path / "config.json"
-    TrainConfig(n_epochs=1, num_formations=2, net_arch=[8]).save(path)
+    TrainConfig(n_epochs=1, num_formations=2, net_arch=[8], batch_size=256).save(path)
     assert profile_training.main(["--steps", "64", "--config", str(path)]) == 0
     out = capsys.readouterr().out
     assert "'n_epochs': 1" in out and "'net_arch': [8]" in out
