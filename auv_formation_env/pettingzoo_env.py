@@ -84,7 +84,9 @@ class FormationParallelEnv(ParallelEnv):
         return self._act_space
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
+        ):
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         # a given seed is the core's seed; otherwise one is drawn from a stream that the last
         # given seed started (reproducible sequences of episodes)

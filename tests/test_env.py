@@ -336,6 +336,17 @@ def test_bad_env_arguments():
             FormationCore(max_neighbours=k)
 
 
+def test_parallel_env_seed_must_be_a_non_negative_integer():
+    env = afe.parallel_env(**SHORT)
+    for bad in (True, -1, 1.5, "3"):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            env.reset(seed=bad)
+    # options are accepted and ignored, as PettingZoo's API test requires
+    a = env.reset(seed=2, options={"anything": 1})[0]
+    b = env.reset(seed=2)[0]
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
 def test_reset_mask_must_be_one_boolean_per_formation():
     core = FormationCore(num_envs=3, **SHORT)
     core.reset(seeds=[0, 1, 2])
