@@ -264,6 +264,10 @@ def test_divergence_is_reported_not_propagated():
     "kwargs, match",
     [
         (dict(batch=0), "batch"),
+        (dict(batch=1.5), "batch must be an integer"),
+        (dict(batch=True), "batch must be an integer"),
+        (dict(max_steps=0), "max_steps must be an integer"),
+        (dict(max_steps=2.5), "max_steps must be an integer"),
         (dict(mode="bogus"), "mode"),
         (dict(seeds=[1, 2]), "seeds"),
     ],
@@ -281,6 +285,18 @@ def test_bad_actions():
         sim.advance(1, action=np.full((1, 4, 3), np.nan))
     with pytest.raises(ValueError, match="n_steps"):
         sim.advance(0)
+    # a float or a string step count was truncated (1.5 -> 1) or failed deep in int()
+    for bad in (1.5, "3", True):
+        with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
+            sim.advance(bad)
+    for bad in (0, -1, 2.0):
+        with pytest.raises(ValueError, match="record_every must be an integer >= 1"):
+            sim.advance(1, record_every=bad)
+        with pytest.raises(ValueError, match="record_every must be an integer >= 1"):
+            sim.run(n_steps=10, record_every=bad)
+    with pytest.raises(ValueError, match="n_steps must be an integer >= 1 or None"):
+        sim.run(n_steps=10.0)
+    assert sim.k == 0  # nothing refused was stepped
 
 
 def test_bad_initial_states():
