@@ -85,6 +85,12 @@ class RewardConfig:
                 raise ValueError(f"reward '{name}' must be a finite number >= 0, got {v!r}")
 
 
+#: Bursty losses of :class:`RandomizeSpec`: the bad state's exit probability (mean burst
+#: 1 / 0.2 = 5 packets), and the largest mean rate it allows (p_good_bad = 1).
+BURST_P_BAD_GOOD = 0.2
+BURST_MAX_RATE = 1.0 / (1.0 + BURST_P_BAD_GOOD)
+
+
 @dataclass(frozen=True)
 class RandomizeSpec:
     """Domain randomisation, drawn per formation at every reset (seeded by the reset's seed).
@@ -118,12 +124,25 @@ class RandomizeSpec:
         for name in ("delay", "loss", "current_scale"):
             if name == "delay" and self.delay is None:
                 continue
-            lo, hi = (float(v) for v in getattr(self, name))
+            value = getattr(self, name)
+            try:
+                lo, hi = (float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"randomize '{name}' must be a (low, high) pair of numbers, got {value!r}"
+                ) from None
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
                 raise ValueError(f"randomize '{name}' must be a range 0 <= low <= high")
             object.__setattr__(self, name, (lo, hi))
         if self.loss[1] >= 1.0:
             raise ValueError("randomize 'loss' must stay below 1")
+        if self.bursty and self.loss[1] > BURST_MAX_RATE:
+            # the good->bad probability rate p_bg / (1 - rate) would exceed 1
+            raise ValueError(
+                f"randomize 'loss': with bursty=True (mean burst {1 / BURST_P_BAD_GOOD:g} "
+                f"packets) the mean loss rate is at most {BURST_MAX_RATE:.4f}, got "
+                f"{self.loss[1]}; use bursty=False for higher rates"
+            )
         if self.delay is not None and not 0.0 <= self.delay_amplitude <= self.delay[0]:
             raise ValueError("randomize 'delay_amplitude' must be in [0, delay[0]]")
         if not (math.isfinite(self.initial_spread) and self.initial_spread >= 0.0):
@@ -179,10 +198,12 @@ def draw_scenario(base: Scenario, spec: RandomizeSpec, rng: np.random.Generator)
         if rate <= 0.0:
             loss = LossModel()
         elif spec.bursty:
-            # mean burst 5 packets (p_bad_good = 0.2); stationary rate = p_gb / (p_gb + p_bg)
-            pbg = 0.2
+            # stationary rate = p_gb / (p_gb + p_bg)
+            pbg = BURST_P_BAD_GOOD
             loss = LossModel(
-                model="gilbert_elliott", p_good_bad=rate * pbg / (1.0 - rate), p_bad_good=pbg
+                model="gilbert_elliott",
+                p_good_bad=min(1.0, rate * pbg / (1.0 - rate)),  # 1 + rounding at the limit
+                p_bad_good=pbg,
             )
         else:
             loss = LossModel(model="bernoulli", p=rate)

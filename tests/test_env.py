@@ -347,6 +347,31 @@ def test_parallel_env_seed_must_be_a_non_negative_integer():
     assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
+def test_randomized_bursty_loss_keeps_its_mean_rate_up_to_the_largest_allowed():
+    from auv_formation_env.env_core import BURST_MAX_RATE, BURST_P_BAD_GOOD, draw_scenario
+
+    base = scn.paper()
+    for rate in (0.3, BURST_MAX_RATE):
+        sc = draw_scenario(base, RandomizeSpec(loss=(rate, rate)), np.random.default_rng(0))
+        for link in sc.links:
+            if link is None:
+                continue
+            lm = link.loss
+            assert lm.model == "gilbert_elliott" and lm.p_bad_good == BURST_P_BAD_GOOD
+            assert 0.0 <= lm.p_good_bad <= 1.0
+            # stationary fraction of time in the bad (all-lost) state
+            assert lm.p_good_bad / (lm.p_good_bad + lm.p_bad_good) == pytest.approx(rate)
+    # above it the good->bad probability would exceed 1: refused when the spec is made, naming
+    # the limit, instead of failing inside the loss model at the first draw
+    with pytest.raises(ValueError, match="at most 0.8333"):
+        RandomizeSpec(loss=(0.5, 0.9))
+    sc = draw_scenario(base, RandomizeSpec(loss=(0.9, 0.9), bursty=False), np.random.default_rng(0))
+    assert {ln.loss.model for ln in sc.links if ln is not None} == {"bernoulli"}
+    for bad in ((1.0, 2.0, 3.0), "1-2", (1.0,), None):
+        with pytest.raises(ValueError, match="'loss' must be a \\(low, high\\) pair"):
+            RandomizeSpec(loss=bad)
+
+
 def test_reset_mask_must_be_one_boolean_per_formation():
     core = FormationCore(num_envs=3, **SHORT)
     core.reset(seeds=[0, 1, 2])
