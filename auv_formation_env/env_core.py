@@ -159,6 +159,11 @@ class RandomizeSpec:
         return 0.0 if self.delay is None else self.delay[1] + self.delay_amplitude
 
 
+def is_seed(v: Any) -> bool:
+    """``v`` is a seed: an integer >= 0 (not a bool, not a float such as 1.5)."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0
+
+
 def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
     """A :class:`Scenario` from an object, a built-in name, a file path, or ``None`` (paper)."""
     if scenario is None:
@@ -545,9 +550,11 @@ class FormationCore:
             sel = np.flatnonzero(mask)
         if seeds is None:
             seeds = [int(self._rngs[b].integers(0, 2**31 - 1)) for b in sel]
+        if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__len__"):
+            raise ValueError(f"reset needs a sequence of {sel.size} seeds, got {seeds!r}")
+        if len(seeds) != sel.size or not all(is_seed(s) for s in seeds):
+            raise ValueError(f"reset needs {sel.size} integer seeds >= 0, got {list(seeds)!r}")
         seeds = [int(s) for s in seeds]
-        if len(seeds) != sel.size or any(s < 0 for s in seeds):
-            raise ValueError(f"reset needs {sel.size} seeds >= 0, got {seeds!r}")
         for b, s in zip(sel, seeds, strict=True):
             self._rngs[b] = np.random.default_rng(np.random.SeedSequence([s, 99]))
             if self.spec is not None:

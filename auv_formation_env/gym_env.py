@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env_core import OBS_BOUND, FormationCore, LazyRendering
+from .env_core import OBS_BOUND, FormationCore, LazyRendering, is_seed
 
 __all__ = [
     "FormationEnv",
@@ -176,10 +176,15 @@ class _VectorBase(VectorEnv):
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if seed is None:
             seeds = None
-        elif isinstance(seed, (int, np.integer)):
+        elif is_seed(seed):
             seeds = [int(seed) + b for b in range(self.num_envs)]
+        elif isinstance(seed, (list, tuple, np.ndarray)):
+            seeds = list(seed)  # checked by the core: num_envs integers >= 0
         else:
-            seeds = [int(s) for s in seed]
+            raise ValueError(
+                f"seed must be an integer >= 0, a list of {self.num_envs} of them, or None; "
+                f"got {seed!r}"
+            )
         self._np_random_seed = seed
         obs = self.core.reset(seeds=seeds)
         self._autoreset[:] = False

@@ -372,6 +372,25 @@ def test_randomized_bursty_loss_keeps_its_mean_rate_up_to_the_largest_allowed():
             RandomizeSpec(loss=bad)
 
 
+def test_seeds_must_be_non_negative_integers_everywhere():
+    core = FormationCore(num_envs=2, **SHORT)
+    for bad in ([0, 1.5], [0, True], [0, "1"], [0], 3, "01"):
+        with pytest.raises(ValueError, match="seeds"):
+            core.reset(seeds=bad)
+    vec = gym.make_vec("auv_formation_env/Formation-v0", num_envs=2, **SHORT)
+    for bad in (1.5, "a", -1, True):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0, a list of 2"):
+            vec.reset(seed=bad)
+    with pytest.raises(ValueError, match="2 integer seeds >= 0"):
+        vec.reset(seed=[1, 2.5])
+    # a list, a tuple and an integer array of the same seeds are the same reset
+    a = vec.reset(seed=[3, 4])[0]
+    b = vec.reset(seed=(3, 4))[0]
+    c = vec.reset(seed=np.array([3, 4]))[0]
+    d = vec.reset(seed=3)[0]  # s, s + 1, ...
+    assert np.array_equal(a, b) and np.array_equal(a, c) and np.array_equal(a, d)
+
+
 def test_reset_mask_must_be_one_boolean_per_formation():
     core = FormationCore(num_envs=3, **SHORT)
     core.reset(seeds=[0, 1, 2])
