@@ -914,7 +914,7 @@ def _kernel(
 # --------------------------------------------------------------------------------------------
 
 
-def _is_count(v, low: int = 1) -> bool:
+def is_count(v: object, low: int = 1) -> bool:
     """``v`` is an integer (not a bool, not a float such as 1.5) that is ``>= low``."""
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low
 
@@ -985,9 +985,9 @@ class Simulation:
         max_steps: int | None = None,
         buffer_delay: float | None = None,
     ) -> None:
-        if batch is not None and not _is_count(batch):
+        if batch is not None and not is_count(batch):
             raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
-        if max_steps is not None and not _is_count(max_steps):
+        if max_steps is not None and not is_count(max_steps):
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         scs = _as_scenarios(scenarios, batch)
         self.scenarios = scs
@@ -1392,9 +1392,9 @@ class Simulation:
             records: optional :class:`Records` to write (indexed by ``k // record_every``).
             record_every: record stride in steps.
         """
-        if not _is_count(n_steps):
+        if not is_count(n_steps):
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        if not _is_count(record_every):
+        if not is_count(record_every):
             raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
         if action is None:
             self.u_ext[...] = 0.0
@@ -1432,9 +1432,9 @@ class Simulation:
             :class:`Records` of every ``record_every``-th step from ``t = 0`` (records before
             the current step are zero when the run does not start at ``t = 0``).
         """
-        if n_steps is not None and not _is_count(n_steps):
+        if n_steps is not None and not is_count(n_steps):
             raise ValueError(f"n_steps must be an integer >= 1 or None, got {n_steps!r}")
-        if not _is_count(record_every):
+        if not is_count(record_every):
             raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
         total = self.max_steps if n_steps is None else int(n_steps)
         n_rec = total // record_every + 1

@@ -51,7 +51,7 @@ import numpy as np
 
 from .communication import LossModel
 from .controllers import ControllerConfig
-from .core import A_SAT, Simulation
+from .core import A_SAT, Simulation, is_count
 from .estimators import EstimatorConfig
 from .formation import SHAPES, shape_offsets, shape_positions
 from .scenario import Scenario, ScenarioError, builtin, load
@@ -161,7 +161,7 @@ class RandomizeSpec:
 
 def is_seed(v: Any) -> bool:
     """``v`` is a seed: an integer >= 0 (not a bool, not a float such as 1.5)."""
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0
+    return is_count(v, 0)
 
 
 def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
@@ -442,11 +442,7 @@ class FormationCore:
             if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
                 raise ValueError(f"horizon must be a number > 0 [s], got {horizon!r}")
             base = base.replace(horizon=float(horizon))
-        if (
-            isinstance(num_envs, bool)
-            or not isinstance(num_envs, (int, np.integer))
-            or num_envs < 1
-        ):
+        if not is_count(num_envs):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if action_mode not in ACTION_MODES:
             raise ValueError(
@@ -493,11 +489,7 @@ class FormationCore:
         self.horizon = base.horizon
         self.max_steps = int(round(base.horizon / self.control_period))
         degree = int(np.max(np.diff(self._ptr(base)))) if base.n_auv else 1
-        if max_neighbours is not None and (
-            isinstance(max_neighbours, bool)
-            or not isinstance(max_neighbours, (int, np.integer))
-            or max_neighbours < 1
-        ):
+        if max_neighbours is not None and not is_count(max_neighbours):
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
         self.obs_dim = OWN + SLOT * self.n_slots

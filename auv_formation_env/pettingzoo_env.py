@@ -14,7 +14,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
-from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec
+from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec, is_seed
 from .scenario import generate
 
 __all__ = ["FormationParallelEnv", "parallel_env", "env"]
@@ -84,9 +84,7 @@ class FormationParallelEnv(ParallelEnv):
         return self._act_space
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
-        ):
+        if seed is not None and not is_seed(seed):
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         # a given seed is the core's seed; otherwise one is drawn from a stream that the last
         # given seed started (reproducible sequences of episodes)
