@@ -229,7 +229,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ScenarioError, FloatingPointError, OSError, ValueError) as exc:
             print(f"auv-formation {argv[0]}: error: {exc}", file=sys.stderr)
             return 2
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    out = args.out if args.command in ("reproduce", "simulate", "faults") else None  # dirs
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        # before any run: the results could not be written there
+        parser.error(f"--out {str(out)!r} is a file, not a directory")
     try:
         if args.command == "reproduce":
             return _cmd_reproduce(args)

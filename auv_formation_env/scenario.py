@@ -642,7 +642,12 @@ def load(path: str | Path) -> Scenario:
     if not p.exists() and str(path) in BUILTIN:
         return builtin(str(path))
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"scenario file {str(path)!r} is not UTF-8 text (TOML files are UTF-8): {exc.reason} "
+            f"at byte {exc.start}"
+        ) from exc
     except FileNotFoundError as exc:
         raise ScenarioError(
             f"scenario file {str(path)!r} not found (built-in names: {sorted(BUILTIN)})"

@@ -179,6 +179,25 @@ def test_cli_bad_paths_exit_nonzero_without_traceback(tmp_path):
         assert "error" in p.stderr
 
 
+def test_cli_out_that_is_a_file_is_refused_before_any_run(tmp_path, capsys):
+    f = tmp_path / "results"
+    f.write_text("")
+    for cmd in (["reproduce"], ["simulate", "--scenario", "paper"], ["faults"]):
+        with pytest.raises(SystemExit) as info:
+            cli([*cmd, "--out", str(f)])
+        assert info.value.code == 2
+        assert "is a file, not a directory" in capsys.readouterr().err
+    # bench's --out is a JSON file, so an existing file is fine there (not run here)
+
+
+def test_cli_scenario_file_that_is_not_utf8_gets_a_clear_error(tmp_path, capsys):
+    f = tmp_path / "bin.toml"
+    f.write_bytes(b"\xff\xfe dt = 0.01")
+    assert cli(["simulate", "--scenario", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "is not UTF-8 text" in err and "Traceback" not in err
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
