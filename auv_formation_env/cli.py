@@ -39,25 +39,23 @@ def _positive(v: str) -> float:
     return f
 
 
-def _positive_int(v: str) -> int:
+def _int_at_least(v: str, low: int) -> int:
     try:
         i = int(v)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
-    if i < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    if i < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {v}")
     return i
+
+
+def _positive_int(v: str) -> int:
+    return _int_at_least(v, 1)
 
 
 def nonnegative_int(v: str) -> int:
     """An argparse type: an integer >= 0 (a seed)."""
-    try:
-        i = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {v!r}") from None
-    if i < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return i
+    return _int_at_least(v, 0)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -150,7 +150,7 @@ class RandomizeSpec:
         bad = [s for s in self.shapes if s not in SHAPES]
         if bad:
             raise ValueError(f"randomize 'shapes': unknown {bad}; allowed {list(SHAPES)}")
-        if any((not isinstance(n, (int, np.integer))) or n < 1 for n in self.n_auv):
+        if not all(is_count(n) for n in self.n_auv):
             raise ValueError("randomize 'n_auv' must hold integers >= 1")
 
     @property

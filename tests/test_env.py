@@ -322,6 +322,9 @@ def test_bad_env_arguments():
         afe.parallel_env(residual_authority=2.0)
     with pytest.raises(ValueError, match="randomize"):
         RandomizeSpec(loss=(0.5, 0.2))
+    for n in ((0,), (True,), (2, 1.5)):
+        with pytest.raises(ValueError, match="'n_auv' must hold integers >= 1"):
+            RandomizeSpec(n_auv=n)
     with pytest.raises(ValueError, match="learner"):
         gym.make("auv_formation_env/FormationSingle-v0", learner=9)
     with pytest.raises(scn.ScenarioError):
