@@ -18,12 +18,13 @@ odd in ``u``, with ``alpha = mu E``. Lemma 1 fixes ``mu = 2 u_max / E^2``; the p
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
+
+from .checks import is_positive, is_tuple_of
 
 __all__ = ["ActuatorParams", "saturate", "deadzone", "apply", "MODELS"]
 
@@ -47,8 +48,7 @@ class ActuatorParams:
     horizon: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        u_max = tuple(float(v) for v in self.u_max)
-        if len(u_max) != 3 or not all(math.isfinite(v) and v > 0.0 for v in u_max):
+        if not is_tuple_of(self.u_max, 3, is_positive):
             raise ValueError(
                 f"actuator 'u_max' must be 3 finite limits > 0 (T1 [N], T4 [N m], T5 [N m]), "
                 f"got {self.u_max!r}"
@@ -57,14 +57,14 @@ class ActuatorParams:
             raise ValueError(
                 f"actuator 'model' must be one of {sorted(MODELS)}, got {self.model!r}"
             )
+        u_max = tuple(float(v) for v in self.u_max)
         horizon = tuple(2.0 * v for v in u_max) if self.horizon is None else self.horizon
-        horizon = tuple(float(v) for v in horizon)
-        if len(horizon) != 3 or not all(math.isfinite(v) and v > 0.0 for v in horizon):
+        if not is_tuple_of(horizon, 3, is_positive):
             raise ValueError(
                 f"actuator 'horizon' must be 3 finite numbers > 0, got {self.horizon!r}"
             )
         object.__setattr__(self, "u_max", u_max)
-        object.__setattr__(self, "horizon", horizon)
+        object.__setattr__(self, "horizon", tuple(float(v) for v in horizon))
 
     @classmethod
     def paper(cls) -> ActuatorParams:

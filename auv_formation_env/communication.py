@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from .checks import is_nonnegative, is_positive
 from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 
 __all__ = ["DelayModel", "LossModel", "LinkConfig", "DELAY_MODELS", "LOSS_MODELS"]
@@ -83,21 +84,18 @@ class DelayModel:
             if self.model == "constant" and s.terms:
                 raise ValueError("delay: model 'constant' has no harmonic terms; use 'harmonic'")
         for name in ("processing", "jitter"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v >= 0.0):
+            v = getattr(self, name)
+            if not is_nonnegative(v):
                 raise ValueError(f"delay '{name}' must be a finite number >= 0 [s], got {v!r}")
-        c = float(self.sound_speed)
-        if not (math.isfinite(c) and c > 0.0):
-            raise ValueError(f"delay 'sound_speed' must be > 0 [m/s], got {c!r}")
-        if self.max_delay is not None and not (
-            math.isfinite(self.max_delay) and self.max_delay >= 0.0
-        ):
+        if not is_positive(self.sound_speed):
+            raise ValueError(f"delay 'sound_speed' must be > 0 [m/s], got {self.sound_speed!r}")
+        if self.max_delay is not None and not is_nonnegative(self.max_delay):
             raise ValueError(f"delay 'max_delay' must be >= 0 [s], got {self.max_delay!r}")
 
     @classmethod
     def constant(cls, tau: float) -> DelayModel:
         """A constant delay ``tau`` [s]."""
-        if not (math.isfinite(float(tau)) and float(tau) >= 0.0):
+        if not is_nonnegative(tau):
             raise ValueError(f"delay must be a finite number >= 0 [s], got {tau!r}")
         return cls(model="constant", signal=Harmonic.constant(tau))
 
@@ -204,7 +202,7 @@ class LinkConfig:
     loss: LossModel = field(default_factory=LossModel)
 
     def __post_init__(self) -> None:
-        if self.period is not None and not (math.isfinite(self.period) and self.period > 0.0):
+        if self.period is not None and not is_positive(self.period):
             raise ValueError(f"link 'period' must be > 0 [s] (or omitted), got {self.period!r}")
 
     def period_steps(self, dt: float) -> int:

@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass
 import numba as nb
 import numpy as np
 
+from .checks import is_count, is_positive, is_real, is_tuple_of
+
 __all__ = ["ControllerConfig", "KINDS", "funnel", "mapping", "mapping_pq"]
 
 #: Controller names and their kernel codes.
@@ -56,10 +58,10 @@ FUNNEL_STARTS = {"zero": 0, "first_message": 1}
 
 
 def _triple(v: Sequence[float] | float, name: str) -> tuple[float, float, float]:
-    vals = (float(v),) * 3 if isinstance(v, (int, float)) else tuple(float(x) for x in v)
-    if len(vals) != 3 or not all(math.isfinite(x) and x > 0.0 for x in vals):
+    vals = (v,) * 3 if is_real(v) else v
+    if not is_tuple_of(vals, 3, is_positive):
         raise ValueError(f"controller '{name}' must be 3 finite gains > 0, got {v!r}")
-    return vals  # type: ignore[return-value]
+    return tuple(float(x) for x in vals)  # type: ignore[return-value,union-attr]
 
 
 @dataclass(frozen=True)
@@ -113,11 +115,7 @@ class ControllerConfig:
         object.__setattr__(self, "k2", _triple(self.k2, "k2"))
         for name in ("g0_large", "g0_small", "g_inf", "decay", "s0", "s1"):
             v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (math.isfinite(v) and v > 0.0)
-            ):
+            if not is_positive(v):
                 raise ValueError(f"controller '{name}' must be a finite number > 0, got {v!r}")
         if not self.g_inf <= self.g0_small <= self.g0_large:
             raise ValueError(
@@ -131,17 +129,13 @@ class ControllerConfig:
             )
         if self.startup not in ("hold", "act"):
             raise ValueError(f"controller 'startup' must be 'hold' or 'act', got {self.startup!r}")
-        if (
-            isinstance(self.diff_substeps, bool)
-            or not isinstance(self.diff_substeps, int)
-            or (self.diff_substeps < 1)
-        ):
+        if not is_count(self.diff_substeps):
             raise ValueError(
                 f"controller 'diff_substeps' must be an integer >= 1, got {self.diff_substeps!r}"
             )
         if self.zeta_limit is not None:
             object.__setattr__(self, "zeta_limit", _triple(self.zeta_limit, "zeta_limit"))
-        if not 0.0 < self.clamp < 0.5:
+        if not (is_positive(self.clamp) and self.clamp < 0.5):
             raise ValueError(f"controller 'clamp' must be in (0, 0.5), got {self.clamp!r}")
 
     def to_array(self) -> np.ndarray:

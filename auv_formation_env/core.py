@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from .checks import is_count
 from .communication import (
     L_DELAY_MODEL,
     L_JITTER,
@@ -912,11 +913,6 @@ def _kernel(
 # --------------------------------------------------------------------------------------------
 # Python side
 # --------------------------------------------------------------------------------------------
-
-
-def is_count(v: object, low: int = 1) -> bool:
-    """``v`` is an integer (not a bool, not a float such as 1.5) that is ``>= low``."""
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low
 
 
 def _as_scenarios(scenarios: Scenario | Sequence[Scenario], batch: int | None) -> list[Scenario]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import is_nonnegative, is_positive, is_tuple_of
 from .signals import Harmonic, pack_signals
 
 __all__ = ["Disturbance", "paper_disturbance"]
@@ -62,17 +63,16 @@ class Disturbance:
         if len(channels) != 5 or not all(isinstance(c, Harmonic) for c in channels):
             raise ValueError("disturbance 'channels' must be 5 Harmonic signals")
         object.__setattr__(self, "channels", channels)
-        if not (math.isfinite(self.scale) and self.scale >= 0.0):
+        if not is_nonnegative(self.scale):
             raise ValueError(
                 f"disturbance 'scale' must be a finite number >= 0, got {self.scale!r}"
             )
-        sig = tuple(float(v) for v in self.gm_sigma)
-        if len(sig) != 5 or not all(math.isfinite(v) and v >= 0.0 for v in sig):
+        if not is_tuple_of(self.gm_sigma, 5, is_nonnegative):
             raise ValueError(
                 f"disturbance 'gm_sigma' must be 5 finite numbers >= 0, got {self.gm_sigma!r}"
             )
-        object.__setattr__(self, "gm_sigma", sig)
-        if not (math.isfinite(self.gm_tau) and self.gm_tau > 0.0):
+        object.__setattr__(self, "gm_sigma", tuple(float(v) for v in self.gm_sigma))
+        if not is_positive(self.gm_tau):
             raise ValueError(f"disturbance 'gm_tau' must be > 0 [s], got {self.gm_tau!r}")
         if self.function is not None and not callable(self.function):
             raise ValueError("disturbance 'function' must be callable f(t) -> (5,) or (N, 5)")

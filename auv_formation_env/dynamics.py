@@ -40,6 +40,8 @@ from dataclasses import asdict, dataclass, field, fields
 import numba as nb
 import numpy as np
 
+from .checks import is_count, is_nonnegative, is_positive, is_tuple_of
+
 __all__ = [
     "VehicleParams",
     "pack_params",
@@ -61,11 +63,6 @@ P_DL = 10  # 10..14: linear damping
 P_WGM = 15  # restoring coefficient m g GM_L [N m]
 P_ELL = 16  # virtual point distance ell [m]
 N_PARAM = 17
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"vehicle parameter '{name}' must be a finite number > 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -117,20 +114,23 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         for name in ("mass", "rho", "gravity", "length", "m11", "m22", "m33", "m_q", "m_r", "ell"):
-            _check_positive(name, float(getattr(self, name)))
+            value = getattr(self, name)
+            if not is_positive(value):
+                raise ValueError(
+                    f"vehicle parameter '{name}' must be a finite number > 0, got {value!r}"
+                )
         for name in ("gm_l", "x_u", "y_v", "z_w", "m_qq", "n_r"):
-            value = float(getattr(self, name))
-            if not (math.isfinite(value) and value >= 0.0):
+            value = getattr(self, name)
+            if not is_nonnegative(value):
                 raise ValueError(
                     f"vehicle parameter '{name}' must be a finite number >= 0, got {value!r}"
                 )
-        lin = tuple(float(v) for v in self.linear_damping)
-        if len(lin) != 5 or not all(math.isfinite(v) and v >= 0.0 for v in lin):
+        if not is_tuple_of(self.linear_damping, 5, is_nonnegative):
             raise ValueError(
                 "vehicle parameter 'linear_damping' must be 5 finite numbers >= 0 "
                 f"(surge, sway, heave, pitch, yaw), got {self.linear_damping!r}"
             )
-        object.__setattr__(self, "linear_damping", lin)
+        object.__setattr__(self, "linear_damping", tuple(float(v) for v in self.linear_damping))
 
     @classmethod
     def paper(cls) -> VehicleParams:
@@ -418,9 +418,9 @@ def step(
     Returns:
         The new state, same shape as ``state`` (a new array).
     """
-    if not (math.isfinite(dt) and dt > 0.0):
+    if not is_positive(dt):
         raise ValueError(f"dt must be a finite number > 0 [s], got {dt!r}")
-    if int(substeps) < 1:
+    if not is_count(substeps):
         raise ValueError(f"substeps must be >= 1, got {substeps!r}")
     params = VehicleParams.paper() if params is None else params
     lead, x, t, d, p = _flatten_inputs(state, tau, disturbance, params)

@@ -49,9 +49,10 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from .checks import is_count, is_nonnegative, is_positive, is_real, is_seed
 from .communication import LossModel
 from .controllers import ControllerConfig
-from .core import A_SAT, Simulation, is_count
+from .core import A_SAT, Simulation
 from .estimators import EstimatorConfig
 from .formation import SHAPES, shape_offsets, shape_positions
 from .scenario import Scenario, ScenarioError, builtin, load
@@ -81,7 +82,7 @@ class RewardConfig:
     def __post_init__(self) -> None:
         for name in ("w_error", "w_effort", "exit_penalty"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+            if not is_nonnegative(v):
                 raise ValueError(f"reward '{name}' must be a finite number >= 0, got {v!r}")
 
 
@@ -125,14 +126,16 @@ class RandomizeSpec:
             if name == "delay" and self.delay is None:
                 continue
             value = getattr(self, name)
-            try:
-                lo, hi = (float(v) for v in value)
-            except (TypeError, ValueError):
+            pair = tuple(value) if isinstance(value, (tuple, list, np.ndarray)) else ()
+            if len(pair) != 2 or not all(is_real(v) for v in pair):
                 raise ValueError(
                     f"randomize '{name}' must be a (low, high) pair of numbers, got {value!r}"
-                ) from None
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
-                raise ValueError(f"randomize '{name}' must be a range 0 <= low <= high")
+                )
+            lo, hi = float(pair[0]), float(pair[1])
+            if not 0.0 <= lo <= hi:
+                raise ValueError(
+                    f"randomize '{name}' must be a range 0 <= low <= high, got {value!r}"
+                )
             object.__setattr__(self, name, (lo, hi))
         if self.loss[1] >= 1.0:
             raise ValueError("randomize 'loss' must stay below 1")
@@ -143,9 +146,11 @@ class RandomizeSpec:
                 f"packets) the mean loss rate is at most {BURST_MAX_RATE:.4f}, got "
                 f"{self.loss[1]}; use bursty=False for higher rates"
             )
-        if self.delay is not None and not 0.0 <= self.delay_amplitude <= self.delay[0]:
+        if self.delay is not None and not (
+            is_nonnegative(self.delay_amplitude) and self.delay_amplitude <= self.delay[0]
+        ):
             raise ValueError("randomize 'delay_amplitude' must be in [0, delay[0]]")
-        if not (math.isfinite(self.initial_spread) and self.initial_spread >= 0.0):
+        if not is_nonnegative(self.initial_spread):
             raise ValueError("randomize 'initial_spread' must be >= 0 [m]")
         bad = [s for s in self.shapes if s not in SHAPES]
         if bad:
@@ -157,11 +162,6 @@ class RandomizeSpec:
     def max_delay(self) -> float:
         """Largest delay the spec can draw [s] (sizes the link buffers; 0 keeps the scenario's)."""
         return 0.0 if self.delay is None else self.delay[1] + self.delay_amplitude
-
-
-def is_seed(v: Any) -> bool:
-    """``v`` is a seed: an integer >= 0 (not a bool, not a float such as 1.5)."""
-    return is_count(v, 0)
 
 
 def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
@@ -439,7 +439,7 @@ class FormationCore:
                 ) from exc
             base = base.replace(faults=base.faults + fl)
         if horizon is not None:
-            if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+            if not is_positive(horizon):
                 raise ValueError(f"horizon must be a number > 0 [s], got {horizon!r}")
             base = base.replace(horizon=float(horizon))
         if not is_count(num_envs):
@@ -448,12 +448,7 @@ class FormationCore:
             raise ValueError(
                 f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}"
             )
-        if not (
-            isinstance(control_period, (int, float, np.floating, np.integer))
-            and not isinstance(control_period, bool)
-            and math.isfinite(control_period)
-            and control_period > 0
-        ):
+        if not is_positive(control_period):
             raise ValueError(
                 f"control_period must be a finite number > 0 [s], got {control_period!r}"
             )

@@ -47,6 +47,8 @@ from dataclasses import asdict, dataclass
 import numba as nb
 import numpy as np
 
+from .checks import is_count, is_nonnegative, is_positive
+
 __all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast"]
 
 #: Estimator names and their kernel codes.
@@ -126,21 +128,17 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"estimator 'kind' must be one of {sorted(KINDS)}, got {self.kind!r}")
-        if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)):
+        if not (is_count(self.order) and self.order <= MAX_ORDER):
             raise ValueError(
                 f"estimator 'order' must be an integer 1..{MAX_ORDER}, got {self.order!r}"
             )
-        if not 1 <= int(self.order) <= MAX_ORDER:
-            raise ValueError(f"estimator 'order' must be in 1..{MAX_ORDER}, got {self.order}")
-        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)):
+        if not is_count(self.steps):
             raise ValueError(f"estimator 'steps' must be an integer >= 1, got {self.steps!r}")
-        if int(self.steps) < 1:
-            raise ValueError(f"estimator 'steps' must be >= 1, got {self.steps}")
         for name in ("c1", "c2", "guard", "beta_max", "spacing", "delta"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+            if not is_positive(v):
                 raise ValueError(f"estimator '{name}' must be a finite number > 0, got {v!r}")
-        if not (math.isfinite(self.floor) and self.floor >= 0.0):
+        if not is_nonnegative(self.floor):
             raise ValueError(f"estimator 'floor' must be >= 0, got {self.floor!r}")
         if self.prior not in PRIORS:
             raise ValueError(
@@ -155,20 +153,12 @@ class EstimatorConfig:
                 f"estimator 'order_selection' must be one of {sorted(ORDER_SELECTIONS)}, "
                 f"got {self.order_selection!r}"
             )
-        if (
-            isinstance(self.aic_window, bool)
-            or not isinstance(self.aic_window, (int, np.integer))
-            or self.aic_window < 2 * int(self.order)
-        ):
+        if not is_count(self.aic_window, low=2 * int(self.order)):
             raise ValueError(
                 f"estimator 'aic_window' must be an integer >= 2 * order = {2 * int(self.order)}, "
                 f"got {self.aic_window!r}"
             )
-        if not (
-            isinstance(self.aic_every, (int, float))
-            and math.isfinite(self.aic_every)
-            and self.aic_every > 0.0
-        ):
+        if not is_positive(self.aic_every):
             raise ValueError(f"estimator 'aic_every' must be > 0 [s], got {self.aic_every!r}")
         if self.prior == "acceleration" and int(self.order) < 2:
             raise ValueError("estimator prior 'acceleration' needs order >= 2")

@@ -20,10 +20,11 @@ on the best estimate it has. Metrics report what happened and how long recovery 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .checks import is_real
 
 __all__ = ["Fault", "KINDS", "LINK_KINDS", "AUV_KINDS", "pack_faults", "N_FAULT"]
 
@@ -65,7 +66,7 @@ class Fault:
             raise ValueError(f"fault 'kind' must be one of {list(KINDS)}, got {self.kind!r}")
         for name in ("start", "duration", "value"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_real(v):
                 raise ValueError(f"fault '{name}' must be a finite number, got {v!r}")
         if self.start < 0:
             raise ValueError(f"fault 'start' must be >= 0 [s], got {self.start}")

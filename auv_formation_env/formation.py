@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import is_count, is_positive
 from .signals import Harmonic, pack_signals
 
 __all__ = [
@@ -237,9 +238,9 @@ def shape_positions(shape: str, n: int, spacing: float = 8.0) -> np.ndarray:
     """
     if shape not in SHAPES:
         raise ValueError(f"unknown formation shape {shape!r}; allowed: {list(SHAPES)}")
-    if n < 1:
-        raise ValueError(f"a formation needs n >= 1 AUVs, got {n}")
-    if not (math.isfinite(spacing) and spacing > 0):
+    if not is_count(n):
+        raise ValueError(f"a formation needs an integer n >= 1 AUVs, got {n!r}")
+    if not is_positive(spacing):
         raise ValueError(f"formation spacing must be > 0 [m], got {spacing!r}")
     pos = np.zeros((n, 3))
     if shape == "line":

@@ -21,7 +21,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env_core import OBS_BOUND, FormationCore, LazyRendering, is_seed
+from .checks import is_seed
+from .env_core import OBS_BOUND, FormationCore, LazyRendering
 
 __all__ = [
     "FormationEnv",

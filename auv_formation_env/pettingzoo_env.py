@@ -14,7 +14,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
-from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec, is_seed
+from .checks import is_seed
+from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec
 from .scenario import generate
 
 __all__ = ["FormationParallelEnv", "parallel_env", "env"]

@@ -22,6 +22,7 @@ import numpy as np
 from . import atomic
 from .actuators import MODELS as ACTUATOR_MODELS
 from .actuators import ActuatorParams
+from .checks import is_positive
 from .communication import DELAY_MODELS, LOSS_MODELS, DelayModel, LinkConfig, LossModel
 from .disturbances import Disturbance
 from .dynamics import VehicleParams
@@ -129,11 +130,7 @@ class Scenario:
             raise ScenarioError("scenario key 'disturbance': must be a Disturbance")
         for key in ("horizon", "dt"):
             v = getattr(self, key)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (math.isfinite(v) and v > 0)
-            ):
+            if not is_positive(v):
                 raise ScenarioError(
                     f"scenario key '{key}': must be a finite number > 0 [s], got {v!r}"
                 )

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from .checks import is_real, is_tuple_of
+
 __all__ = ["Harmonic", "pack_signals", "eval_packed"]
 
 
@@ -41,13 +43,17 @@ class Harmonic:
     terms: tuple[tuple[float, float, float], ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
+        for term in self.terms:
+            if not is_tuple_of(term, 3):
+                raise ValueError(
+                    f"a harmonic term is (amp, omega, phase), 3 finite numbers, got {term!r}"
+                )
+        if not (is_real(self.bias) and is_real(self.slope)):
+            raise ValueError(
+                f"harmonic signal: bias and slope must be finite numbers, got "
+                f"{self.bias!r}, {self.slope!r}"
+            )
         terms = tuple(tuple(float(v) for v in term) for term in self.terms)
-        for term in terms:
-            if len(term) != 3:
-                raise ValueError(f"a harmonic term is (amp, omega, phase), got {term!r}")
-        values = (self.bias, self.slope, *(v for term in terms for v in term))
-        if not all(math.isfinite(float(v)) for v in values):
-            raise ValueError(f"harmonic signal has a non-finite value: {values!r}")
         object.__setattr__(self, "bias", float(self.bias))
         object.__setattr__(self, "slope", float(self.slope))
         object.__setattr__(self, "terms", terms)

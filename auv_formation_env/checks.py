@@ -1,0 +1,50 @@
+"""Value checks shared by every configuration class (a leaf module: it imports nothing of ours).
+
+They return ``bool`` so that each caller keeps its own message, which names the key and what is
+allowed. Python ``bool`` is refused everywhere a number is expected (``True`` is not 1 s), and so
+are strings, even ones that ``float`` would parse: a configuration value that is a string is a
+mistake to report, not to guess at.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["is_count", "is_nonnegative", "is_positive", "is_real", "is_seed", "is_tuple_of"]
+
+
+def is_real(v: object) -> bool:
+    """``v`` is a finite real number: a Python or numpy integer or float, not a bool."""
+    return (
+        isinstance(v, (int, float, np.integer, np.floating))
+        and not isinstance(v, (bool, np.bool_))
+        and math.isfinite(v)
+    )
+
+
+def is_positive(v: object) -> bool:
+    """``v`` is a finite real number ``> 0`` (see :func:`is_real`)."""
+    return is_real(v) and v > 0  # type: ignore[operator]
+
+
+def is_nonnegative(v: object) -> bool:
+    """``v`` is a finite real number ``>= 0`` (see :func:`is_real`)."""
+    return is_real(v) and v >= 0  # type: ignore[operator]
+
+
+def is_count(v: object, low: int = 1) -> bool:
+    """``v`` is an integer (not a bool, not a float such as 1.5) that is ``>= low``."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low
+
+
+def is_seed(v: object) -> bool:
+    """``v`` is a seed: an integer >= 0 (not a bool, not a float such as 1.5)."""
+    return is_count(v, 0)
+
+
+def is_tuple_of(v: object, k: int, check: Callable[[object], bool] = is_real) -> bool:
+    """``v`` is a tuple, list or 1-D array of ``k`` values that each pass ``check``."""
+    return isinstance(v, (tuple, list, np.ndarray)) and len(v) == k and all(check(x) for x in v)
