@@ -27,7 +27,14 @@ from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.metrics import summarize
 
-__all__ = ["CONTROLLERS", "evaluate", "load_policy", "summarize_episodes", "main"]
+__all__ = [
+    "CONTROLLERS",
+    "evaluate",
+    "load_policy",
+    "policy_env_settings",
+    "summarize_episodes",
+    "main",
+]
 
 #: reference policies: name -> (controller kind, estimator kind)
 CONTROLLERS = {
@@ -59,6 +66,26 @@ def load_policy(path: str | Path):
     raise ValueError(f"cannot load {str(path)!r} as PPO or SAC ({'; '.join(errors)})")
 
 
+def policy_env_settings(path: str | Path) -> dict[str, float]:
+    """The env settings a learned policy acts under: ``residual_authority`` (a fraction of each
+    channel's limit) and ``control_period`` [s], read from the ``config.json`` that training saved
+    beside it (``out/model.zip``, or ``out/checkpoints/*.zip`` one level down); the training
+    defaults (:class:`~baselines.config.TrainConfig`) when there is none, as for an RLlib
+    checkpoint or a model saved by hand."""
+    from .config import TrainConfig
+
+    path = Path(path)
+    cfg = TrainConfig()
+    for cand in (path.parent / "config.json", path.parent.parent / "config.json"):
+        if path.is_file() and cand.is_file():
+            try:
+                cfg = TrainConfig.load(cand)
+            except (OSError, ValueError, TypeError) as exc:
+                raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+            break
+    return {"residual_authority": cfg.residual_authority, "control_period": cfg.control_period}
+
+
 def _ci95(values: np.ndarray) -> float:
     """Half-width of the 95 % confidence interval of the mean (Student t)."""
     n = values.size
@@ -80,9 +107,15 @@ def evaluate(
     horizon: float | None = None,
     randomize: RandomizeSpec | None = None,
     record: bool = True,
-    residual_authority: float = 0.2,
+    residual_authority: float | None = None,
+    control_period: float | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
+
+    A learned policy acts with the residual authority and control period it was trained with
+    (:func:`policy_env_settings`) unless ``residual_authority`` / ``control_period`` [s] are
+    given; a reference controller runs at ``control_period`` (default 0.1 s), where it matters
+    only for the recorded traces and the per-period return.
 
     Returns:
         ``{"policy", "episodes": [metrics + mean_return + cost + diverged], "summary": {key:
@@ -92,11 +125,13 @@ def evaluate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     model = None
     slots = None
+    settings = {"residual_authority": 0.2, "control_period": 0.1}
     if policy in CONTROLLERS:
         ck, ek = CONTROLLERS[policy]
         mode = "reference"
     else:
         model = load_policy(policy)
+        settings = policy_env_settings(policy)
         ck, ek = "ppc", "rsiop"
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
@@ -111,7 +146,10 @@ def evaluate(
         estimator=EstimatorConfig(kind=ek),
         randomize=randomize,
         horizon=horizon,
-        residual_authority=residual_authority,
+        residual_authority=(
+            settings["residual_authority"] if residual_authority is None else residual_authority
+        ),
+        control_period=settings["control_period"] if control_period is None else control_period,
         max_neighbours=slots,
     )
     obs = core.reset(seeds=[seed + k for k in range(episodes)])
@@ -149,6 +187,8 @@ def evaluate(
         "policy": str(policy),
         "controller": ck,
         "estimator": ek,
+        "residual_authority": core.residual_authority,
+        "control_period": core.control_period,
         "episodes": rows,
         "summary": summarize_episodes(rows),
     }

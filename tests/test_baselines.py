@@ -17,7 +17,7 @@ from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
 from baselines.config import TEST_SEED_BASE, TrainConfig  # noqa: E402
-from baselines.evaluate import evaluate  # noqa: E402
+from baselines.evaluate import evaluate, policy_env_settings  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
 from baselines.train import train  # noqa: E402
 
@@ -81,6 +81,47 @@ def test_train_save_evaluate_and_resume(tmp_path, algo):
     stats = json.loads((tmp_path / algo / "train_stats.json").read_text())
     assert stats["resumed_from"] >= 1024
     assert stats["timesteps"] >= 4096
+
+
+def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
+    # a policy trained at another residual authority and control period must be scored at
+    # those, not at the defaults (0.2, 0.1 s): it was silently rescaled before
+    cfg = TrainConfig(
+        steps=256,
+        out=str(tmp_path / "ppo"),
+        num_formations=2,
+        horizon=3.0,
+        control_period=0.2,
+        residual_authority=0.5,
+        checkpoint_every=128,
+        n_steps=16,
+        batch_size=64,
+        tensorboard=False,
+    )
+    path = train(cfg, progress=False)
+    ckpt = sorted((tmp_path / "ppo" / "checkpoints").glob("*.zip"))[-1]
+    for policy in (path, ckpt):  # the config is beside the model, or one level up
+        assert policy_env_settings(policy) == {"residual_authority": 0.5, "control_period": 0.2}
+    res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False)
+    assert res["residual_authority"] == 0.5 and res["control_period"] == pytest.approx(0.2)
+    same = evaluate(
+        str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False,
+        residual_authority=0.5, control_period=0.2,
+    )  # fmt: skip
+    assert same["episodes"][0]["iae"] == res["episodes"][0]["iae"]
+    # an explicit value wins (for studies of the authority)
+    other = evaluate(
+        str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False, residual_authority=0.1
+    )
+    assert other["residual_authority"] == 0.1
+    # no config beside a model: the training defaults
+    lone = tmp_path / "lone" / "model.zip"
+    lone.parent.mkdir()
+    lone.write_bytes(path.read_bytes())
+    assert policy_env_settings(lone) == {"residual_authority": 0.2, "control_period": 0.1}
+    (lone.parent / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="training config"):
+        policy_env_settings(lone)
 
 
 def test_evaluate_reference_equals_the_closed_loop_runner():
