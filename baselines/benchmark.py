@@ -160,6 +160,10 @@ def run_benchmark(
     return rows
 
 
+#: Revision of what a cell stores (2: ``iae_held_total``); older cells are recomputed.
+CELL_METRICS = 2
+
+
 def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
     """What a finished (tier, policy) cell depends on: the tier's whole definition, and a policy
     file by content hash."""
@@ -181,6 +185,7 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
         "episodes": episodes,
         "horizon": horizon,
         "version": __version__,
+        "metrics": CELL_METRICS,
         "id": ident.replace("/", "_"),
     }
 
@@ -203,6 +208,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         "iae_y",
         "iae_z",
         "iae_total",
+        "iae_held_total",
         "funnel_exit_steps",
         "mean_return",
         "cost",
@@ -220,12 +226,13 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         f"{TEST_SEED_BASE}), {horizon:g} s each; mean +- 95 % CI. IAE is the sum over AUVs and "
         "axes of the integral of the TRUE |e| [m s]; exits are AUV-steps (0.01 s) outside the "
         "funnel; diverged is the fraction of episodes in which a vehicle pitched over (a "
-        "diverged formation is frozen, so its IAE and exits stop growing there: compare those "
-        "rows with care).",
+        "diverged formation is frozen, so its IAE and exits stop growing there; 'IAE held' holds "
+        "each AUV's last true error from the divergence to the horizon, so that diverging early "
+        "does not score better).",
         "",
-        "| tier | policy | IAE total [m s] | IAE x | IAE y | IAE z | funnel exits | diverged "
-        "| return |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| tier | policy | IAE total [m s] | IAE held [m s] | IAE x | IAE y | IAE z "
+        "| funnel exits | diverged | return |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["summary"]
@@ -234,7 +241,8 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
             return f"{s[k]['mean']:.{nd}f} +- {s[k]['ci95']:.{nd}f}"
 
         lines.append(
-            f"| {r['tier']} | {r['policy']} | {f('iae_total')} | {s['iae_x']['mean']:.1f} | "
+            f"| {r['tier']} | {r['policy']} | {f('iae_total')} | {f('iae_held_total')} | "
+            f"{s['iae_x']['mean']:.1f} | "
             f"{s['iae_y']['mean']:.1f} | {s['iae_z']['mean']:.1f} | {f('funnel_exit_steps', 0)} | "
             f"{s['diverged']['mean']:.1f} | {s['mean_return']['mean']:.1f} |"
         )

@@ -117,9 +117,15 @@ def evaluate(
     given; a reference controller runs at ``control_period`` (default 0.1 s), where it matters
     only for the recorded traces and the per-period return.
 
+    A diverged formation is frozen, so its IAE stops growing there. Each episode therefore
+    also has ``iae_held``: the IAE to the horizon with the last finite true error of each AUV
+    held from the divergence on (equal to ``iae`` when nothing diverged), so that diverging
+    early does not score better than staying in formation badly.
+
     Returns:
-        ``{"policy", "episodes": [metrics + mean_return + cost + diverged], "summary": {key:
-        {"mean", "ci95"}}, "traces": (T, K, N, 3) true errors, "funnel": (T, K, N, 3, 2)}``.
+        ``{"policy", "episodes": [metrics + iae_held + mean_return + cost + diverged],
+        "summary": {key: {"mean", "ci95"}}, "traces": (T, K, N, 3) true errors,
+        "funnel": (T, K, N, 3, 2)}``.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -159,6 +165,7 @@ def evaluate(
     returns = np.zeros(b)
     cost = np.zeros(b)
     alive = np.ones(b, dtype=bool)
+    last_err = np.zeros((b, n, 3))  # last finite true error of each formation [m]
     zero = np.zeros((b, n, 3))
     traces, funnel = [], []
     for _ in range(core.max_steps):
@@ -171,16 +178,25 @@ def evaluate(
         obs = r.obs
         returns += np.where(alive, r.reward.mean(axis=1), 0.0)
         cost += np.where(alive, r.info["cost"].sum(axis=1), 0.0)
+        err = r.info["true_error"]
+        fin = alive & np.isfinite(err).all(axis=(1, 2))
+        last_err[fin] = err[fin]
         alive &= ~r.terminated
         if record:
             traces.append(r.info["true_error"].copy())
             funnel.append(np.stack([r.info["funnel_upper"], r.info["funnel_lower"]], axis=-1))
     rows = []
+    horizon_s = core.max_steps * core.control_period
     for k in range(b):
         m = summarize(core.sim, k)
         m["mean_return"] = float(returns[k])
         m["cost"] = float(cost[k])
         m["diverged"] = bool(core.sim.status[k] >= 0)
+        m["iae_held"] = dict(m["iae"])
+        if m["diverged"]:
+            rest = max(0.0, horizon_s - m["duration"])
+            for c, ax in enumerate("xyz"):
+                m["iae_held"][ax] += rest * float(np.abs(last_err[k, :, c]).sum())
         m["seed"] = seed + k
         rows.append(m)
     out = {
@@ -206,6 +222,7 @@ def _flat(m: dict[str, Any]) -> dict[str, float]:
         "iae_y": iae["y"],
         "iae_z": iae["z"],
         "iae_total": iae["x"] + iae["y"] + iae["z"],
+        "iae_held_total": sum(m["iae_held"].values()),
         "max_sum_x": m["max_sum_abs_error"]["x"],
         "max_sum_y": m["max_sum_abs_error"]["y"],
         "max_sum_z": m["max_sum_abs_error"]["z"],

@@ -124,6 +124,26 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
         policy_env_settings(lone)
 
 
+def test_iae_held_charges_a_diverged_formation_to_the_horizon():
+    # AUV2 starts pitched up at 1.4 rad and pitching at 1 rad/s: it goes over 90 deg at once
+    d = scn.tomllib.loads(scn.paper().to_toml())
+    d["auv"][1]["eta0"][3], d["auv"][1]["nu0"][3] = 1.4, 1.0
+    res = evaluate("reference", scn.from_dict(d), episodes=1, horizon=5.0)
+    ep = res["episodes"][0]
+    assert ep["diverged"] and ep["duration"] < 1.0
+    frozen = np.abs(res["traces"][-1, 0])  # (N, 3): the frozen formation's last true error
+    assert np.isfinite(frozen).all() and frozen.sum() > 0
+    for c, ax in enumerate("xyz"):
+        want = ep["iae"][ax] + (5.0 - ep["duration"]) * frozen[:, c].sum()
+        assert ep["iae_held"][ax] == pytest.approx(want, rel=1e-12)
+        assert ep["iae_held"][ax] > 5 * ep["iae"][ax]
+    flat = res["summary"]["iae_held_total"]["mean"]
+    assert flat == pytest.approx(sum(ep["iae_held"].values()))
+    # nothing diverged: the held IAE is the IAE
+    ok = evaluate("reference", "paper", episodes=1, horizon=2.0, record=False)["episodes"][0]
+    assert not ok["diverged"] and ok["iae_held"] == ok["iae"]
+
+
 def test_evaluate_reference_equals_the_closed_loop_runner():
     res = evaluate("reference", "paper", episodes=1, seed=0, horizon=30.0, record=False)
     m = run(scn.paper(), horizon=30.0, seed=0).metrics
