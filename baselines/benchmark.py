@@ -160,8 +160,9 @@ def run_benchmark(
     return rows
 
 
-#: Revision of what a cell stores (2: ``iae_held_total``); older cells are recomputed.
-CELL_METRICS = 2
+#: Revision of what a cell stores (3: ``iae_held_total``, ``funnel_exit_steps_held``); older
+#: cells are recomputed.
+CELL_METRICS = 3
 
 
 def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
@@ -210,6 +211,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         "iae_total",
         "iae_held_total",
         "funnel_exit_steps",
+        "funnel_exit_steps_held",
         "mean_return",
         "cost",
         "diverged",
@@ -226,13 +228,13 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         f"{TEST_SEED_BASE}), {horizon:g} s each; mean +- 95 % CI. IAE is the sum over AUVs and "
         "axes of the integral of the TRUE |e| [m s]; exits are AUV-steps (0.01 s) outside the "
         "funnel; diverged is the fraction of episodes in which a vehicle pitched over (a "
-        "diverged formation is frozen, so its IAE and exits stop growing there; 'IAE held' holds "
-        "each AUV's last true error from the divergence to the horizon, so that diverging early "
-        "does not score better).",
+        "diverged formation is frozen, so its IAE and exits stop growing there; the 'held' "
+        "columns hold each AUV's last true error from the divergence to the horizon, against the "
+        "still-shrinking funnel, so that diverging early does not score better).",
         "",
         "| tier | policy | IAE total [m s] | IAE held [m s] | IAE x | IAE y | IAE z "
-        "| funnel exits | diverged | return |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| funnel exits | exits held | diverged | return |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["summary"]
@@ -244,6 +246,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
             f"| {r['tier']} | {r['policy']} | {f('iae_total')} | {f('iae_held_total')} | "
             f"{s['iae_x']['mean']:.1f} | "
             f"{s['iae_y']['mean']:.1f} | {s['iae_z']['mean']:.1f} | {f('funnel_exit_steps', 0)} | "
+            f"{f('funnel_exit_steps_held', 0)} | "
             f"{s['diverged']['mean']:.1f} | {s['mean_return']['mean']:.1f} |"
         )
     atomic.write_text(out / "table.md", "\n".join(lines) + "\n")

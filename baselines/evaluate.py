@@ -30,6 +30,7 @@ from auv_formation_env.metrics import summarize
 __all__ = [
     "CONTROLLERS",
     "evaluate",
+    "held_exit_steps",
     "load_policy",
     "policy_env_settings",
     "summarize_episodes",
@@ -86,6 +87,33 @@ def policy_env_settings(path: str | Path) -> dict[str, float]:
     return {"residual_authority": cfg.residual_authority, "control_period": cfg.control_period}
 
 
+def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
+    """AUV-steps (of ``sim.dt``) from formation ``b``'s freeze to ``horizon`` [s] in which the
+    true errors ``err (N, 3)`` [m], held, are outside each AUV's funnel (21) as the kernel counts
+    them (``e >= upper`` or ``e <= -lower``), with the funnel's own clock (from ``t = 0``, or from
+    the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
+    funnel had not started by the freeze keeps its initial width)."""
+    from auv_formation_env.controllers import C_DECAY, C_GINF, C_START
+
+    dt = sim.dt
+    k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
+    if k1 <= k0:
+        return 0
+    t = np.arange(k0, k1) * dt  # (K,)
+    ctl = sim.ctl
+    fresh = sim.fresh[b]  # (N,) the funnel's start per AUV, < 0 if not started
+    if ctl[C_START] == 0.0:
+        tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
+    else:
+        tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
+    ex = np.exp(-ctl[C_DECAY] * tf)[:, :, None]  # (K, N, 1)
+    g0, ginf = sim.g0m[b], ctl[C_GINF]  # (N, 3, 2): the metrics funnel's initial widths
+    upper = (g0[None, :, :, 0] - ginf) * ex + ginf
+    lower = (g0[None, :, :, 1] - ginf) * ex + ginf
+    e = err[None]
+    return int(np.count_nonzero((e >= upper) | (e <= -lower)))
+
+
 def _ci95(values: np.ndarray) -> float:
     """Half-width of the 95 % confidence interval of the mean (Student t)."""
     n = values.size
@@ -120,7 +148,9 @@ def evaluate(
     A diverged formation is frozen, so its IAE stops growing there. Each episode therefore
     also has ``iae_held``: the IAE to the horizon with the last finite true error of each AUV
     held from the divergence on (equal to ``iae`` when nothing diverged), so that diverging
-    early does not score better than staying in formation badly.
+    early does not score better than staying in formation badly; likewise
+    ``funnel_exit_steps_held`` adds the remaining AUV-steps in which that held error is outside
+    the still-shrinking funnel (:func:`held_exit_steps`).
 
     Returns:
         ``{"policy", "episodes": [metrics + iae_held + mean_return + cost + diverged],
@@ -193,10 +223,12 @@ def evaluate(
         m["cost"] = float(cost[k])
         m["diverged"] = bool(core.sim.status[k] >= 0)
         m["iae_held"] = dict(m["iae"])
+        m["funnel_exit_steps_held"] = m["funnel_exit_steps_total"]
         if m["diverged"]:
             rest = max(0.0, horizon_s - m["duration"])
             for c, ax in enumerate("xyz"):
                 m["iae_held"][ax] += rest * float(np.abs(last_err[k, :, c]).sum())
+            m["funnel_exit_steps_held"] += held_exit_steps(core.sim, k, last_err[k], horizon_s)
         m["seed"] = seed + k
         rows.append(m)
     out = {
@@ -227,6 +259,7 @@ def _flat(m: dict[str, Any]) -> dict[str, float]:
         "max_sum_y": m["max_sum_abs_error"]["y"],
         "max_sum_z": m["max_sum_abs_error"]["z"],
         "funnel_exit_steps": float(m["funnel_exit_steps_total"]),
+        "funnel_exit_steps_held": float(m["funnel_exit_steps_held"]),
         "mean_return": m["mean_return"],
         "cost": m["cost"],
         "diverged": float(m["diverged"]),

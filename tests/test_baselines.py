@@ -137,11 +137,43 @@ def test_iae_held_charges_a_diverged_formation_to_the_horizon():
         want = ep["iae"][ax] + (5.0 - ep["duration"]) * frozen[:, c].sum()
         assert ep["iae_held"][ax] == pytest.approx(want, rel=1e-12)
         assert ep["iae_held"][ax] > 5 * ep["iae"][ax]
+    # the frozen error is metres off, so the shrinking funnel excludes it for the rest
+    assert ep["funnel_exit_steps_held"] > ep["funnel_exit_steps_total"]
     flat = res["summary"]["iae_held_total"]["mean"]
     assert flat == pytest.approx(sum(ep["iae_held"].values()))
     # nothing diverged: the held IAE is the IAE
     ok = evaluate("reference", "paper", episodes=1, horizon=2.0, record=False)["episodes"][0]
     assert not ok["diverged"] and ok["iae_held"] == ok["iae"]
+    assert ok["funnel_exit_steps_held"] == ok["funnel_exit_steps_total"]
+
+
+@pytest.mark.parametrize("start", ["zero", "first_message"])
+def test_held_exit_steps_match_the_kernels_count_for_a_held_error(start):
+    # a static leader, no currents, no control: the AUVs rest and their true errors stay what
+    # they were, so the kernel's own exit count after step k must equal the held count from k
+    from auv_formation_env.controllers import ControllerConfig
+    from auv_formation_env.core import Simulation
+    from auv_formation_env.metrics import summarize
+    from baselines.evaluate import held_exit_steps
+
+    d = scn.tomllib.loads(scn.paper().to_toml())
+    d["leader"] = {"x": {"bias": 0.0}, "y": {"bias": 0.0}, "z": {"bias": 0.0}}
+    d["disturbance"]["scale"] = 0.0
+    for link in d["links"]:
+        link["offset"] = {ax: {"bias": v.get("bias", 0.0)} for ax, v in link["offset"].items()}
+    d["horizon"] = 60.0
+    sc = scn.from_dict(d)
+    ctl = ControllerConfig(kind="none", funnel_start=start)
+    full = Simulation(sc, controller=ctl)
+    full.run()
+    part = Simulation(sc, controller=ctl)
+    part.advance(400)  # past every AUV's first message, so each funnel clock has started
+    np.testing.assert_array_equal(part.o_err, full.o_err)  # the errors did not move
+    held = held_exit_steps(part, 0, part.o_err[0], 60.0)
+    total = summarize(full, 0)["funnel_exit_steps_total"]
+    assert 0 < held < total
+    assert summarize(part, 0)["funnel_exit_steps_total"] + held == total
+    assert held_exit_steps(part, 0, part.o_err[0], 4.0) == 0  # nothing left to count
 
 
 def test_evaluate_reference_equals_the_closed_loop_runner():
