@@ -128,16 +128,16 @@ def test_iae_held_charges_a_diverged_formation_to_the_horizon():
     # AUV2 starts pitched up at 1.4 rad and pitching at 1 rad/s: it goes over 90 deg at once
     d = scn.tomllib.loads(scn.paper().to_toml())
     d["auv"][1]["eta0"][3], d["auv"][1]["nu0"][3] = 1.4, 1.0
-    res = evaluate("reference", scn.from_dict(d), episodes=1, horizon=5.0)
+    res = evaluate("reference", scn.from_dict(d), episodes=1, horizon=60.0)
     ep = res["episodes"][0]
     assert ep["diverged"] and ep["duration"] < 1.0
     frozen = np.abs(res["traces"][-1, 0])  # (N, 3): the frozen formation's last true error
     assert np.isfinite(frozen).all() and frozen.sum() > 0
     for c, ax in enumerate("xyz"):
-        want = ep["iae"][ax] + (5.0 - ep["duration"]) * frozen[:, c].sum()
+        want = ep["iae"][ax] + (60.0 - ep["duration"]) * frozen[:, c].sum()
         assert ep["iae_held"][ax] == pytest.approx(want, rel=1e-12)
         assert ep["iae_held"][ax] > 5 * ep["iae"][ax]
-    # the frozen error is metres off, so the shrinking funnel excludes it for the rest
+    # the frozen errors are metres: by t = 60 s the funnel (0.34 m wide) excludes them
     assert ep["funnel_exit_steps_held"] > ep["funnel_exit_steps_total"]
     flat = res["summary"]["iae_held_total"]["mean"]
     assert flat == pytest.approx(sum(ep["iae_held"].values()))
