@@ -28,9 +28,12 @@ from auv_formation_env.scenario import Scenario, builtin, generate
 from .config import TEST_SEED_BASE
 from .evaluate import evaluate
 
-__all__ = ["Tier", "SUITES", "SHIPPED_POLICY", "run_benchmark", "main"]
+__all__ = ["Tier", "SUITES", "SHIPPED_POLICY", "SHIPPED_POLICY_A03", "run_benchmark", "main"]
 
 SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zip"
+#: The second shipped policy: the same command with ``--residual-authority 0.3`` (more authority,
+#: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
+SHIPPED_POLICY_A03 = Path(__file__).parent / "policies" / "ppo_residual_a03" / "model.zip"
 CONTROLLER_POLICIES = ("backstepping", "ppc-delayed", "reference", "ppc-oracle")
 LABELS = {
     "backstepping": "backstepping + delayed",
@@ -113,8 +116,7 @@ def run_benchmark(
     hor = hor if horizon is None else float(horizon)
     if policies is None:
         policies = list(CONTROLLER_POLICIES)
-        if SHIPPED_POLICY.exists():
-            policies.append(str(SHIPPED_POLICY))
+        policies += [str(p) for p in (SHIPPED_POLICY, SHIPPED_POLICY_A03) if p.exists()]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -322,3 +322,20 @@ def test_profile_training_takes_any_ppo_config(tmp_path, capsys):
         profile_training.main(["--config", str(path)])
     assert info.value.code == 2
     assert "sac config" in capsys.readouterr().err
+
+
+def test_both_shipped_policies_load_and_act_with_their_own_authority():
+    from baselines.benchmark import SHIPPED_POLICY, SHIPPED_POLICY_A03
+
+    want = {SHIPPED_POLICY: 0.2, SHIPPED_POLICY_A03: 0.3}
+    iae = {}
+    for path, authority in want.items():
+        assert path.exists(), path
+        assert policy_env_settings(path) == {"residual_authority": authority, "control_period": 0.1}
+        res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=5.0, record=False)
+        assert res["residual_authority"] == authority
+        iae[path] = res["episodes"][0]["iae"]
+        # each differs from the reference: the residual acts
+        ref = evaluate("reference", "paper", episodes=1, seed=0, horizon=5.0, record=False)
+        assert iae[path] != ref["episodes"][0]["iae"]
+    assert iae[SHIPPED_POLICY] != iae[SHIPPED_POLICY_A03]
