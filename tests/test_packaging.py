@@ -1,0 +1,40 @@
+"""What a wheel carries: the shipped policies and scenarios must be package data, or a
+non-editable install silently benchmarks without them."""
+
+from __future__ import annotations
+
+import fnmatch
+import sys
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _package_data() -> dict[str, list[str]]:
+    doc = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return doc["tool"]["setuptools"]["package-data"]
+
+
+def test_every_shipped_policy_file_is_package_data():
+    patterns = _package_data()["baselines"]
+    files = [
+        p.relative_to(ROOT / "baselines").as_posix()
+        for p in (ROOT / "baselines" / "policies").rglob("*")
+        if p.is_file()
+    ]
+    assert any(f.endswith("model.zip") for f in files)
+    missing = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
+    assert not missing, f"not in [tool.setuptools.package-data] baselines: {missing}"
+
+
+def test_every_builtin_scenario_is_package_data():
+    patterns = _package_data()["auv_formation_env"]
+    pkg = ROOT / "auv_formation_env"
+    files = [p.relative_to(pkg).as_posix() for p in (pkg / "scenarios").glob("*") if p.is_file()]
+    assert "scenarios/paper.toml" in files
+    assert all(any(fnmatch.fnmatch(f, pat) for pat in patterns) for f in files)
