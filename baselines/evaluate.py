@@ -364,8 +364,9 @@ def main(argv=None) -> int:
     s = res["summary"]
     print(
         f"{args.policy}: IAE total {s['iae_total']['mean']:.1f} "
-        f"+- {s['iae_total']['ci95']:.1f} m s, "
-        f"funnel exits {s['funnel_exit_steps']['mean']:.0f}, return {s['mean_return']['mean']:.1f} "
+        f"+- {s['iae_total']['ci95']:.1f} m s (held {s['iae_held_total']['mean']:.1f}), "
+        f"funnel exits {s['funnel_exit_steps']['mean']:.0f}, "
+        f"diverged {s['diverged']['mean']:.0%}, return {s['mean_return']['mean']:.1f} "
         f"-> {args.out}/results.json"
     )
     return 0
