@@ -49,7 +49,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from .checks import is_count, is_nonnegative, is_positive, is_real, is_seed
+from .checks import is_count, is_nonnegative, is_positive, is_seed, is_tuple_of
 from .communication import LossModel
 from .controllers import ControllerConfig
 from .core import A_SAT, Simulation
@@ -126,12 +126,11 @@ class RandomizeSpec:
             if name == "delay" and self.delay is None:
                 continue
             value = getattr(self, name)
-            pair = tuple(value) if isinstance(value, (tuple, list, np.ndarray)) else ()
-            if len(pair) != 2 or not all(is_real(v) for v in pair):
+            if not is_tuple_of(value, 2):
                 raise ValueError(
                     f"randomize '{name}' must be a (low, high) pair of numbers, got {value!r}"
                 )
-            lo, hi = float(pair[0]), float(pair[1])
+            lo, hi = float(value[0]), float(value[1])
             if not 0.0 <= lo <= hi:
                 raise ValueError(
                     f"randomize '{name}' must be a range 0 <= low <= high, got {value!r}"

@@ -27,6 +27,8 @@ from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.metrics import summarize
 
+from .config import TrainConfig
+
 __all__ = [
     "CONTROLLERS",
     "evaluate",
@@ -73,17 +75,20 @@ def policy_env_settings(path: str | Path) -> dict[str, float]:
     beside it (``out/model.zip``, or ``out/checkpoints/*.zip`` one level down); the training
     defaults (:class:`~baselines.config.TrainConfig`) when there is none, as for an RLlib
     checkpoint or a model saved by hand."""
-    from .config import TrainConfig
-
     path = Path(path)
     cfg = TrainConfig()
-    for cand in (path.parent / "config.json", path.parent.parent / "config.json"):
-        if path.is_file() and cand.is_file():
+    cands = (path.parent / "config.json", path.parent.parent / "config.json")
+    for cand in cands if path.is_file() else ():
+        if cand.is_file():
             try:
                 cfg = TrainConfig.load(cand)
             except (OSError, ValueError, TypeError) as exc:
                 raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
             break
+    return _env_settings(cfg)
+
+
+def _env_settings(cfg: Any) -> dict[str, float]:
     return {"residual_authority": cfg.residual_authority, "control_period": cfg.control_period}
 
 
@@ -93,7 +98,7 @@ def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
     them (``e >= upper`` or ``e <= -lower``), with the funnel's own clock (from ``t = 0``, or from
     the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
     funnel had not started by the freeze keeps its initial width)."""
-    from auv_formation_env.controllers import C_DECAY, C_GINF, C_START
+    from auv_formation_env.controllers import C_DECAY, C_GINF, C_START, funnel
 
     dt = sim.dt
     k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
@@ -106,12 +111,10 @@ def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
         tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
     else:
         tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
-    ex = np.exp(-ctl[C_DECAY] * tf)[:, :, None]  # (K, N, 1)
-    g0, ginf = sim.g0m[b], ctl[C_GINF]  # (N, 3, 2): the metrics funnel's initial widths
-    upper = (g0[None, :, :, 0] - ginf) * ex + ginf
-    lower = (g0[None, :, :, 1] - ginf) * ex + ginf
+    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0m (N, 3, 2)
+    width, _ = funnel(tf[:, :, None, None], sim.g0m[b][None], ctl[C_GINF], ctl[C_DECAY])
     e = err[None]
-    return int(np.count_nonzero((e >= upper) | (e <= -lower)))
+    return int(np.count_nonzero((e >= width[..., 0]) | (e <= -width[..., 1])))
 
 
 def _ci95(values: np.ndarray) -> float:
@@ -161,7 +164,7 @@ def evaluate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     model = None
     slots = None
-    settings = {"residual_authority": 0.2, "control_period": 0.1}
+    settings = _env_settings(TrainConfig())  # the training defaults
     if policy in CONTROLLERS:
         ck, ek = CONTROLLERS[policy]
         mode = "reference"
@@ -213,7 +216,7 @@ def evaluate(
         last_err[fin] = err[fin]
         alive &= ~r.terminated
         if record:
-            traces.append(r.info["true_error"].copy())
+            traces.append(err.copy())
             funnel.append(np.stack([r.info["funnel_upper"], r.info["funnel_lower"]], axis=-1))
     rows = []
     horizon_s = core.max_steps * core.control_period
