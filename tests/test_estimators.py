@@ -261,3 +261,47 @@ def test_rsiop_forecast_updates_non_contiguous_coefficients_in_place():
     assert np.any(b2 != 0.0)
     np.testing.assert_array_equal(b, b2)
     np.testing.assert_array_equal(q, q2)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 10])
+def test_kinematic_forecast_carries_the_pose_by_the_midpoint_rule(steps):
+    """With the hold prior and (almost) no adaptation the forecast velocities are the newest
+    received ones, so each link's estimated pose is the midpoint rule of eta_dot = J(eta) nu
+    over n grid steps of sigma = age / n from the newest received pose (libm trig here). The
+    formations turn behind 1.75-2.25 s delays, so with n = 1 some half-step angles exceed the
+    kernel's Taylor range (0.1 rad) and its libm branch is exercised too."""
+    sc = scn.builtin("paper").replace(horizon=20.0)
+    cfg = EstimatorConfig(steps=steps, prior="hold", c2=1e-12, smooth=False)
+    sim = Simulation([sc, sc.replace(seed=1), sc], estimator=cfg, mode="direct")
+    sim.reset()
+    act = np.zeros((3, sc.n_auv, 3))
+    act[..., 0] = 60.0
+    act[..., 1] = [[10.0], [-10.0], [0.0]]  # pitch torque: climb, dive, level
+    act[..., 2] = [[25.0], [-25.0], [15.0]]  # yaw torque
+    sim.advance(900, action=act)
+    assert sim.status.max() < 0
+    big = 0
+    for b in range(3):
+        t = float(sim.times[b])
+        for lk in range(sim.n_links):
+            nw = sim.r_newest[b, lk]
+            sigma = (t - sim.r_send[b, lk, nw]) / steps
+            px, py, pz, th, ps, u, v, w, q, r = sim.r_state[b, lk, nw]
+            for _ in range(steps):
+                dth = 0.5 * sigma * q
+                tm = th + dth
+                dps = 0.5 * sigma * r / math.cos(tm)
+                pm = ps + dps
+                big += max(abs(dth), abs(dps)) > 0.1
+                px += sigma * (math.cos(tm) * math.cos(pm) * u - math.sin(pm) * v
+                               + math.sin(tm) * math.cos(pm) * w)  # fmt: skip
+                py += sigma * (math.cos(tm) * math.sin(pm) * u + math.cos(pm) * v
+                               + math.sin(pm) * math.sin(tm) * w)  # fmt: skip
+                pz += sigma * (-math.sin(tm) * u + math.cos(tm) * w)
+                th, ps = th + 2.0 * dth, ps + 2.0 * dps
+            np.testing.assert_allclose(sim.o_est[b, lk, :5], [px, py, pz, th, ps], atol=1e-10)
+            np.testing.assert_allclose(sim.o_est[b, lk, 5:], [u, v, w, q, r], atol=1e-9)
+    if steps == 1:
+        assert big > 0  # the libm path was taken
+    elif steps == 10:
+        assert big == 0
