@@ -29,22 +29,35 @@ def _digest_here() -> str:
     return scope["digest"]()
 
 
-def _digest_in_subprocess(env: dict) -> str:
-    out = subprocess.run(
+def _start(env: dict) -> subprocess.Popen:
+    """The snippet's digest, computed in a subprocess with ``env`` added to the environment."""
+    return subprocess.Popen(
         [sys.executable, "-c", SNIPPET + "print(digest())\n"],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=900,
         env={**os.environ, **env},
     )
-    assert out.returncode == 0, out.stderr
-    return out.stdout.strip().splitlines()[-1]
 
 
-def test_same_seed_same_bits_across_processes_and_caches(tmp_path):
+def start_fresh_digest(cache_dir: str) -> subprocess.Popen:
+    """Start the snippet in a subprocess that compiles into the empty numba cache ``cache_dir``
+    (``conftest.py`` starts it when collection ends, so the compile overlaps the suite)."""
+    return _start({"NUMBA_CACHE_DIR": cache_dir})
+
+
+def _digest_of(proc: subprocess.Popen) -> str:
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err
+    return out.strip().splitlines()[-1]
+
+
+def test_same_seed_same_bits_across_processes_and_caches(tmp_path, request):
+    early = getattr(request.config, "fresh_digest", None)  # started by conftest.py
+    fresh_proc = early[0] if early else start_fresh_digest(str(tmp_path / "cache"))
     here = _digest_here()
     assert here == _digest_here()  # twice in one process
-    cached = _digest_in_subprocess({})  # uses the kernels cached by this test run
-    fresh = _digest_in_subprocess({"NUMBA_CACHE_DIR": str(tmp_path / "cache")})  # compiles anew
+    cached = _digest_of(_start({}))  # uses the kernels cached by this test run
+    fresh = _digest_of(fresh_proc)  # compiled anew, into an empty cache
     assert cached == here
     assert fresh == here
