@@ -10,6 +10,7 @@ import pytest
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.core import Simulation
+from auv_formation_env.dynamics import kinematics_matrix
 from auv_formation_env.estimators import EstimatorConfig, aic_order, rsiop_forecast
 
 PAPER = scn.paper()
@@ -267,9 +268,10 @@ def test_rsiop_forecast_updates_non_contiguous_coefficients_in_place():
 def test_kinematic_forecast_carries_the_pose_by_the_midpoint_rule(steps):
     """With the hold prior and (almost) no adaptation the forecast velocities are the newest
     received ones, so each link's estimated pose is the midpoint rule of eta_dot = J(eta) nu
-    over n grid steps of sigma = age / n from the newest received pose (libm trig here). The
-    formations turn behind 1.75-2.25 s delays, so with n = 1 some half-step angles exceed the
-    kernel's Taylor range (0.1 rad) and its libm branch is exercised too."""
+    over n grid steps of sigma = age / n from the newest received pose (here with the numpy
+    kinematics_matrix and libm trig). The formations turn behind 1.75-2.25 s delays, so with
+    n = 1 some half-step angles exceed the kernel's Taylor range (0.1 rad) and its libm branch
+    is exercised too."""
     sc = scn.builtin("paper").replace(horizon=20.0)
     cfg = EstimatorConfig(steps=steps, prior="hold", c2=1e-12, smooth=False)
     sim = Simulation([sc, sc.replace(seed=1), sc], estimator=cfg, mode="direct")
@@ -286,21 +288,16 @@ def test_kinematic_forecast_carries_the_pose_by_the_midpoint_rule(steps):
         for lk in range(sim.n_links):
             nw = sim.r_newest[b, lk]
             sigma = (t - sim.r_send[b, lk, nw]) / steps
-            px, py, pz, th, ps, u, v, w, q, r = sim.r_state[b, lk, nw]
+            eta, nu = sim.r_state[b, lk, nw, :5], sim.r_state[b, lk, nw, 5:]
             for _ in range(steps):
-                dth = 0.5 * sigma * q
-                tm = th + dth
-                dps = 0.5 * sigma * r / math.cos(tm)
-                pm = ps + dps
+                # midpoint pose: pitch half a step on, then yaw half a step at that pitch
+                dth = 0.5 * sigma * nu[3]
+                dps = 0.5 * sigma * nu[4] / math.cos(eta[3] + dth)
                 big += max(abs(dth), abs(dps)) > 0.1
-                px += sigma * (math.cos(tm) * math.cos(pm) * u - math.sin(pm) * v
-                               + math.sin(tm) * math.cos(pm) * w)  # fmt: skip
-                py += sigma * (math.cos(tm) * math.sin(pm) * u + math.cos(pm) * v
-                               + math.sin(pm) * math.sin(tm) * w)  # fmt: skip
-                pz += sigma * (-math.sin(tm) * u + math.cos(tm) * w)
-                th, ps = th + 2.0 * dth, ps + 2.0 * dps
-            np.testing.assert_allclose(sim.o_est[b, lk, :5], [px, py, pz, th, ps], atol=1e-10)
-            np.testing.assert_allclose(sim.o_est[b, lk, 5:], [u, v, w, q, r], atol=1e-9)
+                mid = np.concatenate([eta[:3], [eta[3] + dth, eta[4] + dps]])
+                eta = eta + sigma * kinematics_matrix(mid) @ nu
+            np.testing.assert_allclose(sim.o_est[b, lk, :5], eta, atol=1e-10)
+            np.testing.assert_allclose(sim.o_est[b, lk, 5:], nu, atol=1e-9)
     if steps == 1:
         assert big > 0  # the libm path was taken
     elif steps == 10:
