@@ -16,7 +16,7 @@ FRESH_TEST = "test_same_seed_same_bits_across_processes_and_caches"
 
 def pytest_collection_finish(session):
     items = [it for it in session.items if it.name == FRESH_TEST]
-    if not items:
+    if not items or session.config.option.collectonly:
         return
     cache_dir = tempfile.mkdtemp(prefix="auv-fresh-numba-cache-")
     session.config.fresh_digest = (items[0].module.start_fresh_digest(cache_dir), cache_dir)
