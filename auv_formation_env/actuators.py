@@ -26,10 +26,17 @@ import numpy as np
 
 from .checks import is_positive, is_tuple_of
 
-__all__ = ["ActuatorParams", "saturate", "deadzone", "apply", "MODELS"]
+__all__ = ["ActuatorParams", "saturate", "deadzone", "apply", "apply_kernel", "MODELS"]
 
 #: Actuator model names and their kernel codes.
 MODELS = {"saturation": 0, "deadzone": 1}
+AM_SATURATION = MODELS["saturation"]
+AM_DEADZONE = MODELS["deadzone"]
+
+#: Packed row layout ``(N_ACT,)`` (see :meth:`ActuatorParams.to_array`): 3 limits, 3 dead-zone
+#: horizons ``E``, 3 small-signal gains ``alpha``, the model code.
+ACT_UMAX, ACT_HORIZON, ACT_ALPHA, ACT_MODEL = 0, 3, 6, 9
+N_ACT = 10
 
 
 @dataclass(frozen=True)
@@ -84,17 +91,17 @@ class ActuatorParams:
         return self.mu * np.asarray(self.horizon)
 
     def to_array(self) -> np.ndarray:
-        """Packed row ``(10,)``: ``[u_max(3), E(3), alpha(3), model code]``."""
-        return np.concatenate(
-            [self.u_max, self.horizon, self.alpha, [float(MODELS[self.model])]]
-        ).astype(float)
+        """Packed row ``(N_ACT,)``: ``[u_max(3), E(3), alpha(3), model code]`` (``ACT_*``)."""
+        row = np.empty(N_ACT)
+        row[ACT_UMAX : ACT_UMAX + 3] = self.u_max
+        row[ACT_HORIZON : ACT_HORIZON + 3] = self.horizon
+        row[ACT_ALPHA : ACT_ALPHA + 3] = self.alpha
+        row[ACT_MODEL] = MODELS[self.model]
+        return row
 
     def to_dict(self) -> dict:
         """Plain dict (for TOML/JSON)."""
         return {"u_max": list(self.u_max), "model": self.model, "horizon": list(self.horizon)}
-
-
-N_ACT = 10
 
 
 def saturate(u: np.ndarray, u_max: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -126,15 +133,18 @@ def apply(u: np.ndarray, params: ActuatorParams) -> np.ndarray:
 
 
 @nb.njit(cache=True, inline="always")
-def apply_kernel(u: np.ndarray, act: np.ndarray, out: np.ndarray) -> None:
-    """Compiled actuator model for one AUV: command ``u (3,)`` to applied ``out (3,)``."""
-    model = act[9]
+def apply_kernel(u: np.ndarray, act: np.ndarray, b: int, i: int, out: np.ndarray) -> None:
+    """Compiled actuator model (the simulation kernel's) for AUV ``i`` of formation ``b``:
+    command ``u (3,)`` to applied ``out (3,)`` [N, N m, N m], with the packed actuators
+    ``act (B, N, N_ACT)`` (whole array and indices: a view costs reference counting in the
+    kernel). The twin of :func:`apply` (tests tie them); ``|out| <= u_max`` always."""
+    model = act[b, i, ACT_MODEL]
     for c in range(3):
-        um = act[c]
-        if model == 0.0:
+        um = act[b, i, ACT_UMAX + c]
+        if model == AM_SATURATION:
             out[c] = min(max(u[c], -um), um)
         else:
-            e = act[3 + c]
+            e = act[b, i, ACT_HORIZON + c]
             mu = 2.0 * um / (e * e)
             a = min(abs(u[c]), e)
             # Exactly u_max from E on, never above it (rounding), as in deadzone().

@@ -28,12 +28,36 @@ import numba as nb
 import numpy as np
 
 from .checks import is_nonnegative, is_positive
+from .dynamics import N_STATE
+from .metrics import LK_DELIV
 from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 
-__all__ = ["DelayModel", "LossModel", "LinkConfig", "DELAY_MODELS", "LOSS_MODELS"]
+__all__ = [
+    "DelayModel",
+    "LossModel",
+    "LinkConfig",
+    "DELAY_MODELS",
+    "LOSS_MODELS",
+    "arrival_time",
+    "deliver",
+    "acoustic_delay",
+    "delay_at_rest",
+    "prestart_delays",
+]
 
 DELAY_MODELS = {"constant": 0, "harmonic": 0, "acoustic": 1}
 LOSS_MODELS = {"none": 0, "bernoulli": 1, "gilbert_elliott": 2}
+DM_RECEIVE_TIME, DM_ACOUSTIC = DELAY_MODELS["harmonic"], DELAY_MODELS["acoustic"]
+LM_NONE, LM_BERNOULLI = LOSS_MODELS["none"], LOSS_MODELS["bernoulli"]
+LM_GILBERT_ELLIOTT = LOSS_MODELS["gilbert_elliott"]
+
+#: The counter-based uniform draws of one packet (message ``m`` of link ``lk`` uses counters
+#: ``N_DRAWS (m L + lk) + U_*`` of the formation's link key): loss, Gilbert-Elliott transition,
+#: acoustic jitter, burst-loss fault.
+U_LOSS, U_TRANSITION, U_JITTER, U_BURST = range(4)
+N_DRAWS = 4
+#: Mixed into a formation's key for its link draws (kept apart from its current draws).
+LINK_KEY = np.uint64(0x632BE59BD9B4E019)
 
 
 @dataclass(frozen=True)
@@ -294,3 +318,123 @@ def arrival_time(sig: np.ndarray, s: float) -> float:
             return a_new
         a = a_new
     return a
+
+
+# --------------------------------------------------------------------------------------------
+# Inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def distance(x: np.ndarray, b: int, i: int, j: int) -> float:
+    """``|p_i - p_j|`` [m] of AUVs ``i`` and ``j`` of formation ``b``, states ``x (B, N, 10)``."""
+    dd = 0.0
+    for c in range(3):
+        dd += (x[b, i, c] - x[b, j, c]) ** 2
+    return math.sqrt(dd)
+
+
+@nb.njit(cache=True, inline="always")
+def acoustic_delay(dist: float, lrow: np.ndarray, b: int, lk: int, jitter_u: float) -> float:
+    """The ``acoustic`` model's delay [s] of link ``lk`` of formation ``b`` over ``dist`` [m]:
+    ``dist / sound_speed + processing + jitter * jitter_u``, ``jitter_u`` uniform in [0, 1).
+    The one implementation: packets in flight and the pre-start packets (``core._kernel``) and
+    the pre-start history (:func:`delay_at_rest`, :func:`prestart_delays`)."""
+    return dist / lrow[b, lk, L_SOUND] + lrow[b, lk, L_PROC] + lrow[b, lk, L_JITTER] * jitter_u
+
+
+@nb.njit(cache=True, inline="always")
+def delay_at_rest(
+    lrow: np.ndarray,
+    lsig: np.ndarray,
+    x0: np.ndarray,
+    b: int,
+    lk: int,
+    i: int,
+    j: int,
+    t: float,
+) -> float:
+    """The delay [s] at receive time ``t`` of link ``lk`` (``j -> i``) of formation ``b`` while
+    the vehicles rest at ``x0 (B, N, 10)`` (before ``t = 0``): ``tau(t)`` of a receive-time
+    delay (``lsig (B, L, 2 + 3K)``), or the acoustic delay over the initial distance without
+    jitter."""
+    if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
+        return sig_value(lsig[b, lk], t)
+    return acoustic_delay(distance(x0, b, i, j), lrow, b, lk, 0.0)
+
+
+@nb.njit(cache=True)
+def prestart_delays(
+    lrow: np.ndarray,
+    lsig: np.ndarray,
+    x0: np.ndarray,
+    link_recv: np.ndarray,
+    link_send: np.ndarray,
+    sel: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - thin compiled loop
+    """``out (M, L)``: :func:`delay_at_rest` at ``t = 0`` of every link of the formations
+    ``sel (M,)``: the age of the newest pre-start sample each receiver starts with."""
+    for m in range(sel.shape[0]):
+        for lk in range(link_recv.shape[0]):
+            out[m, lk] = delay_at_rest(
+                lrow, lsig, x0, sel[m], lk, link_recv[lk], link_send[lk], 0.0
+            )
+
+
+@nb.njit(cache=True, inline="always")
+def deliver(
+    b: int,
+    lk: int,
+    t: float,
+    spacing: float,
+    smooth: bool,
+    q_state: np.ndarray,
+    q_send: np.ndarray,
+    q_arr: np.ndarray,
+    q_head: np.ndarray,
+    q_cnt: np.ndarray,
+    r_state: np.ndarray,
+    r_send: np.ndarray,
+    r_newest: np.ndarray,
+    r_n: np.ndarray,
+    n_state: np.ndarray,
+    n_send: np.ndarray,
+    lacc: np.ndarray,
+) -> int:
+    """Deliver, in send order, link ``lk``'s packets that have arrived by ``t`` [s]: each
+    becomes the newest sample ``n_state, n_send`` and enters the received history ``r_state,
+    r_send`` (ring buffers of ``R``, ``r_n`` valid, newest ``r_newest``; a sample closer than
+    ``spacing`` [s] to the one before replaces the newest). With ``smooth`` (RSIOP's pair
+    averaging) the history holds the mean of two consecutive samples at their mid time, which
+    removes the sender's Nyquist ripple that an n-step trend forecast would amplify about
+    ``1 + n sum beta`` times. Returns the number delivered (counted in ``LK_DELIV``)."""
+    hq = q_send.shape[2]
+    rsize = r_send.shape[2]
+    n_del = 0
+    while q_cnt[b, lk] > 0 and q_arr[b, lk, q_head[b, lk]] <= t + 1e-9:
+        hd = q_head[b, lk]
+        nw = r_newest[b, lk]
+        prev = nw - 1 if nw > 0 else rsize - 1
+        if r_n[b, lk] < 2 or r_send[b, lk, nw] - r_send[b, lk, prev] >= spacing:
+            nw = nw + 1 if nw < rsize - 1 else 0
+            r_newest[b, lk] = nw
+            if r_n[b, lk] < rsize:
+                r_n[b, lk] += 1
+        s_pk = q_send[b, lk, hd]
+        if smooth:
+            r_send[b, lk, nw] = 0.5 * (s_pk + n_send[b, lk])
+            for c in range(N_STATE):
+                r_state[b, lk, nw, c] = 0.5 * (q_state[b, lk, hd, c] + n_state[b, lk, c])
+        else:
+            r_send[b, lk, nw] = s_pk
+            for c in range(N_STATE):
+                r_state[b, lk, nw, c] = q_state[b, lk, hd, c]
+        n_send[b, lk] = s_pk
+        for c in range(N_STATE):
+            n_state[b, lk, c] = q_state[b, lk, hd, c]
+        q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
+        q_cnt[b, lk] -= 1
+        lacc[b, lk, LK_DELIV] += 1.0
+        n_del += 1
+    return n_del

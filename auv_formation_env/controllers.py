@@ -39,11 +39,13 @@ import numba as nb
 import numpy as np
 
 from .checks import is_count, is_positive, is_real, is_tuple_of
+from .dynamics import IX_Q, IX_R, IX_U, IX_V, IX_W, P_DL, P_DQ, P_ELL, P_M, P_WGM
 
-__all__ = ["ControllerConfig", "KINDS", "funnel", "mapping", "mapping_pq"]
+__all__ = ["ControllerConfig", "KINDS", "funnel", "funnel_bound", "mapping", "mapping_pq"]
 
 #: Controller names and their kernel codes.
 KINDS = {"none": 0, "ppc": 1, "backstepping": 2}
+CK_NONE, CK_PPC, CK_BACKSTEPPING = KINDS["none"], KINDS["ppc"], KINDS["backstepping"]
 
 C_KIND = 0
 C_K1 = 1  # 3 values
@@ -55,6 +57,17 @@ N_CTL = 20
 
 #: When the funnel starts to shrink, and the kernel codes.
 FUNNEL_STARTS = {"zero": 0, "first_message": 1}
+FS_ZERO, FS_FIRST_MESSAGE = FUNNEL_STARTS["zero"], FUNNEL_STARTS["first_message"]
+#: Start-up behaviours, and the kernel codes.
+STARTUPS = {"act": 0, "hold": 1}
+SU_ACT, SU_HOLD = STARTUPS["act"], STARTUPS["hold"]
+
+#: The two sides of a funnel in ``(..., 2)`` arrays (``g0``, ``Simulation.o_fun``): upper, lower.
+UP, LO = 0, 1
+#: Layout of a controller's per-AUV outputs ``info (N, N_INFO)``: W1, the funnel's upper and lower
+#: half-widths, zeta (25), zeta_0 used (3 values each).
+INFO_W1, INFO_UP, INFO_LO, INFO_ZETA, INFO_ZETA0 = 0, 3, 6, 9, 12
+N_INFO = 15
 
 
 def _triple(v: Sequence[float] | float, name: str) -> tuple[float, float, float]:
@@ -127,8 +140,10 @@ class ControllerConfig:
                 f"controller 'funnel_start' must be one of {sorted(FUNNEL_STARTS)}, "
                 f"got {self.funnel_start!r}"
             )
-        if self.startup not in ("hold", "act"):
-            raise ValueError(f"controller 'startup' must be 'hold' or 'act', got {self.startup!r}")
+        if self.startup not in STARTUPS:
+            raise ValueError(
+                f"controller 'startup' must be one of {sorted(STARTUPS)}, got {self.startup!r}"
+            )
         if not is_count(self.diff_substeps):
             raise ValueError(
                 f"controller 'diff_substeps' must be an integer >= 1, got {self.diff_substeps!r}"
@@ -143,7 +158,7 @@ class ControllerConfig:
         return np.array(
             [KINDS[self.kind], *self.k1, *self.k2, self.g0_large, self.g0_small, self.g_inf]
             + [self.decay, self.s0, self.s1, self.clamp, FUNNEL_STARTS[self.funnel_start]]
-            + [1.0 if self.startup == "hold" else 0.0, self.diff_substeps]
+            + [STARTUPS[self.startup], self.diff_substeps]
             + (list(self.zeta_limit) if self.zeta_limit is not None else [0.0, 0.0, 0.0]),
             dtype=float,
         )
@@ -157,13 +172,23 @@ class ControllerConfig:
         return d
 
 
+def _eq21(g0, g_inf, decay, ex):
+    """Eq. (21) and its rate from ``ex = exp(-decay t)``: ``((g0 - g_inf) ex + g_inf,
+    -decay (g0 - g_inf) ex)``. Plain arithmetic, the one implementation of (21): :func:`funnel`
+    runs it on numpy arrays, the kernels compile it (:func:`funnel_bound`)."""
+    return (g0 - g_inf) * ex + g_inf, -decay * (g0 - g_inf) * ex
+
+
+#: Compiled eq. (21) on scalars: ``(half-width, rate) = funnel_bound(g0, g_inf, decay, ex)``.
+funnel_bound = nb.njit(cache=True, inline="always")(_eq21)
+
+
 def funnel(
     t: float | np.ndarray, g0: float | np.ndarray, g_inf: float, decay: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Funnel half-width (21) and its rate at ``t`` [s]: ``(g0 - g_inf) exp(-s t) + g_inf``."""
     ex = np.exp(-decay * np.asarray(t, dtype=float))
-    g0 = np.asarray(g0, dtype=float)
-    return (g0 - g_inf) * ex + g_inf, -decay * (g0 - g_inf) * ex
+    return _eq21(np.asarray(g0, dtype=float), g_inf, decay, ex)
 
 
 def mapping(e: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
@@ -196,11 +221,11 @@ def funnel_sides(ctl: np.ndarray, e: np.ndarray, r: int, g0: np.ndarray, b: int,
     ``e``) and ``g0_small`` on the other."""
     for c in range(3):
         if e[r, c] > 0.0:
-            g0[b, i, c, 0] = ctl[C_G0L]
-            g0[b, i, c, 1] = ctl[C_G0S]
+            g0[b, i, c, UP] = ctl[C_G0L]
+            g0[b, i, c, LO] = ctl[C_G0S]
         else:
-            g0[b, i, c, 0] = ctl[C_G0S]
-            g0[b, i, c, 1] = ctl[C_G0L]
+            g0[b, i, c, UP] = ctl[C_G0S]
+            g0[b, i, c, LO] = ctl[C_G0L]
 
 
 @nb.njit(cache=True, inline="always")
@@ -271,27 +296,25 @@ def control_begin(
         cs: scratch ``(>= CS_SIZE N,)``, AUV ``i`` at ``CS_SIZE i`` (layout ``CS_*``).
     """
     kind = ctl[C_KIND]
-    if kind == 0.0:
+    if kind == CK_NONE:
         for c in range(3):
-            info[i, c] = e[i, c]
-            info[i, 3 + c] = math.inf
-            info[i, 6 + c] = math.inf
-            info[i, 9 + c] = 0.0
-            info[i, 12 + c] = 0.0
+            info[i, INFO_W1 + c] = e[i, c]
+            info[i, INFO_UP + c] = math.inf
+            info[i, INFO_LO + c] = math.inf
+            info[i, INFO_ZETA + c] = 0.0
+            info[i, INFO_ZETA0 + c] = 0.0
         return
     o = CS_SIZE * i
     W1, PW, QQ, VD, ZE, Z0 = o + CS_W1, o + CS_P, o + CS_Q, o + CS_VD, o + CS_ZE, o + CS_Z0
-    v, w = x[b, i, 6], x[b, i, 7]
-    ell = prm[b, i, 16]
-    if kind == 1.0:
+    v, w = x[b, i, IX_V], x[b, i, IX_W]
+    ell = prm[b, i, P_ELL]
+    if kind == CK_PPC:
         if first:
             funnel_sides(ctl, e, i, g0, b, i)
         ginf, s = ctl[C_GINF], ctl[C_DECAY]
         for c in range(3):
-            up = (g0[b, i, c, 0] - ginf) * ex + ginf
-            lo = (g0[b, i, c, 1] - ginf) * ex + ginf
-            dup = -s * (g0[b, i, c, 0] - ginf) * ex
-            dlo = -s * (g0[b, i, c, 1] - ginf) * ex
+            up, dup = funnel_bound(g0[b, i, c, UP], ginf, s, ex)
+            lo, dlo = funnel_bound(g0[b, i, c, LO], ginf, s, ex)
             ec = e[i, c]
             hi_lim = up * (1.0 - ctl[C_CLAMP])
             lo_lim = -lo * (1.0 - ctl[C_CLAMP])
@@ -308,15 +331,15 @@ def control_begin(
             cs[QQ + c] = (
                 -(lo * dup + dlo * up) * ec * ec * ec - (lo * lo * dup - up * up * dlo) * ec * ec
             ) / den2
-            info[i, 3 + c] = up
-            info[i, 6 + c] = lo
+            info[i, INFO_UP + c] = up
+            info[i, INFO_LO + c] = lo
     else:
         for c in range(3):
             cs[W1 + c] = e[i, c]
             cs[PW + c] = 1.0
             cs[QQ + c] = 0.0
-            info[i, 3 + c] = math.inf
-            info[i, 6 + c] = math.inf
+            info[i, INFO_UP + c] = math.inf
+            info[i, INFO_LO + c] = math.inf
     # Eq. (25): desired virtual-point velocity, then zeta = J1*^-1 (...) with J1*^-1 =
     # diag(1, 1/ell^2, 1/ell^2) J1*^T (its columns are orthogonal with norms 1, ell, ell).
     j2x = -v * sps + w * sth * cps
@@ -357,7 +380,7 @@ def levant_steps(
     :func:`control_begin`) held. The discrete sqrt law chatters with an amplitude ~ s0 h,
     which M* would turn into input chatter; zeta_0's rate used is the mean over the step.
     ``zeta0, zeta1 (B, N, 3)`` advance in place. No-op without a controller."""
-    if ctl[C_KIND] == 0.0:
+    if ctl[C_KIND] == CK_NONE:
         return
     s0, s1 = ctl[C_S0], ctl[C_S1]
     n_sub = int(ctl[C_NSUB])
@@ -402,14 +425,14 @@ def control_finish(
     """Last part of one step (see :func:`control_begin`): the control law (28), after
     :func:`levant_steps`. ``alpha (3,)`` is the actuator's ``alpha`` of eq. (9); ``u (3,)``
     the output command [N, N m, N m]; ``info (N, 15)`` row ``i`` gets W1 and the zetas."""
-    if ctl[C_KIND] == 0.0:
+    if ctl[C_KIND] == CK_NONE:
         for c in range(3):
             u[c] = 0.0
         return
     o = CS_SIZE * i
     W1, PW, ZE, ZD, Z0 = o + CS_W1, o + CS_P, o + CS_ZE, o + CS_ZD, o + CS_Z0
-    uu, v, w, q, r = x[b, i, 5], x[b, i, 6], x[b, i, 7], x[b, i, 8], x[b, i, 9]
-    ell = prm[b, i, 16]
+    uu, v, w, q, r = x[b, i, IX_U], x[b, i, IX_V], x[b, i, IX_W], x[b, i, IX_Q], x[b, i, IX_R]
+    ell = prm[b, i, P_ELL]
     # J1*^T P W1.
     pw1x = fb * cs[PW] * cs[W1]
     pw1y = fb * cs[PW + 1] * cs[W1 + 1]
@@ -417,20 +440,23 @@ def control_finish(
     jt0 = cth * cps * pw1x + cth * sps * pw1y - sth * pw1z
     jt1 = ell * (-sth * cps * pw1x - sth * sps * pw1y - cth * pw1z)
     jt2 = ell * (-sps * pw1x + cps * pw1y)
-    m11, m22, m33, mq, mr = prm[b, i, 0], prm[b, i, 1], prm[b, i, 2], prm[b, i, 3], prm[b, i, 4]
+    m11, m22, m33 = prm[b, i, P_M], prm[b, i, P_M + 1], prm[b, i, P_M + 2]
+    mq, mr = prm[b, i, P_M + 3], prm[b, i, P_M + 4]
+    # C* nu*, D* nu* and g*: the plant's rows u, q, r of eq. (2) (dynamics._deriv; a test ties
+    # them)
     au = abs(uu)
     c0 = m33 * w * q - m22 * v * r
     c1 = (m11 - m33) * uu * w
     c2 = (m22 - m11) * uu * v
-    d0 = (prm[b, i, 5] * au + prm[b, i, 10]) * uu
-    d1 = (prm[b, i, 8] * au + prm[b, i, 13]) * q
-    d2 = (prm[b, i, 9] * au + prm[b, i, 14]) * r
-    g1 = prm[b, i, 15] * sth
+    d0 = (prm[b, i, P_DQ] * au + prm[b, i, P_DL]) * uu
+    d1 = (prm[b, i, P_DQ + 3] * au + prm[b, i, P_DL + 3]) * q
+    d2 = (prm[b, i, P_DQ + 4] * au + prm[b, i, P_DL + 4]) * r
+    g1 = prm[b, i, P_WGM] * sth
     k2u, k2q, k2r = ctl[C_K2], ctl[C_K2 + 1], ctl[C_K2 + 2]
     u[0] = (-k2u * (uu - cs[Z0]) - b_i * jt0 + c0 + d0 + m11 * cs[ZD]) / alpha[0]
     u[1] = (-k2q * (q - cs[Z0 + 1]) - b_i * jt1 + c1 + d1 + g1 + mq * cs[ZD + 1]) / alpha[1]
     u[2] = (-k2r * (r - cs[Z0 + 2]) - b_i * jt2 + c2 + d2 + mr * cs[ZD + 2]) / alpha[2]
     for c in range(3):
-        info[i, c] = cs[W1 + c]
-        info[i, 9 + c] = cs[ZE + c]
-        info[i, 12 + c] = cs[Z0 + c]
+        info[i, INFO_W1 + c] = cs[W1 + c]
+        info[i, INFO_ZETA + c] = cs[ZE + c]
+        info[i, INFO_ZETA0 + c] = cs[Z0 + c]

@@ -35,15 +35,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from operator import attrgetter
 
 import numba as nb
 import numpy as np
 
+from .actuators import ACT_ALPHA, apply_kernel
 from .checks import is_count
 from .communication import (
+    DM_RECEIVE_TIME,
     L_DELAY_MODEL,
-    L_JITTER,
     L_LB,
     L_LG,
     L_LOSS_MODEL,
@@ -52,10 +54,20 @@ from .communication import (
     L_PBG,
     L_PERIOD,
     L_PGB,
-    L_PROC,
-    L_SOUND,
+    LINK_KEY,
+    LM_BERNOULLI,
+    LM_GILBERT_ELLIOTT,
+    N_DRAWS,
+    U_BURST,
+    U_JITTER,
+    U_LOSS,
+    U_TRANSITION,
+    acoustic_delay,
     arrival_time,
+    deliver,
+    distance,
     pack_links,
+    prestart_delays,
 )
 from .controllers import (
     C_DECAY,
@@ -63,21 +75,23 @@ from .controllers import (
     C_HOLD,
     C_START,
     CS_SIZE,
+    FS_ZERO,
+    INFO_W1,
+    INFO_ZETA,
+    INFO_ZETA0,
+    LO,
+    N_INFO,
+    SU_HOLD,
+    UP,
     ControllerConfig,
     control_begin,
     control_finish,
+    funnel_bound,
     funnel_sides,
     levant_steps,
 )
-from .dynamics import (
-    N_STATE,
-    cis,
-    pack_params,
-    pose_trig,
-    position_rate,
-    rk4_inplace,
-    rotate_by,
-)
+from .disturbances import GM_SIGMA, GM_TAU, gm_step
+from .dynamics import IX_PSI, IX_THETA, IX_U, N_STATE, pack_params, pose_trig, rk4_inplace
 from .estimators import (
     E_AICEVERY,
     E_AICW,
@@ -87,59 +101,66 @@ from .estimators import (
     E_SEL,
     E_SMOOTH,
     E_SPACING,
+    EK_DEAD_RECKONING,
+    EK_DELAYED,
+    EK_ORACLE,
+    EM_KINEMATIC,
+    OS_AIC,
     EstimatorConfig,
     aic_order,
+    dead_reckoning,
+    grid_weights,
+    pose_forecast,
+    resample,
     rsiop_component,
 )
-from .rng import formation_keys, normal_pair, uniform
+from .faults import actuator_faults, link_faults, pack_faults
+from .formation import TR_POS, TR_VEL, error
+from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
+    A_EXIT,
+    A_IAE,
+    A_LASTV,
+    A_MAXT,
+    A_PREVT,
+    A_SAT,
+    A_SSMAX,
+    A_TV,
+    LK_AGEMAX,
+    LK_AGESUM,
+    LK_DELIV,
+    LK_LOST,
+    LK_OVER,
+    LK_SENT,
+    LK_SETP,
+    LK_SETV,
+    M_BAND_POS,
+    M_BAND_VEL,
+    M_SETTLE_BAND,
+    M_STEADY_FROM,
+    N_ACC,
+    N_FACC,
+    N_LACC,
+    MetricsConfig,
+    accumulate,
+    accumulate_inputs,
+    accumulate_link,
+)
+from .rng import formation_keys, uniform
 from .scenario import Scenario, ScenarioError
 from .signals import sig_value, sig_value_rate
 from .threads import call_kernel
-from .virtual_point import point_kernel_trig
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
 
 #: Action modes: how an external action combines with the reference command.
 MODES = {"reference": 0, "residual": 1, "direct": 2}
-
-_LINK_KEY = np.uint64(0x632BE59BD9B4E019)
+MODE_REFERENCE, MODE_RESIDUAL = MODES["reference"], MODES["residual"]
 
 #: Largest memory the link buffers of one Simulation may take [bytes].
 MAX_BUFFER_BYTES = 4 * 2**30
 
-# Accumulator layouts.
-A_IAE, A_EXIT, A_LASTV, A_SSMAX, A_MAXT, A_SAT, A_TV, A_PREVT = 0, 3, 6, 9, 12, 15, 18, 21
-N_ACC = 24
-LK_SENT, LK_LOST, LK_OVER, LK_DELIV, LK_AGESUM, LK_AGEMAX, LK_SETP, LK_SETV = range(8)
-N_LACC = 8
-
-
-@dataclass(frozen=True)
-class MetricsConfig:
-    """Thresholds of the in-kernel metrics.
-
-    Attributes:
-        settle_band: formation-error band for the settling time [m] (the paper's 0.1 m).
-        steady_from: start of the steady-state window [s]; clipped to half the horizon.
-        pred_band_pos: prediction position-error band for the link settling time [m].
-        pred_band_vel: prediction velocity-error band for the link settling time [m/s, rad/s].
-    """
-
-    settle_band: float = 0.1
-    steady_from: float = 60.0
-    pred_band_pos: float = 0.1
-    pred_band_vel: float = 0.05
-
-    def to_array(self, horizon: float) -> np.ndarray:
-        """Packed ``(4,)`` for the kernel."""
-        return np.array(
-            [
-                self.settle_band,
-                min(self.steady_from, 0.5 * horizon),
-                self.pred_band_pos,
-                self.pred_band_vel,
-            ]
-        )
+#: ``Simulation.o_zeta (B, N, 6)``: zeta (25), then zeta_0 used by the control law.
+OZ_ZETA, OZ_ZETA0 = 0, 3
 
 
 @dataclass
@@ -205,66 +226,60 @@ class Records:
 # --------------------------------------------------------------------------------------------
 
 
+def _run_group(
+    kb: np.ndarray,
+    active: np.ndarray,
+    n_iter: int,
+    prepare: bool,
+    dt: float,
+    mode: int,
+    rec_every: int,
+) -> tuple:
+    """The kernel's ``run`` group (call it with keywords): each formation's step index
+    ``kb (B,)`` int64 (advanced in place), the formations to step ``active (B,)`` bool, the
+    steps per formation ``n_iter`` (B then A; with ``prepare``, phase A once at the current
+    step, a reset), the step ``dt`` [s], the :data:`MODES` code ``mode`` and the record stride
+    ``rec_every`` [steps]. A plain tuple: a namedtuple costs 1.2 us per call."""
+    return (kb, active, n_iter, prepare, dt, mode, rec_every)
+
+
+#: The kernel's argument groups: each is a plain tuple of these attributes of the Simulation
+#: (of :class:`Records` for ``rec``), unpacked by position at the top of :func:`_kernel`
+#: (tests/test_core.py ties every unpacked name to its field). Plain tuples, not namedtuples:
+#: numba 0.68 drops writes to arrays reached through a namedtuple field, or through a tuple
+#: unpacking ``a, b, ... = group``, in a parallel function (its dead-code elimination does not
+#: see them alias the arguments), and types a namedtuple argument in Python, which doubles the
+#: call's overhead. Only ``name = group[k]`` keeps the alias.
+KERNEL_GROUPS = {
+    "run": ("kb", "active", "n_iter", "prepare", "dt", "mode", "rec_every"),
+    "topo": (
+        "edge_recv", "edge_send", "edge_link", "auv_ptr", "auv_edges", "link_recv", "link_send",
+    ),
+    "par": (
+        "prm", "act", "lrow", "lsig", "dsig", "dscale", "gm", "osig", "leadsig", "keys", "faults",
+        "lead_tab", "off_tab", "dist_tab", "ctl", "est", "mpar",
+    ),
+    "plant": ("x", "x0", "u_ext", "gm_state", "status"),
+    "ctrl": ("u_ref", "g0", "g0m", "zeta0", "zeta1", "fresh"),
+    "links": (
+        "q_state", "q_send", "q_arr", "q_head", "q_cnt", "last_arr", "ge_bad", "r_state", "r_send",
+        "r_newest", "r_n", "n_state", "n_send",
+    ),
+    "est_state": ("beta", "qbeta", "p_sel"),
+    "out": (
+        "o_err", "o_seen", "o_fun", "o_w1", "o_zeta", "o_est", "o_age", "o_rel", "o_cmd", "o_app",
+        "acc", "lacc", "facc",
+    ),
+    "rec": tuple("rec_" + f.name for f in fields(Records)),
+}  # fmt: skip
+_GET = {g: attrgetter(*names) for g, names in KERNEL_GROUPS.items() if g not in ("run", "rec")}
+_GET_REC = attrgetter(*(f.name for f in fields(Records)))
+
+
 @nb.njit(cache=True, inline="always")
 def _trig(x, b, i, out):
     """``out[i] = (cos, sin)`` of pitch and yaw of ``x[b, i]``."""
-    out[i, 0], out[i, 1], out[i, 2], out[i, 3] = pose_trig(x[b, i, 3], x[b, i, 4])
-
-
-@nb.njit(cache=True, inline="always")
-def _grid_weights(r_send, b, l, newest, n_valid, rsize, s_new, sigma, gi, gf):
-    """Indices ``gi`` and weights ``gf`` that interpolate a link's received history at the grid
-    ``s_new - m sigma`` (m = 0..len(gi)-1): value = h[gi] + gf (h[gi+1] - h[gi]).
-
-    The history is sorted by send time and nearly evenly spaced, so each target's position is
-    guessed from the mean spacing and then corrected by a short walk (O(1) without losses)."""
-    oldest = newest - (n_valid - 1)
-    if oldest < 0:
-        oldest += rsize
-    span = r_send[b, l, newest] - r_send[b, l, oldest]
-    mean_h = span / (n_valid - 1) if n_valid > 1 and span > 0.0 else 1.0
-    for m in range(gi.shape[0]):
-        target = s_new - m * sigma
-        off = int((s_new - target) / mean_h)
-        if off > n_valid - 1:
-            off = n_valid - 1
-        idx = newest - off
-        if idx < 0:
-            idx += rsize
-        # walk back while the entry is later than the target
-        while off < n_valid - 1 and r_send[b, l, idx] > target:
-            off += 1
-            idx = idx - 1 if idx > 0 else rsize - 1
-        # walk forward while the next entry is not later than the target
-        while off > 0:
-            nxt = idx + 1 if idx < rsize - 1 else 0
-            if r_send[b, l, nxt] > target:
-                break
-            off -= 1
-            idx = nxt
-        gi[m] = idx
-        t0 = r_send[b, l, idx]
-        if t0 > target or off == 0:
-            gf[m] = 0.0  # before the oldest sample (clamp) or at the newest
-        else:
-            nxt = idx + 1 if idx < rsize - 1 else 0
-            t1 = r_send[b, l, nxt]
-            gf[m] = (target - t0) / (t1 - t0) if t1 > t0 else 1.0
-
-
-@nb.njit(cache=True, inline="always")
-def _resample(r_state, b, l, c0, gi, gf, out):
-    """Components ``c0..9`` of a link's received history at the grid of :func:`_grid_weights`:
-    ``out[c, m] = h[gi[m], c] + gf[m] (h[gi[m] + 1, c] - h[gi[m], c])`` (ring buffer),
-    ``m < len(gi)``; one pass over the grid (a sample's components are contiguous)."""
-    rsize = r_state.shape[2]
-    for m in range(gi.shape[0]):
-        i0 = gi[m]
-        i1 = i0 + 1 if i0 < rsize - 1 else 0
-        f = gf[m]
-        for c in range(c0, N_STATE):
-            v0 = r_state[b, l, i0, c]
-            out[c, m] = v0 + f * (r_state[b, l, i1, c] - v0)
+    out[i, 0], out[i, 1], out[i, 2], out[i, 3] = pose_trig(x[b, i, IX_THETA], x[b, i, IX_PSI])
 
 
 # error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
@@ -274,127 +289,132 @@ def _resample(r_state, b, l, c0, gi, gf, out):
 # signed zeros. 14 % faster on one thread; results move in the last digits (paper run: IAE equal
 # to 7 digits, input total variation to 4-5), and stay bit for bit reproducible on one machine.
 @nb.njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def _kernel(
-    kvec,
-    active,
-    n_iter,
-    prepare,
-    dt,
-    mode,
-    # topology
-    edge_recv,
-    edge_send,
-    edge_link,
-    auv_ptr,
-    auv_edges,
-    link_recv,
-    link_send,
-    # parameters per formation
-    prm,
-    act,
-    lrow,
-    lsig,
-    dsig,
-    dscale,
-    gm,
-    osig,
-    leadsig,
-    keys,
-    # shared tables of user functions (zero-size when unused)
-    lead_tab,
-    off_tab,
-    dist_tab,
-    ctl,
-    est,
-    mpar,
-    faults,
-    # state
-    x,
-    x0,
-    u_ext,
-    u_ref,
-    g0,
-    g0m,
-    zeta0,
-    zeta1,
-    fresh,
-    q_state,
-    q_send,
-    q_arr,
-    q_head,
-    q_cnt,
-    last_arr,
-    ge_bad,
-    r_state,
-    r_send,
-    r_newest,
-    r_n,
-    n_state,
-    n_send,
-    beta,
-    qbeta,
-    p_sel,
-    gm_state,
-    status,
-    # last observation
-    o_err,
-    o_seen,
-    o_fun,
-    o_w1,
-    o_zeta,
-    o_est,
-    o_age,
-    o_rel,
-    o_cmd,
-    o_app,
-    # accumulators
-    acc,
-    lacc,
-    facc,
-    # records
-    rec_every,
-    rec_t,
-    rec_x,
-    rec_e,
-    rec_s,
-    rec_up,
-    rec_lo,
-    rec_w1,
-    rec_zeta,
-    rec_zeta0,
-    rec_cmd,
-    rec_app,
-    rec_pe,
-    rec_age,
-):
+def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
+    """Advance the active formations ``n_iter`` steps (phase B, then phase A at the new time;
+    the module docstring), or with ``prepare`` run phase A once at the current step.
+
+    One parallel loop over the formations (a serial body, or one behind a prange wrapper, is
+    slower). The equations that have their own function are inlined from their module:
+    ``actuators.apply_kernel`` (6)-(8), ``faults.actuator_faults`` / ``link_faults``,
+    ``disturbances.gm_step``, ``communication.acoustic_delay`` (the one acoustic delay, also the
+    pre-start history's) and ``deliver``, ``estimators.grid_weights`` / ``resample`` /
+    ``rsiop_component`` / ``dead_reckoning`` / ``pose_forecast``, ``formation.error`` (19),
+    ``controllers.funnel_bound`` (21) and the control law, ``metrics.accumulate*``,
+    ``dynamics.rk4_inplace``. The rest (the command, the Gilbert-Elliott chain and the queue of
+    a send, the pre-start packets, the estimator dispatch, the leader and offsets, the funnel
+    clock) is written here: every parameter of an inlined call is a copy that numba's parfor
+    passes propagate through the whole body, at a cost in compile time proportional to their
+    number (measured in the docs), so the carve stops where the cold compile would grow by more
+    than 5 %. The groups are :data:`KERNEL_GROUPS`; the arrays, shapes and units are
+    :class:`Simulation`'s (and :class:`Records`').
+    """
+    # ---- the groups, unpacked by position (never through a tuple unpacking: see KERNEL_GROUPS)
+    kb = run[0]
+    active = run[1]
+    n_iter = run[2]
+    prepare = run[3]
+    dt = run[4]
+    mode = run[5]
+    rec_every = run[6]
+    edge_send = topo[1]
+    edge_link = topo[2]
+    auv_ptr = topo[3]
+    auv_edges = topo[4]
+    link_recv = topo[5]
+    link_send = topo[6]
+    prm = par[0]
+    act = par[1]
+    lrow = par[2]
+    lsig = par[3]
+    dsig = par[4]
+    dscale = par[5]
+    gm = par[6]
+    osig = par[7]
+    leadsig = par[8]
+    keys = par[9]
+    faults = par[10]
+    lead_tab = par[11]
+    off_tab = par[12]
+    dist_tab = par[13]
+    ctl = par[14]
+    est = par[15]
+    mpar = par[16]
+    x = plant[0]
+    x0 = plant[1]
+    u_ext = plant[2]
+    gm_state = plant[3]
+    status = plant[4]
+    u_ref = ctrl[0]
+    g0 = ctrl[1]
+    g0m = ctrl[2]
+    zeta0 = ctrl[3]
+    zeta1 = ctrl[4]
+    fresh = ctrl[5]
+    q_state = links[0]
+    q_send = links[1]
+    q_arr = links[2]
+    q_head = links[3]
+    q_cnt = links[4]
+    last_arr = links[5]
+    ge_bad = links[6]
+    r_state = links[7]
+    r_send = links[8]
+    r_newest = links[9]
+    r_n = links[10]
+    n_state = links[11]
+    n_send = links[12]
+    beta = est_state[0]
+    qbeta = est_state[1]
+    p_sel = est_state[2]
+    o_err = out[0]
+    o_seen = out[1]
+    o_fun = out[2]
+    o_w1 = out[3]
+    o_zeta = out[4]
+    o_est = out[5]
+    o_age = out[6]
+    o_rel = out[7]
+    o_cmd = out[8]
+    o_app = out[9]
+    acc = out[10]
+    lacc = out[11]
+    facc = out[12]
+    rec_t = rec[0]
+    rec_state = rec[1]
+    rec_error = rec[2]
+    rec_seen = rec[3]
+    rec_upper = rec[4]
+    rec_lower = rec[5]
+    rec_w1 = rec[6]
+    rec_zeta = rec[7]
+    rec_zeta0 = rec[8]
+    rec_command = rec[9]
+    rec_applied = rec[10]
+    rec_pred_error = rec[11]
+    rec_age = rec[12]
+    # ---- sizes and settings shared by the batch
     n_b, n_auv = x.shape[0], x.shape[1]
-    n_links = link_recv.shape[0]
-    n_edges = edge_recv.shape[0]
-    n_faults = faults.shape[1]
-    hq = q_send.shape[2]
-    rsize = r_send.shape[2]
-    p_ord = beta.shape[3]
-    n_fc = int(est[E_N])
-    ekind = est[E_KIND]
-    emodel = est[E_MODEL]
-    esmooth = est[E_SMOOTH] == 1.0
-    spacing = est[E_SPACING]
-    use_aic = est[E_SEL] == 1.0
-    aic_w = int(est[E_AICW])
+    n_links, n_edges = link_recv.shape[0], edge_send.shape[0]
+    hq, rsize = q_send.shape[2], r_send.shape[2]
+    p_ord, n_fc = beta.shape[3], int(est[E_N])
+    ekind, kinematic = est[E_KIND], est[E_MODEL] == EM_KINEMATIC
+    smooth, spacing = est[E_SMOOTH] == 1.0, est[E_SPACING]
+    use_aic, aic_w = est[E_SEL] == OS_AIC, int(est[E_AICW])
     n_aic = aic_w + p_ord + 1 if use_aic else 1  # grid points of the AIC window
     aic_steps = max(1, int(round(est[E_AICEVERY] / dt)))
     n_rec = rec_t.shape[0]
-    use_lead_tab = lead_tab.shape[0] > 0
-    use_off_tab = off_tab.shape[0] > 0
+    use_lead_tab, use_off_tab = lead_tab.shape[0] > 0, off_tab.shape[0] > 0
     use_dist_tab = dist_tab.shape[0] > 0
     n_tab = max(lead_tab.shape[0], off_tab.shape[0], dist_tab.shape[0])
-    settle_band, t_ss, band_p, band_v = mpar[0], mpar[1], mpar[2], mpar[3]
+    settle_band, t_ss = mpar[M_SETTLE_BAND], mpar[M_STEADY_FROM]
+    band_p, band_v = mpar[M_BAND_POS], mpar[M_BAND_VEL]
+    g_inf, decay = ctl[C_GINF], ctl[C_DECAY]
     for b in nb.prange(n_b):
         if not active[b]:
             continue
-        tmp = np.empty(N_STATE)
-        tau = np.empty(3)
-        ucmd = np.empty(3)
+        # ---- the formation's scratch (thread-local)
+        tau = np.empty(3)  # applied input [N, N m]
+        ucmd = np.empty(3)  # commanded input
         dist = np.empty(5)
         dbase = np.empty(5)
         y0 = np.empty(3)
@@ -405,16 +425,15 @@ def _kernel(
         yjd = np.empty(3)
         yh = np.empty(3)
         yhd = np.empty(3)
-        # per AUV: perceived and true errors, feed-forward, controller outputs and scratch
-        e_seen = np.empty((n_auv, 3))
-        e_true = np.empty((n_auv, 3))
-        ff = np.empty((n_auv, 3))
-        info = np.empty((n_auv, 15))
+        e_seen = np.empty((n_auv, 3))  # perceived errors (19)
+        e_true = np.empty((n_auv, 3))  # true errors (19)
+        ff = np.empty((n_auv, 3))  # feed-forward
+        info = np.empty((n_auv, N_INFO))
         cscr = np.empty(CS_SIZE * n_auv)
-        tfa = np.empty(n_auv)
-        exa = np.empty(n_auv)
-        fba = np.empty(n_auv)
-        phi = np.empty((n_links, N_STATE))
+        tfa = np.empty(n_auv)  # funnel times
+        exa = np.empty(n_auv)  # their exp(-decay t)
+        fba = np.empty(n_auv)  # feedback gates
+        phi = np.empty((n_links, N_STATE))  # the links' estimates
         g = np.empty((N_STATE, p_ord + 2))
         gi = np.empty(p_ord + 2, dtype=np.int64)
         gf = np.empty(p_ord + 2)
@@ -437,79 +456,39 @@ def _kernel(
         for i in range(n_auv):
             _trig(x, b, i, trg)
         # Gauss-Markov currents only when some intensity is non-zero (otherwise they stay 0)
-        gm_on = gm[b, 5] > 0.0 and (
-            gm[b, 0] != 0.0
-            or gm[b, 1] != 0.0
-            or gm[b, 2] != 0.0
-            or gm[b, 3] != 0.0
-            or gm[b, 4] != 0.0
+        gm_on = gm[b, GM_TAU] > 0.0 and (
+            gm[b, GM_SIGMA] != 0.0
+            or gm[b, GM_SIGMA + 1] != 0.0
+            or gm[b, GM_SIGMA + 2] != 0.0
+            or gm[b, GM_SIGMA + 3] != 0.0
+            or gm[b, GM_SIGMA + 4] != 0.0
         )
-        phi_gm = math.exp(-dt / gm[b, 5]) if gm_on else 0.0
+        phi_gm = math.exp(-dt / gm[b, GM_TAU]) if gm_on else 0.0
         kick = math.sqrt(max(0.0, 1.0 - phi_gm * phi_gm))
-        k = kvec[b]
+        k = kb[b]
         for _ in range(n_iter):
             if status[b] >= 0:
                 break
-            # ------------------------------------------------------------------ phase B
+            # ========== phase B: act over [t_k, t_k+1) ==========
             if not prepare:
                 t = k * dt
                 rowd = min(k, n_tab - 1)
-                # Metrics of the interval [t_k, t_k+1) on the TRUE errors of phase A at t_k.
-                facc[b, 3] = t + dt
-                for c in range(3):
-                    fs = 0.0
-                    for i in range(n_auv):
-                        ec = o_err[b, i, c]
-                        fs += abs(ec)
-                        acc[b, i, A_IAE + c] += abs(ec) * dt
-                        if ec >= o_fun[b, i, c, 0] or ec <= -o_fun[b, i, c, 1]:
-                            acc[b, i, A_EXIT + c] += 1.0
-                        if abs(ec) > settle_band:
-                            acc[b, i, A_LASTV + c] = t
-                        if t >= t_ss - 1e-9:
-                            acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
-                    facc[b, c] = max(facc[b, c], fs)
+                accumulate(acc, facc, o_err, o_fun, b, t, dt, settle_band, t_ss)
                 # the formation's current (the same for every AUV), once per step
                 for c in range(5):
                     dbase[c] = dscale[b] * sig_value(dsig[b, c], t)
+                rr = k // rec_every
+                do_rec = k % rec_every == 0 and rr < n_rec
                 for i in range(n_auv):
-                    mo = mode
                     for c in range(3):
-                        if mo == 0:
+                        if mode == MODE_REFERENCE:
                             ucmd[c] = u_ref[b, i, c]
-                        elif mo == 1:
+                        elif mode == MODE_RESIDUAL:
                             ucmd[c] = u_ref[b, i, c] + u_ext[b, i, c]
                         else:
                             ucmd[c] = u_ext[b, i, c]
-                    # actuator model
-                    am = act[b, i, 9]
-                    for c in range(3):
-                        um = act[b, i, c]
-                        if am == 0.0:
-                            tau[c] = min(max(ucmd[c], -um), um)
-                        else:
-                            ee = act[b, i, 3 + c]
-                            mu = 2.0 * um / (ee * ee)
-                            aa = min(abs(ucmd[c]), ee)
-                            hh = mu * ee * aa - 0.5 * mu * aa * aa
-                            tau[c] = hh if ucmd[c] >= 0.0 else -hh
-                    for f in range(n_faults):
-                        fk = faults[b, f, 0]
-                        if fk < 3.0 or int(faults[b, f, 1]) != i:
-                            continue
-                        if not (faults[b, f, 3] <= t < faults[b, f, 4]):
-                            continue
-                        ch = int(faults[b, f, 2])
-                        fv = faults[b, f, 5]
-                        if fk == 3.0:  # actuator_stuck
-                            tau[ch] = fv
-                        elif fk == 4.0:  # actuator_gain
-                            tau[ch] *= fv
-                        elif fk == 5.0:  # actuator_limit
-                            tau[ch] = min(max(tau[ch], -fv), fv)
-                        elif fk == 6.0:  # auv_lost: thrusters off, it drifts
-                            for c in range(3):
-                                tau[c] = 0.0
+                    apply_kernel(ucmd, act, b, i, tau)  # eqs. (6)-(8)
+                    actuator_faults(faults, b, i, t, tau)
                     for c in range(5):
                         dist[c] = dbase[c] + gm_state[b, i, c]
                         if use_dist_tab:
@@ -517,58 +496,46 @@ def _kernel(
                     c_th, s_th, c_ps, s_ps = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
                     rk4_inplace(x[b, i], tau, dist, prm[b, i], dt, c_th, s_th, c_ps, s_ps)
                     _trig(x, b, i, trg)
-                    # metrics on the applied input
+                    accumulate_inputs(acc, b, i, k, ucmd, tau, act)
                     for c in range(3):
                         o_cmd[b, i, c] = ucmd[c]
                         o_app[b, i, c] = tau[c]
-                        acc[b, i, A_MAXT + c] = max(acc[b, i, A_MAXT + c], abs(tau[c]))
-                        if abs(ucmd[c]) > act[b, i, c]:
-                            acc[b, i, A_SAT + c] += 1.0
-                        if k > 0:
-                            acc[b, i, A_TV + c] += abs(tau[c] - acc[b, i, A_PREVT + c])
-                        acc[b, i, A_PREVT + c] = tau[c]
-                    rr = k // rec_every
-                    if k % rec_every == 0 and rr < n_rec:
-                        for c in range(3):
-                            rec_cmd[b, rr, i, c] = ucmd[c]
-                            rec_app[b, rr, i, c] = tau[c]
-                    # Gauss-Markov currents: exact discretisation of an OU process.
+                        if do_rec:
+                            rec_command[b, rr, i, c] = ucmd[c]
+                            rec_applied[b, rr, i, c] = tau[c]
                     if gm_on:
-                        base = (np.int64(k) * n_auv + i) * 6
-                        z0, z1 = normal_pair(keys[b], base)
-                        z2, z3 = normal_pair(keys[b], base + 2)
-                        z4, _ = normal_pair(keys[b], base + 4)
-                        zs = (z0, z1, z2, z3, z4)
-                        for c in range(5):
-                            gm_state[b, i, c] = phi_gm * gm_state[b, i, c] + gm[b, c] * kick * zs[c]
+                        gm_step(gm_state, gm, keys[b], b, i, k, n_auv, phi_gm, kick)
                     ok = True
                     for c in range(N_STATE):
                         if not math.isfinite(x[b, i, c]):
                             ok = False
-                    if not ok or abs(x[b, i, 3]) >= 0.5 * math.pi - 1e-6:
+                    if not ok or abs(x[b, i, IX_THETA]) >= 0.5 * math.pi - 1e-6:
                         status[b] = k
                 k += 1
                 if status[b] >= 0:
                     break
-            # ------------------------------------------------------------------ phase A
+            # ========== phase A: sense and decide at t_k ==========
             t = k * dt
             rowt = min(k, n_tab - 1)
+            # the leader's point and the offsets d_ij (formation.Trajectory)
             if use_lead_tab:
                 for c in range(3):
-                    y0[c] = lead_tab[rowt, c]
-                    y0d[c] = lead_tab[rowt, 3 + c]
+                    y0[c] = lead_tab[rowt, TR_POS + c]
+                    y0d[c] = lead_tab[rowt, TR_VEL + c]
             else:
                 for c in range(3):
                     y0[c], y0d[c] = sig_value_rate(leadsig[b, c], t)
             for ed in range(n_edges):
                 for c in range(3):
                     if use_off_tab:
-                        offv[ed, c] = off_tab[rowt, ed, c]
-                        offv[ed, 3 + c] = off_tab[rowt, ed, 3 + c]
+                        offv[ed, TR_POS + c] = off_tab[rowt, ed, TR_POS + c]
+                        offv[ed, TR_VEL + c] = off_tab[rowt, ed, TR_VEL + c]
                     else:
-                        offv[ed, c], offv[ed, 3 + c] = sig_value_rate(osig[b, ed, c], t)
-            lkey = keys[b] ^ _LINK_KEY
-            # links: send, deliver, estimate
+                        offv[ed, TR_POS + c], offv[ed, TR_VEL + c] = sig_value_rate(
+                            osig[b, ed, c], t
+                        )
+            lkey = keys[b] ^ LINK_KEY
+            # ---- links: send, deliver, estimate (communication.py, estimators.py)
             for lk in range(n_links):
                 j = link_send[lk]
                 ir = link_recv[lk]
@@ -576,54 +543,33 @@ def _kernel(
                 if k % per == 0:
                     m = k // per
                     lacc[b, lk, LK_SENT] += 1.0
-                    cnt = (np.int64(m) * n_links + lk) * 4
+                    cnt = (np.int64(m) * n_links + lk) * N_DRAWS
                     lm = lrow[b, lk, L_LOSS_MODEL]
                     lost = False
-                    if lm == 1.0:
-                        lost = uniform(lkey, cnt) < lrow[b, lk, L_P]
-                    elif lm == 2.0:
+                    if lm == LM_BERNOULLI:
+                        lost = uniform(lkey, cnt + U_LOSS) < lrow[b, lk, L_P]
+                    elif lm == LM_GILBERT_ELLIOTT:
                         if ge_bad[b, lk] == 1:
-                            if uniform(lkey, cnt + 1) < lrow[b, lk, L_PBG]:
+                            if uniform(lkey, cnt + U_TRANSITION) < lrow[b, lk, L_PBG]:
                                 ge_bad[b, lk] = 0
                         else:
-                            if uniform(lkey, cnt + 1) < lrow[b, lk, L_PGB]:
+                            if uniform(lkey, cnt + U_TRANSITION) < lrow[b, lk, L_PGB]:
                                 ge_bad[b, lk] = 1
                         pl = lrow[b, lk, L_LB] if ge_bad[b, lk] == 1 else lrow[b, lk, L_LG]
-                        lost = uniform(lkey, cnt) < pl
-                    extra = 0.0
-                    for f in range(n_faults):
-                        fk = faults[b, f, 0]
-                        if fk < 0.0 or not (faults[b, f, 3] <= t < faults[b, f, 4]):
-                            continue
-                        tg = int(faults[b, f, 1])
-                        if fk == 6.0 and tg == j:  # auv_lost: the sender is silent
-                            lost = True
-                        elif tg == lk:
-                            if fk == 0.0:  # link_outage
-                                lost = True
-                            elif fk == 1.0:  # burst_loss
-                                if uniform(lkey, cnt + 3) < faults[b, f, 5]:
-                                    lost = True
-                            elif fk == 2.0:  # delay_spike
-                                extra += faults[b, f, 5]
-                    if lost:
+                        lost = uniform(lkey, cnt + U_LOSS) < pl
+                    f_lost, extra = link_faults(faults, b, lk, j, t, lkey, cnt + U_BURST)
+                    if lost or f_lost:
                         lacc[b, lk, LK_LOST] += 1.0
                     else:
-                        if lrow[b, lk, L_DELAY_MODEL] == 0.0:
+                        if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
                             arr = arrival_time(lsig[b, lk], t)
                         else:
-                            dd = 0.0
-                            for c in range(3):
-                                dd += (x[b, ir, c] - x[b, j, c]) ** 2
-                            arr = (
-                                t
-                                + math.sqrt(dd) / lrow[b, lk, L_SOUND]
-                                + lrow[b, lk, L_PROC]
-                                + lrow[b, lk, L_JITTER] * uniform(lkey, cnt + 2)
+                            arr = t + acoustic_delay(
+                                distance(x, b, ir, j), lrow, b, lk, uniform(lkey, cnt + U_JITTER)
                             )
                         arr += extra
                         if arr < last_arr[b, lk]:
-                            arr = last_arr[b, lk]
+                            arr = last_arr[b, lk]  # FIFO: no packet overtakes an earlier one
                         if arr - t > lrow[b, lk, L_MAXDELAY] + 1e-9 or q_cnt[b, lk] >= hq:
                             lacc[b, lk, LK_OVER] += 1.0
                         else:
@@ -634,90 +580,47 @@ def _kernel(
                                 q_state[b, lk, slot, c] = x[b, j, c]
                             q_cnt[b, lk] += 1
                             last_arr[b, lk] = arr
-                # deliveries: the raw newest sample, and the received history (for RSIOP,
-                # optionally pair-averaged: the mean of two consecutive samples at their mid
-                # time, which removes the sender's Nyquist ripple that an n-step trend forecast
-                # would amplify about (1 + n sum beta) times)
-                while q_cnt[b, lk] > 0 and q_arr[b, lk, q_head[b, lk]] <= t + 1e-9:
-                    hd = q_head[b, lk]
-                    nw = r_newest[b, lk]
-                    prev = nw - 1 if nw > 0 else rsize - 1
-                    if r_n[b, lk] < 2 or r_send[b, lk, nw] - r_send[b, lk, prev] >= spacing:
-                        nw = nw + 1 if nw < rsize - 1 else 0
-                        r_newest[b, lk] = nw
-                        if r_n[b, lk] < rsize:
-                            r_n[b, lk] += 1
-                    s_pk = q_send[b, lk, hd]
-                    if esmooth:
-                        r_send[b, lk, nw] = 0.5 * (s_pk + n_send[b, lk])
-                        for c in range(N_STATE):
-                            r_state[b, lk, nw, c] = 0.5 * (
-                                q_state[b, lk, hd, c] + n_state[b, lk, c]
-                            )
-                    else:
-                        r_send[b, lk, nw] = s_pk
-                        for c in range(N_STATE):
-                            r_state[b, lk, nw, c] = q_state[b, lk, hd, c]
-                    n_send[b, lk] = s_pk
-                    for c in range(N_STATE):
-                        n_state[b, lk, c] = q_state[b, lk, hd, c]
-                    q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
-                    q_cnt[b, lk] -= 1
+                if deliver(
+                    b, lk, t, spacing, smooth, q_state, q_send, q_arr, q_head, q_cnt, r_state,
+                    r_send, r_newest, r_n, n_state, n_send, lacc,
+                ):  # fmt: skip
                     hkey[lk] = -1
-                    lacc[b, lk, LK_DELIV] += 1.0
                 # before the first real packet: the pre-start packets (initial state, sent at
                 # t - tau(t) < 0 on the send grid) keep arriving, so the age is the delay
                 if n_send[b, lk] < 0.0:
-                    if lrow[b, lk, L_DELAY_MODEL] == 0.0:
+                    if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
                         sv = t - sig_value(lsig[b, lk], t)
                     else:
-                        dd = 0.0
-                        for c in range(3):
-                            dd += (x0[b, ir, c] - x0[b, j, c]) ** 2
-                        sv = t - lrow[b, lk, L_PROC] - math.sqrt(dd) / lrow[b, lk, L_SOUND]
+                        sv = t - acoustic_delay(distance(x0, b, ir, j), lrow, b, lk, 0.0)
                     per_t = per * dt
                     sv = math.floor(sv / per_t + 1e-9) * per_t
                     if n_send[b, lk] < sv < 0.0:
                         n_send[b, lk] = sv
-                # estimate
+                # the estimate of the sender's state now
                 age = t - n_send[b, lk]
-                o_age[b, lk] = age
-                lacc[b, lk, LK_AGESUM] += age
-                lacc[b, lk, LK_AGEMAX] = max(lacc[b, lk, LK_AGEMAX], age)
                 nw = r_newest[b, lk]
                 have_trig = False
-                if ekind == 0.0:
+                if ekind == EK_ORACLE:
                     for c in range(N_STATE):
                         phi[lk, c] = x[b, j, c]
                     for c in range(4):
                         etrig[lk, c] = trg[j, c]
                     have_trig = True
-                elif ekind == 1.0 or age <= 1e-12:
+                elif ekind == EK_DELAYED or age <= 1e-12:
                     for c in range(N_STATE):
                         phi[lk, c] = n_state[b, lk, c]
-                elif ekind == 2.0:
-                    for c in range(N_STATE):
-                        tmp[c] = n_state[b, lk, c]
-                    th, ps = tmp[3], tmp[4]
-                    cth, sth, cps, sps = pose_trig(th, ps)
-                    xd, yd, zd = position_rate(tmp[5], tmp[6], tmp[7], cth, sth, cps, sps)
-                    phi[lk, 0] = tmp[0] + age * xd
-                    phi[lk, 1] = tmp[1] + age * yd
-                    phi[lk, 2] = tmp[2] + age * zd
-                    phi[lk, 3] = tmp[3] + age * tmp[8]
-                    phi[lk, 4] = tmp[4] + age * tmp[9] / cth
-                    for c in range(5, N_STATE):
-                        phi[lk, c] = tmp[c]
-                else:
+                elif ekind == EK_DEAD_RECKONING:
+                    dead_reckoning(n_state, b, lk, age, phi)
+                else:  # RSIOP: the history on the grid sigma = age / n, the AR forecasts
                     s_new = r_send[b, lk, nw]
                     sigma = (t - s_new) / n_fc
                     nv = r_n[b, lk]
                     dta = 0.0 if prepare else dt
-                    c_first = 0 if emodel == 0.0 else 5
+                    c_first = IX_U if kinematic else 0
                     if use_aic and not prepare and k % aic_steps == 0:
                         # Akaike re-selection of each component's order on the same grid
-                        _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
-                        _resample(r_state, b, lk, c_first, gia, gfa, ga)
+                        grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
+                        resample(r_state, b, lk, c_first, gia, gfa, ga)
                         for c in range(c_first, N_STATE):
                             for mm in range(n_aic - 1):
                                 ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
@@ -726,119 +629,38 @@ def _kernel(
                                 beta[b, lk, c, mm] = 0.0
                                 qbeta[b, lk, c, mm] = 0.0
                             p_sel[b, lk, c] = pn
-                    _grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
-                    _resample(r_state, b, lk, c_first, gi, gf, g)
+                    grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
+                    resample(r_state, b, lk, c_first, gi, gf, g)
                     for c in range(c_first, N_STATE):
                         p_c = p_sel[b, lk, c] if use_aic else p_ord
                         phi[lk, c] = rsiop_component(
                             g, beta, qbeta, b, lk, c, p_c, est, dta, work, vpath
                         )
-                    if emodel == 1.0:
-                        # Carry the pose along the forecast velocities: eta_dot = J(eta) nu.
-                        px, py, pz = (
-                            r_state[b, lk, nw, 0],
-                            r_state[b, lk, nw, 1],
-                            r_state[b, lk, nw, 2],
+                    if kinematic:
+                        pose_forecast(
+                            r_state, b, lk, nw, vpath, sigma, n_fc, htrig, hkey, phi, etrig
                         )
-                        th, ps = r_state[b, lk, nw, 3], r_state[b, lk, nw, 4]
-                        # midpoint rule; the angles' cos/sin advance by rotations (libm only
-                        # when a new sample arrives, none per forecast step)
-                        if hkey[lk] != nw:
-                            htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3] = pose_trig(
-                                th, ps
-                            )
-                            hkey[lk] = nw
-                        ct, st, cp, sp = htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3]
-                        for kk in range(n_fc):
-                            ua = 0.5 * (vpath[5, kk] + vpath[5, kk + 1])
-                            va = 0.5 * (vpath[6, kk] + vpath[6, kk + 1])
-                            wa = 0.5 * (vpath[7, kk] + vpath[7, kk + 1])
-                            qa = 0.5 * (vpath[8, kk] + vpath[8, kk + 1])
-                            ra = 0.5 * (vpath[9, kk] + vpath[9, kk + 1])
-                            # each half-step rotation is computed once and applied twice
-                            dth = 0.5 * sigma * qa
-                            cdt, sdt = cis(dth)
-                            cth, sth = rotate_by(ct, st, cdt, sdt)
-                            dps = 0.5 * sigma * ra / cth
-                            cdp, sdp = cis(dps)
-                            cps, sps = rotate_by(cp, sp, cdp, sdp)
-                            xd, yd, zd = position_rate(ua, va, wa, cth, sth, cps, sps)
-                            px += sigma * xd
-                            py += sigma * yd
-                            pz += sigma * zd
-                            th += 2.0 * dth
-                            ps += 2.0 * dps
-                            ct, st = rotate_by(cth, sth, cdt, sdt)
-                            cp, sp = rotate_by(cps, sps, cdp, sdp)
-                        phi[lk, 0] = px
-                        phi[lk, 1] = py
-                        phi[lk, 2] = pz
-                        phi[lk, 3] = th
-                        phi[lk, 4] = ps
-                        # the estimate's cos/sin: the rotations' (equal to libm's to 1e-12)
-                        etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
                         have_trig = True
                 if not have_trig:
                     etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = pose_trig(
-                        phi[lk, 3], phi[lk, 4]
+                        phi[lk, IX_THETA], phi[lk, IX_PSI]
                     )
-                pe_p = 0.0
-                pe_v = 0.0
-                for c in range(N_STATE):
-                    dlt = phi[lk, c] - x[b, j, c]
-                    o_est[b, lk, c] = phi[lk, c]
-                    if c < 3:
-                        pe_p += dlt * dlt
-                    elif c >= 5 and c < 8:
-                        pe_v += dlt * dlt
-                if math.sqrt(pe_p) > band_p:
-                    lacc[b, lk, LK_SETP] = t
-                if math.sqrt(pe_v) > band_v:
-                    lacc[b, lk, LK_SETV] = t
-            # controllers
+                accumulate_link(lacc, o_est, o_age, b, lk, t, age, phi, x, j, band_p, band_v)
+            # ---- controllers (controllers.py) on the errors (19) with estimated neighbours
             rr = k // rec_every
             do_rec = k % rec_every == 0 and rr < n_rec
             if do_rec and b == 0:
                 rec_t[rr] = t
             for i in range(n_auv):
-                ell_i = prm[b, i, 16]
-                ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
-                point_kernel_trig(x[b, i], ell_i, ct_i, st_i, cp_i, sp_i, yi, yid)
-                for c in range(3):
-                    e_seen[i, c] = 0.0
-                    e_true[i, c] = 0.0
-                    ff[i, c] = 0.0
-                n_nb = auv_ptr[i + 1] - auv_ptr[i]
-                for q in range(auv_ptr[i], auv_ptr[i + 1]):
-                    ed = auv_edges[q]
-                    j = edge_send[ed]
-                    if j < 0:
-                        for c in range(3):
-                            yh[c] = y0[c]
-                            yhd[c] = y0d[c]
-                            yj[c] = y0[c]
-                    else:
-                        lk = edge_link[ed]
-                        point_kernel_trig(
-                            phi[lk], prm[b, j, 16], etrig[lk, 0], etrig[lk, 1], etrig[lk, 2],
-                            etrig[lk, 3], yh, yhd,
-                        )  # fmt: skip
-                        point_kernel_trig(
-                            x[b, j], prm[b, j, 16], trg[j, 0], trg[j, 1], trg[j, 2], trg[j, 3],
-                            yj, yjd,
-                        )  # fmt: skip
-                    for c in range(3):
-                        rel = yi[c] - yh[c] - offv[ed, c]
-                        e_seen[i, c] += rel
-                        e_true[i, c] += yi[c] - yj[c] - offv[ed, c]
-                        ff[i, c] += yhd[c] + offv[ed, 3 + c]
-                        o_rel[b, ed, c] = rel
-                        o_rel[b, ed, 3 + c] = yhd[c] + offv[ed, 3 + c] - yid[c]
+                error(
+                    i, b, x, prm, trg, phi, etrig, y0, y0d, offv, auv_ptr, auv_edges, edge_send,
+                    edge_link, yi, yid, yh, yhd, yj, yjd, e_seen, e_true, ff, o_rel,
+                )  # fmt: skip
                 # funnel clock: from t = 0, or from the first post-start message of every
                 # neighbour (ControllerConfig.funnel_start)
                 if fresh[b, i] < 0.0:
                     heard = True  # an oracle knows the truth from the start
-                    if ekind == 0.0:
+                    if ekind == EK_ORACLE:
                         fresh[b, i] = 0.0
                     for q in range(auv_ptr[i], auv_ptr[i + 1]):
                         lk = edge_link[auv_edges[q]]
@@ -846,7 +668,7 @@ def _kernel(
                             heard = False
                     if heard:
                         fresh[b, i] = t
-                if ctl[C_START] == 0.0:
+                if ctl[C_START] == FS_ZERO:
                     tf = t
                 elif fresh[b, i] >= 0.0:
                     tf = t - fresh[b, i]
@@ -857,58 +679,54 @@ def _kernel(
                 if i > 0 and tf == tfa[i - 1]:
                     exa[i] = exa[i - 1]
                 else:
-                    exa[i] = math.exp(-ctl[C_DECAY] * tf)
+                    exa[i] = math.exp(-decay * tf)
                 # error feedback gated off during a "hold" start-up
-                fba[i] = 0.0 if ctl[C_HOLD] == 1.0 and fresh[b, i] < 0.0 else 1.0
+                fba[i] = 0.0 if ctl[C_HOLD] == SU_HOLD and fresh[b, i] < 0.0 else 1.0
                 control_begin(
-                    ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, e_seen, ff, float(n_nb), exa[i],
-                    g0, zeta0, zeta1, k == 0, fba[i], info, cscr,
+                    ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], e_seen, ff,
+                    float(auv_ptr[i + 1] - auv_ptr[i]), exa[i], g0, zeta0, zeta1, k == 0, fba[i],
+                    info, cscr,
                 )  # fmt: skip
-            # Levant's differentiator: every AUV's channels side by side
-            levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)
+            levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)  # all AUVs side by side
             for i in range(n_auv):
-                ct_i, st_i, cp_i, sp_i = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
                 for c in range(3):
-                    alpha[c] = act[b, i, 6 + c]  # eq. (9); mu E = 1 with the paper's values
+                    alpha[c] = act[b, i, ACT_ALPHA + c]  # eq. (9); mu E = 1 with the paper's
                 control_finish(
-                    ctl, x, prm, b, i, ct_i, st_i, cp_i, sp_i, alpha,
+                    ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], alpha,
                     float(auv_ptr[i + 1] - auv_ptr[i]), fba[i], ukern, info, cscr,
                 )  # fmt: skip
-                # metrics funnel: from the true initial error's sign (the same as the
-                # controller's at t = 0, where every estimate equals the truth)
+                # the metrics' funnel: from the true initial error's sign (the controller's at
+                # t = 0, where every estimate equals the truth)
                 if k == 0:
                     funnel_sides(ctl, e_true, i, g0m, b, i)
-                exf = exa[i]
                 for c in range(3):
+                    up, _ = funnel_bound(g0m[b, i, c, UP], g_inf, decay, exa[i])
+                    lo, _ = funnel_bound(g0m[b, i, c, LO], g_inf, decay, exa[i])
                     u_ref[b, i, c] = ukern[c]
-                    up = (g0m[b, i, c, 0] - ctl[C_GINF]) * exf + ctl[C_GINF]
-                    lo = (g0m[b, i, c, 1] - ctl[C_GINF]) * exf + ctl[C_GINF]
-                    ec = e_true[i, c]
-                    o_err[b, i, c] = ec
+                    o_err[b, i, c] = e_true[i, c]
                     o_seen[b, i, c] = e_seen[i, c]
-                    o_fun[b, i, c, 0] = up
-                    o_fun[b, i, c, 1] = lo
-                    o_w1[b, i, c] = info[i, c]
-                    o_zeta[b, i, c] = info[i, 9 + c]
-                    o_zeta[b, i, 3 + c] = info[i, 12 + c]
+                    o_fun[b, i, c, UP] = up
+                    o_fun[b, i, c, LO] = lo
+                    o_w1[b, i, c] = info[i, INFO_W1 + c]
+                    o_zeta[b, i, OZ_ZETA + c] = info[i, INFO_ZETA + c]
+                    o_zeta[b, i, OZ_ZETA0 + c] = info[i, INFO_ZETA0 + c]
                     if do_rec:
-                        rec_e[b, rr, i, c] = ec
-                        rec_s[b, rr, i, c] = e_seen[i, c]
-                        rec_up[b, rr, i, c] = up
-                        rec_lo[b, rr, i, c] = lo
-                        rec_w1[b, rr, i, c] = info[i, c]
-                        rec_zeta[b, rr, i, c] = info[i, 9 + c]
-                        rec_zeta0[b, rr, i, c] = info[i, 12 + c]
+                        rec_error[b, rr, i, c] = e_true[i, c]
+                        rec_seen[b, rr, i, c] = e_seen[i, c]
+                        rec_upper[b, rr, i, c] = up
+                        rec_lower[b, rr, i, c] = lo
+                        rec_w1[b, rr, i, c] = info[i, INFO_W1 + c]
+                        rec_zeta[b, rr, i, c] = info[i, INFO_ZETA + c]
+                        rec_zeta0[b, rr, i, c] = info[i, INFO_ZETA0 + c]
                 if do_rec:
                     for c in range(N_STATE):
-                        rec_x[b, rr, i, c] = x[b, i, c]
+                        rec_state[b, rr, i, c] = x[b, i, c]
             if do_rec:
                 for lk in range(n_links):
-                    j = link_send[lk]
                     rec_age[b, rr, lk] = o_age[b, lk]
                     for c in range(N_STATE):
-                        rec_pe[b, rr, lk, c] = o_est[b, lk, c] - x[b, j, c]
-        kvec[b] = k
+                        rec_pred_error[b, rr, lk, c] = o_est[b, lk, c] - x[b, link_send[lk], c]
+        kb[b] = k
 
 
 # --------------------------------------------------------------------------------------------
@@ -1029,16 +847,14 @@ class Simulation:
         links_rows, links_sigs = [], []
         for s in scs:
             cfgs = [s.links[e] for e in link_edges]
-            rows, sigs = (
-                pack_links(cfgs, self.dt) if cfgs else (np.zeros((0, 12)), np.zeros((0, 2)))
-            )
+            rows, sigs = pack_links(cfgs, self.dt)
             links_rows.append(rows)
             links_sigs.append(sigs)
         self.lrow = np.stack(links_rows)
         self.lsig = _stack_ragged(links_sigs)
         self.dsig = _stack_ragged([s.disturbance.packed() for s in scs])
         self.dscale = np.array([s.disturbance.scale for s in scs])
-        self.gm = np.array([list(s.disturbance.gm_sigma) + [s.disturbance.gm_tau] for s in scs])
+        self.gm = np.stack([s.disturbance.gm_packed() for s in scs])
         self.osig = _stack_ragged(
             [np.stack([o.packed(_max_terms(s.offsets)) for o in s.offsets]) for s in scs]
         )
@@ -1053,7 +869,7 @@ class Simulation:
         self.mpar = self.metrics_config.to_array(min(s.horizon for s in scs))
 
         # Buffers sized from the delay bounds.
-        max_delay = float(self.lrow[:, :, 11].max()) if self.n_links else 0.0
+        max_delay = float(self.lrow[:, :, L_MAXDELAY].max()) if self.n_links else 0.0
         # delay spikes lengthen packets' flight: size the queues for them
         spikes = [f.value for s in scs for f in s.faults if f.kind == "delay_spike"]
         max_delay += max(spikes, default=0.0)
@@ -1063,7 +879,7 @@ class Simulation:
                     f"buffer_delay must be >= the scenarios' largest delay bound {max_delay:.3g} s"
                 )
             max_delay = float(buffer_delay)
-        min_period = int(self.lrow[:, :, 4].min()) if self.n_links else 1
+        min_period = int(self.lrow[:, :, L_PERIOD].min()) if self.n_links else 1
         self.max_delay, self.min_period = max_delay, min_period
         self.queue_size = int(math.ceil(max_delay / (self.dt * min_period))) + 3
         span_pts = self.estimator.order + 2
@@ -1123,10 +939,16 @@ class Simulation:
         self.o_app = np.zeros((b, n, 3))
         self.acc = np.zeros((b, n, N_ACC))
         self.lacc = np.zeros((b, nl, N_LACC))
-        self.facc = np.zeros((b, 4))
+        self.facc = np.zeros((b, N_FACC))
         self._no_rec = Records.empty(b, 0, n, nl)
         self.kb = np.zeros(b, dtype=np.int64)
         self._all = np.ones(b, dtype=np.bool_)
+        self.seeds = np.zeros(b, dtype=np.int64)
+        self.keys = np.zeros(b, dtype=np.uint64)
+        # The kernel's array groups, taken by name once: every array of the state is created
+        # above and only ever changed in place (tests/test_core.py checks that the groups still
+        # hold the attributes after resets, set_scenario and steps).
+        self._groups = tuple(get(self) for get in _GET.values())
         self.reset(seeds)
 
     # ---------------------------------------------------------------------------- set-up
@@ -1205,9 +1027,6 @@ class Simulation:
             raise ValueError(
                 f"seeds must be {m} integers >= 0 (one per restarted formation), got {seeds!r}"
             )
-        if not hasattr(self, "seeds"):
-            self.seeds = np.zeros(b, dtype=np.int64)
-            self.keys = np.zeros(b, dtype=np.uint64)
         self.seeds[sel] = seeds.astype(np.int64)
         self.keys[sel] = formation_keys(seeds)
         if initial_states is None:
@@ -1218,7 +1037,7 @@ class Simulation:
                 raise ValueError(f"initial_states must be ({m}, {n}, 10), got {x0.shape}")
             if not np.all(np.isfinite(x0)):
                 raise ValueError("initial_states contains NaN or inf")
-            if np.any(np.abs(x0[..., 3]) >= 0.5 * math.pi - 1e-6):
+            if np.any(np.abs(x0[..., IX_THETA]) >= 0.5 * math.pi - 1e-6):
                 raise ValueError("initial_states: pitch must be inside (-pi/2, pi/2) [rad]")
         self.x[sel] = x0
         self.x0[sel] = x0
@@ -1264,9 +1083,10 @@ class Simulation:
         self.p_sel[sel] = self.estimator.order
         # Gauss-Markov currents start in their stationary distribution.
         for bb in sel:
-            if np.any(self.gm[bb, :5] > 0):
+            sigma = self.gm[bb, GM_SIGMA : GM_SIGMA + 5]
+            if np.any(sigma > 0):
                 rng = np.random.default_rng(np.random.SeedSequence([int(self.seeds[bb]), 7]))
-                self.gm_state[bb] = rng.standard_normal((n, 5)) * self.gm[bb, :5]
+                self.gm_state[bb] = rng.standard_normal((n, 5)) * sigma
         self.kb[sel] = 0
         mask = np.zeros(b, dtype=np.bool_)
         mask[sel] = True
@@ -1288,13 +1108,14 @@ class Simulation:
         ):
             raise ScenarioError("set_scenario: user functions cannot be swapped in per formation")
         cfgs = [scenario.links[e] for e in self.link_edges]
-        rows, sigs = pack_links(cfgs, self.dt) if cfgs else (np.zeros((0, 12)), np.zeros((0, 2)))
-        if rows.size and rows[:, 11].max() > self.max_delay + 1e-12:
+        rows, sigs = pack_links(cfgs, self.dt)
+        if rows.size and rows[:, L_MAXDELAY].max() > self.max_delay + 1e-12:
             raise ScenarioError(
-                f"set_scenario: a delay bound of {rows[:, 11].max():.3g} s exceeds the buffers' "
+                f"set_scenario: a delay bound of {rows[:, L_MAXDELAY].max():.3g} s exceeds the "
+                "buffers' "
                 f"{self.max_delay:.3g} s (build the Simulation with max_delay=...)"
             )
-        if rows.size and rows[:, 4].min() < self.min_period:
+        if rows.size and rows[:, L_PERIOD].min() < self.min_period:
             raise ScenarioError("set_scenario: a message period is shorter than the buffers allow")
         packed = {
             "lsig": sigs,
@@ -1317,26 +1138,20 @@ class Simulation:
         self.act[b] = np.stack([a.to_array() for a in scenario.actuators])
         self.lrow[b] = rows
         self.dscale[b] = scenario.disturbance.scale
-        self.gm[b] = list(scenario.disturbance.gm_sigma) + [scenario.disturbance.gm_tau]
+        self.gm[b] = scenario.disturbance.gm_packed()
         self.scenarios[b] = scenario
 
     def _fill_history(self, sel: np.ndarray) -> None:
         """Pre-start history: the senders rested at their initial states, newest ``tau(0)`` old."""
         rs, sp = self.history_size, self.estimator.spacing
-        for lk in range(self.n_links):
-            j, i = self.link_send[lk], self.link_recv[lk]
-            for bb in sel:
-                row = self.lrow[bb, lk]
-                if row[0] == 0.0:
-                    tau0 = float(sig0(self.lsig[bb, lk]))
-                else:
-                    d0 = np.linalg.norm(self.x0[bb, i, :3] - self.x0[bb, j, :3])
-                    tau0 = row[2] + d0 / row[1]
-                times = -tau0 - sp * np.arange(rs - 1, -1, -1)
-                self.r_send[bb, lk] = times
-                self.r_state[bb, lk] = self.x0[bb, j]
-                self.n_send[bb, lk] = -tau0
-                self.n_state[bb, lk] = self.x0[bb, j]
+        sel = np.asarray(sel, dtype=np.int64)
+        tau0 = np.empty((sel.size, self.n_links))  # the delay at t = 0 (communication.py)
+        prestart_delays(self.lrow, self.lsig, self.x0, self.link_recv, self.link_send, sel, tau0)
+        x0_send = self.x0[sel][:, self.link_send]  # (M, L, 10)
+        self.r_send[sel] = -tau0[:, :, None] - sp * np.arange(rs - 1, -1, -1)
+        self.r_state[sel] = x0_send[:, :, None, :]
+        self.n_send[sel] = -tau0
+        self.n_state[sel] = x0_send
         self.r_newest[sel] = rs - 1
         self.r_n[sel] = rs
 
@@ -1352,26 +1167,17 @@ class Simulation:
     ):
         rec = self._no_rec if records is None else records
         act = self._all if active is None else active
-        args = (
-            self.kb, act, n_iter, prepare, self.dt,
-            MODES[self.mode],
-            self.edge_recv, self.edge_send, self.edge_link, self.auv_ptr, self.auv_edges,
-            self.link_recv, self.link_send,
-            self.prm, self.act, self.lrow, self.lsig, self.dsig, self.dscale, self.gm,
-            self.osig, self.leadsig, self.keys,
-            self.lead_tab, self.off_tab, self.dist_tab, self.ctl, self.est, self.mpar,
-            self.faults,
-            self.x, self.x0, self.u_ext, self.u_ref, self.g0, self.g0m, self.zeta0, self.zeta1,
-            self.fresh, self.q_state, self.q_send, self.q_arr, self.q_head, self.q_cnt,
-            self.last_arr, self.ge_bad, self.r_state, self.r_send, self.r_newest, self.r_n,
-            self.n_state, self.n_send,
-            self.beta, self.qbeta, self.p_sel, self.gm_state, self.status,
-            self.o_err, self.o_seen, self.o_fun, self.o_w1, self.o_zeta, self.o_est, self.o_age,
-            self.o_rel, self.o_cmd, self.o_app, self.acc, self.lacc, self.facc,
-            record_every, rec.t, rec.state, rec.error, rec.seen, rec.upper, rec.lower, rec.w1,
-            rec.zeta, rec.zeta0,
-            rec.command, rec.applied, rec.pred_error, rec.age,
-        )  # fmt: skip
+        run = _run_group(
+            kb=self.kb,
+            active=act,
+            n_iter=n_iter,
+            prepare=prepare,
+            dt=self.dt,
+            mode=MODES[self.mode],
+            rec_every=record_every,
+        )
+        # every array is taken by its name (KERNEL_GROUPS): the call cannot misplace one
+        args = (run, *self._groups, _GET_REC(rec))
         batch = self.n_b if active is None else int(np.count_nonzero(act))
         call_kernel(_kernel, args, batch, "simulation")
 
@@ -1468,11 +1274,11 @@ class Simulation:
         rec.state[:, r] = self.x
         rec.error[:, r] = self.o_err
         rec.seen[:, r] = self.o_seen
-        rec.upper[:, r] = self.o_fun[..., 0]
-        rec.lower[:, r] = self.o_fun[..., 1]
+        rec.upper[:, r] = self.o_fun[..., UP]
+        rec.lower[:, r] = self.o_fun[..., LO]
         rec.w1[:, r] = self.o_w1
-        rec.zeta[:, r] = self.o_zeta[..., :3]
-        rec.zeta0[:, r] = self.o_zeta[..., 3:]
+        rec.zeta[:, r] = self.o_zeta[..., OZ_ZETA : OZ_ZETA + 3]
+        rec.zeta0[:, r] = self.o_zeta[..., OZ_ZETA0 : OZ_ZETA0 + 3]
         truth = self.x[:, self.link_send] if self.n_links else np.zeros((self.n_b, 0, N_STATE))
         rec.pred_error[:, r] = self.o_est - truth
         rec.age[:, r] = self.o_age
@@ -1501,17 +1307,10 @@ class Simulation:
 
 
 def _pack_faults(sc: Scenario, width: int) -> np.ndarray:
-    from .faults import pack_faults
-
     try:
         return pack_faults(sc.faults, sc.graph.edges, sc.n_auv, width)
     except ValueError as exc:
         raise ScenarioError(f"scenario key 'faults': {exc}") from exc
-
-
-def sig0(row: np.ndarray) -> float:
-    """Value of a packed signal row at ``t = 0``."""
-    return float(sig_value(np.ascontiguousarray(row, dtype=float), 0.0))
 
 
 def _max_terms(trajs) -> int:

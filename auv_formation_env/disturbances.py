@@ -18,12 +18,21 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from .checks import is_nonnegative, is_positive, is_tuple_of
+from .rng import normal_pair
 from .signals import Harmonic, pack_signals
 
-__all__ = ["Disturbance", "paper_disturbance"]
+__all__ = ["Disturbance", "paper_disturbance", "gm_step"]
+
+#: Packed Gauss-Markov parameters per formation ``(N_GM,)``: the 5 stationary standard deviations,
+#: then the correlation time (:meth:`Disturbance.gm_packed`).
+GM_SIGMA, GM_TAU = 0, 5
+N_GM = 6
+#: Standard normal draws per AUV and step of the Gauss-Markov part (5 used, from 3 pairs).
+GM_DRAWS = 6
 
 
 def _paper_channels() -> tuple[Harmonic, ...]:
@@ -103,6 +112,13 @@ class Disturbance:
         """Packed channel signals ``(5, 2 + 3K)``."""
         return pack_signals(self.channels)
 
+    def gm_packed(self) -> np.ndarray:
+        """Packed Gauss-Markov parameters ``(N_GM,)`` (layout ``GM_*``)."""
+        out = np.empty(N_GM)
+        out[GM_SIGMA : GM_SIGMA + 5] = self.gm_sigma
+        out[GM_TAU] = self.gm_tau
+        return out
+
     @property
     def has_random(self) -> bool:
         """True when the Gauss-Markov part is on."""
@@ -112,3 +128,32 @@ class Disturbance:
 def paper_disturbance() -> Disturbance:
     """The paper's disturbance profile."""
     return Disturbance.paper()
+
+
+# --------------------------------------------------------------------------------------------
+# Inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def gm_step(
+    gm_state: np.ndarray,
+    gm: np.ndarray,
+    key: np.uint64,
+    b: int,
+    i: int,
+    k: int,
+    n_auv: int,
+    phi: float,
+    kick: float,
+) -> None:
+    """One exact step of the Ornstein-Uhlenbeck currents ``gm_state[b, i] (5,)`` of AUV ``i``:
+    ``g <- phi g + sigma kick n`` with the standard normals of draws ``GM_DRAWS (k N + i)`` on
+    of the formation's ``key`` (counter-based: the same in any batch)."""
+    base = (np.int64(k) * n_auv + i) * GM_DRAWS
+    z0, z1 = normal_pair(key, base)
+    z2, z3 = normal_pair(key, base + 2)
+    z4, _ = normal_pair(key, base + 4)
+    zs = (z0, z1, z2, z3, z4)
+    for c in range(5):
+        gm_state[b, i, c] = phi * gm_state[b, i, c] + gm[b, GM_SIGMA + c] * kick * zs[c]

@@ -56,6 +56,8 @@ __all__ = [
 ]
 
 N_STATE = 10
+#: State layout (the module docstring's table).
+IX_X, IX_Y, IX_Z, IX_THETA, IX_PSI, IX_U, IX_V, IX_W, IX_Q, IX_R = range(N_STATE)
 #: Packed parameter layout, one row per AUV (see :meth:`VehicleParams.to_array`).
 P_M = 0  # 0..4: m11, m22, m33, m_q, m_r
 P_DQ = 5  # 5..9: |u|-proportional damping X_u, Y_v, Z_w, M_q, N_r
@@ -244,7 +246,7 @@ def position_rate(
 def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma: no cover
     """Eqs. (1)-(2) on scalars: ``nu = (u, v, w, q, r)``, the cos/sin of pitch and yaw, the
     body forces ``f = (T1 + D_u, D_v, D_w, T4 + D_q, T5 + D_r)`` and the packed parameters."""
-    m11, m22, m33, mq, mr = p[0], p[1], p[2], p[3], p[4]
+    m11, m22, m33, mq, mr = p[P_M], p[P_M + 1], p[P_M + 2], p[P_M + 3], p[P_M + 4]
     au = abs(u)
     xd, yd, zd = position_rate(u, v, w, cth, sth, cps, sps)
     return (
@@ -255,24 +257,12 @@ def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma:
         q,
         r / cth,
         # Eq. (2) with the skew-symmetric C of MODEL-NOTES and dissipative D.
-        (f0 - (m33 * w * q - m22 * v * r) - (p[5] * au + p[10]) * u) / m11,
-        (f1 - m11 * u * r - (p[6] * au + p[11]) * v) / m22,
-        (f2 + m11 * u * q - (p[7] * au + p[12]) * w) / m33,
-        (f3 - (m11 - m33) * u * w - (p[8] * au + p[13]) * q - p[15] * sth) / mq,
-        (f4 - (m22 - m11) * u * v - (p[9] * au + p[14]) * r) / mr,
+        (f0 - (m33 * w * q - m22 * v * r) - (p[P_DQ] * au + p[P_DL]) * u) / m11,
+        (f1 - m11 * u * r - (p[P_DQ + 1] * au + p[P_DL + 1]) * v) / m22,
+        (f2 + m11 * u * q - (p[P_DQ + 2] * au + p[P_DL + 2]) * w) / m33,
+        (f3 - (m11 - m33) * u * w - (p[P_DQ + 3] * au + p[P_DL + 3]) * q - p[P_WGM] * sth) / mq,
+        (f4 - (m22 - m11) * u * v - (p[P_DQ + 4] * au + p[P_DL + 4]) * r) / mr,
     )
-
-
-@nb.njit(cache=True, inline="always")
-def _stage(u, v, w, q, r, ct, st, cp, sp, k, h, f0, f1, f2, f3, f4, p):  # pragma: no cover
-    """The derivative at the RK4 stage ``x + h k``: ``nu + h k_nu``, pitch and yaw rotated by
-    ``h k[3]`` and ``h k[4]`` from the start's cos/sin."""
-    c_t, s_t = rotate(ct, st, h * k[3])
-    c_p, s_p = rotate(cp, sp, h * k[4])
-    return _deriv(
-        u + h * k[5], v + h * k[6], w + h * k[7], q + h * k[8], r + h * k[9],
-        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
@@ -310,10 +300,34 @@ def rk4_inplace(
     f3, f4 = tau[1] + dist[3], tau[2] + dist[4]
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     a = _deriv(u, v, w, q, r, ct, st, cp, sp, f0, f1, f2, f3, f4, p)
+    # the stages at x + h k: nu + h k_nu, pitch and yaw rotated by h k[3], h k[4] from the
+    # start's cos/sin (written out, not a helper: every inlined call's parameters are copies
+    # that numba's parfor passes propagate through the kernel, which costs compile time)
     h = 0.5 * dt
-    b = _stage(u, v, w, q, r, ct, st, cp, sp, a, h, f0, f1, f2, f3, f4, p)
-    c = _stage(u, v, w, q, r, ct, st, cp, sp, b, h, f0, f1, f2, f3, f4, p)
-    d = _stage(u, v, w, q, r, ct, st, cp, sp, c, dt, f0, f1, f2, f3, f4, p)
+    cd_t, sd_t = cis(h * a[3])
+    cd_p, sd_p = cis(h * a[4])
+    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
+    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
+    b = _deriv(
+        u + h * a[5], v + h * a[6], w + h * a[7], q + h * a[8], r + h * a[9],
+        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+    cd_t, sd_t = cis(h * b[3])
+    cd_p, sd_p = cis(h * b[4])
+    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
+    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
+    c = _deriv(
+        u + h * b[5], v + h * b[6], w + h * b[7], q + h * b[8], r + h * b[9],
+        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
+    cd_t, sd_t = cis(dt * c[3])
+    cd_p, sd_p = cis(dt * c[4])
+    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
+    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
+    d = _deriv(
+        u + dt * c[5], v + dt * c[6], w + dt * c[7], q + dt * c[8], r + dt * c[9],
+        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
     w6 = dt / 6.0
     for m in range(N_STATE):
         x[m] = x[m] + w6 * (a[m] + 2.0 * b[m] + 2.0 * c[m] + d[m])

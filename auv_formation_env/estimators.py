@@ -48,11 +48,39 @@ import numba as nb
 import numpy as np
 
 from .checks import is_count, is_nonnegative, is_positive
+from .dynamics import (
+    IX_PSI,
+    IX_Q,
+    IX_R,
+    IX_THETA,
+    IX_U,
+    IX_V,
+    IX_W,
+    IX_X,
+    IX_Y,
+    IX_Z,
+    N_STATE,
+    cis,
+    pose_trig,
+    position_rate,
+    rotate_by,
+)
 
-__all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast"]
+__all__ = [
+    "EstimatorConfig",
+    "KINDS",
+    "aic_order",
+    "rsiop_forecast",
+    "grid_weights",
+    "resample",
+    "dead_reckoning",
+    "pose_forecast",
+]
 
 #: Estimator names and their kernel codes.
 KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
+EK_ORACLE, EK_DELAYED = KINDS["oracle"], KINDS["delayed"]
+EK_DEAD_RECKONING, EK_RSIOP = KINDS["dead-reckoning"], KINDS["rsiop"]
 MAX_ORDER = 8
 
 # Packed layout of the estimator parameters.
@@ -62,10 +90,13 @@ N_EST = 16
 
 #: Prior coefficient sets and their kernel codes.
 PRIORS = {"velocity": 0, "acceleration": 1, "hold": 2}
+PR_VELOCITY, PR_ACCELERATION = PRIORS["velocity"], PRIORS["acceleration"]
 #: RSIOP model variants and their kernel codes.
 MODELS = {"components": 0, "kinematic": 1}
+EM_COMPONENTS, EM_KINEMATIC = MODELS["components"], MODELS["kinematic"]
 #: How the AR order is chosen, and the kernel codes.
 ORDER_SELECTIONS = {"fixed": 0, "aic": 1}
+OS_FIXED, OS_AIC = ORDER_SELECTIONS["fixed"], ORDER_SELECTIONS["aic"]
 
 
 @dataclass(frozen=True)
@@ -179,7 +210,7 @@ class EstimatorConfig:
                 self.floor,
                 PRIORS[self.prior],
                 MODELS[self.model],
-                1.0 if self.smooth else 0.0,
+                float(self.smooth),
                 ORDER_SELECTIONS[self.order_selection],
                 self.aic_window,
                 self.aic_every,
@@ -209,9 +240,9 @@ def set_prior(beta: np.ndarray, qb: np.ndarray, b: int, l: int, c: int, p: int, 
     for m in range(p):
         beta[b, l, c, m] = 0.0
         qb[b, l, c, m] = 0.0
-    if est[E_PRIOR] == 0.0:
+    if est[E_PRIOR] == PR_VELOCITY:
         beta[b, l, c, 0] = 1.0
-    elif est[E_PRIOR] == 1.0 and p >= 2:
+    elif est[E_PRIOR] == PR_ACCELERATION and p >= 2:
         beta[b, l, c, 0] = 2.0
         beta[b, l, c, 1] = -1.0
 
@@ -431,3 +462,154 @@ def rsiop_forecast(
     if qc is not qb:
         qb[...] = qc
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def grid_weights(
+    r_send: np.ndarray,
+    b: int,
+    l: int,
+    newest: int,
+    n_valid: int,
+    rsize: int,
+    s_new: float,
+    sigma: float,
+    gi: np.ndarray,
+    gf: np.ndarray,
+) -> None:
+    """Indices ``gi`` and weights ``gf`` that interpolate a link's received history at the grid
+    ``s_new - m sigma`` (m = 0..len(gi)-1): value = h[gi] + gf (h[gi+1] - h[gi]).
+
+    ``r_send (B, L, R)`` is the ring buffer of send times [s], newest at ``newest``, ``n_valid``
+    entries, sorted and nearly evenly spaced, so each target's position is guessed from the
+    mean spacing and then corrected by a short walk (O(1) without losses). Before the oldest
+    sample the value is clamped to it. The twin of ``np.interp`` (tests tie them)."""
+    oldest = newest - (n_valid - 1)
+    if oldest < 0:
+        oldest += rsize
+    span = r_send[b, l, newest] - r_send[b, l, oldest]
+    mean_h = span / (n_valid - 1) if n_valid > 1 and span > 0.0 else 1.0
+    for m in range(gi.shape[0]):
+        target = s_new - m * sigma
+        off = int((s_new - target) / mean_h)
+        if off > n_valid - 1:
+            off = n_valid - 1
+        idx = newest - off
+        if idx < 0:
+            idx += rsize
+        # walk back while the entry is later than the target
+        while off < n_valid - 1 and r_send[b, l, idx] > target:
+            off += 1
+            idx = idx - 1 if idx > 0 else rsize - 1
+        # walk forward while the next entry is not later than the target
+        while off > 0:
+            nxt = idx + 1 if idx < rsize - 1 else 0
+            if r_send[b, l, nxt] > target:
+                break
+            off -= 1
+            idx = nxt
+        gi[m] = idx
+        t0 = r_send[b, l, idx]
+        if t0 > target or off == 0:
+            gf[m] = 0.0  # before the oldest sample (clamp) or at the newest
+        else:
+            nxt = idx + 1 if idx < rsize - 1 else 0
+            t1 = r_send[b, l, nxt]
+            gf[m] = (target - t0) / (t1 - t0) if t1 > t0 else 1.0
+
+
+@nb.njit(cache=True, inline="always")
+def resample(
+    r_state: np.ndarray, b: int, l: int, c0: int, gi: np.ndarray, gf: np.ndarray, out: np.ndarray
+) -> None:
+    """Components ``c0..9`` of a link's received history ``r_state (B, L, R, 10)`` at the grid
+    of :func:`grid_weights`: ``out[c, m] = h[gi[m], c] + gf[m] (h[gi[m] + 1, c] - h[gi[m], c])``
+    (ring buffer), ``m < len(gi)``; one pass over the grid (a sample's components are
+    contiguous)."""
+    rsize = r_state.shape[2]
+    for m in range(gi.shape[0]):
+        i0 = gi[m]
+        i1 = i0 + 1 if i0 < rsize - 1 else 0
+        f = gf[m]
+        for c in range(c0, N_STATE):
+            v0 = r_state[b, l, i0, c]
+            out[c, m] = v0 + f * (r_state[b, l, i1, c] - v0)
+
+
+@nb.njit(cache=True, inline="always")
+def dead_reckoning(n_state: np.ndarray, b: int, lk: int, age: float, phi: np.ndarray) -> None:
+    """Constant-velocity extrapolation of link ``lk``'s newest sample ``n_state[b, lk] (10,)``
+    by ``age`` [s] into ``phi[lk]``: ``eta + J(eta) nu age`` (eq. 1), ``nu`` held."""
+    th, ps = n_state[b, lk, IX_THETA], n_state[b, lk, IX_PSI]
+    cth, sth, cps, sps = pose_trig(th, ps)
+    xd, yd, zd = position_rate(
+        n_state[b, lk, IX_U], n_state[b, lk, IX_V], n_state[b, lk, IX_W], cth, sth, cps, sps
+    )
+    phi[lk, IX_X] = n_state[b, lk, IX_X] + age * xd
+    phi[lk, IX_Y] = n_state[b, lk, IX_Y] + age * yd
+    phi[lk, IX_Z] = n_state[b, lk, IX_Z] + age * zd
+    phi[lk, IX_THETA] = th + age * n_state[b, lk, IX_Q]
+    phi[lk, IX_PSI] = ps + age * n_state[b, lk, IX_R] / cth
+    for c in range(IX_U, N_STATE):
+        phi[lk, c] = n_state[b, lk, c]
+
+
+@nb.njit(cache=True, inline="always")
+def pose_forecast(
+    r_state: np.ndarray,
+    b: int,
+    lk: int,
+    nw: int,
+    vpath: np.ndarray,
+    sigma: float,
+    n_fc: int,
+    htrig: np.ndarray,
+    hkey: np.ndarray,
+    phi: np.ndarray,
+    etrig: np.ndarray,
+) -> None:
+    """The kinematic model's pose: carry the newest received pose ``r_state[b, lk, nw, :5]``
+    along the forecast velocities ``vpath[5:10, 0..n_fc]`` (grid step ``sigma`` [s]) by
+    ``eta_dot = J(eta) nu`` (midpoint rule) into ``phi[lk, :5]``, and the estimate's cos/sin of
+    pitch and yaw into ``etrig[lk] (4,)``. The angles' cos/sin advance by rotations: libm only
+    when a new sample arrives (``htrig[lk]`` caches the newest pose's, valid while ``hkey[lk]
+    == nw``), none per forecast step."""
+    px, py, pz = r_state[b, lk, nw, IX_X], r_state[b, lk, nw, IX_Y], r_state[b, lk, nw, IX_Z]
+    th, ps = r_state[b, lk, nw, IX_THETA], r_state[b, lk, nw, IX_PSI]
+    if hkey[lk] != nw:
+        htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3] = pose_trig(th, ps)
+        hkey[lk] = nw
+    ct, st, cp, sp = htrig[lk, 0], htrig[lk, 1], htrig[lk, 2], htrig[lk, 3]
+    for kk in range(n_fc):
+        ua = 0.5 * (vpath[IX_U, kk] + vpath[IX_U, kk + 1])
+        va = 0.5 * (vpath[IX_V, kk] + vpath[IX_V, kk + 1])
+        wa = 0.5 * (vpath[IX_W, kk] + vpath[IX_W, kk + 1])
+        qa = 0.5 * (vpath[IX_Q, kk] + vpath[IX_Q, kk + 1])
+        ra = 0.5 * (vpath[IX_R, kk] + vpath[IX_R, kk + 1])
+        # each half-step rotation is computed once and applied twice
+        dth = 0.5 * sigma * qa
+        cdt, sdt = cis(dth)
+        cth, sth = rotate_by(ct, st, cdt, sdt)
+        dps = 0.5 * sigma * ra / cth
+        cdp, sdp = cis(dps)
+        cps, sps = rotate_by(cp, sp, cdp, sdp)
+        xd, yd, zd = position_rate(ua, va, wa, cth, sth, cps, sps)
+        px += sigma * xd
+        py += sigma * yd
+        pz += sigma * zd
+        th += 2.0 * dth
+        ps += 2.0 * dps
+        ct, st = rotate_by(cth, sth, cdt, sdt)
+        cp, sp = rotate_by(cps, sps, cdp, sdp)
+    phi[lk, IX_X] = px
+    phi[lk, IX_Y] = py
+    phi[lk, IX_Z] = pz
+    phi[lk, IX_THETA] = th
+    phi[lk, IX_PSI] = ps
+    # the estimate's cos/sin: the rotations' (equal to libm's to 1e-12)
+    etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp

@@ -22,17 +22,39 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from .checks import is_real
+from .rng import uniform
 
-__all__ = ["Fault", "KINDS", "LINK_KINDS", "AUV_KINDS", "pack_faults", "N_FAULT"]
+__all__ = [
+    "Fault",
+    "KINDS",
+    "LINK_KINDS",
+    "AUV_KINDS",
+    "pack_faults",
+    "N_FAULT",
+    "actuator_faults",
+    "link_faults",
+]
 
 LINK_KINDS = ("link_outage", "burst_loss", "delay_spike")
 ACTUATOR_KINDS = ("actuator_stuck", "actuator_gain", "actuator_limit")
 AUV_KINDS = (*ACTUATOR_KINDS, "auv_lost")
 KINDS = {k: n for n, k in enumerate((*LINK_KINDS, *AUV_KINDS))}
 CHANNELS = ("T1", "T4", "T5")
+
+# The kernel codes of KINDS, by name (the link kinds come first: every AUV kind is >= FK_AUV).
+FK_NONE = -1  # an unused row
+FK_LINK_OUTAGE = KINDS["link_outage"]
+FK_BURST_LOSS = KINDS["burst_loss"]
+FK_DELAY_SPIKE = KINDS["delay_spike"]
+FK_ACTUATOR_STUCK = KINDS["actuator_stuck"]
+FK_ACTUATOR_GAIN = KINDS["actuator_gain"]
+FK_ACTUATOR_LIMIT = KINDS["actuator_limit"]
+FK_AUV_LOST = KINDS["auv_lost"]
+FK_AUV = KINDS[AUV_KINDS[0]]
 
 # packed row: kind, target (link index or AUV index, 0-based), channel, start, end, value
 F_KIND, F_TARGET, F_CHANNEL, F_START, F_END, F_VALUE = range(6)
@@ -127,7 +149,7 @@ def pack_faults(faults, edges, n_auv: int, width: int | None = None) -> np.ndarr
         width: number of rows (default ``len(faults)``, at least 1).
     """
     link_edges = [(i, j) for i, j in edges if j != 0]
-    rows = np.full((max(1, len(faults) if width is None else width), N_FAULT), -1.0)
+    rows = np.full((max(1, len(faults) if width is None else width), N_FAULT), float(FK_NONE))
     for k, f in enumerate(faults):
         if f.kind in LINK_KINDS:
             if f.link not in link_edges:
@@ -143,3 +165,59 @@ def pack_faults(faults, edges, n_auv: int, width: int | None = None) -> np.ndarr
             channel = CHANNELS.index(f.channel) if f.channel is not None else 0
         rows[k] = (KINDS[f.kind], target, channel, f.start, f.end, f.value)
     return rows
+
+
+# --------------------------------------------------------------------------------------------
+# Inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def actuator_faults(faults: np.ndarray, b: int, i: int, t: float, tau: np.ndarray) -> None:
+    """Apply the actuator faults and ``auv_lost`` of AUV ``i`` of formation ``b`` active at
+    ``t`` [s] to its applied input ``tau (3,)`` [N, N m, N m], in row order; ``faults
+    (B, F, N_FAULT)`` packed by :func:`pack_faults`."""
+    for f in range(faults.shape[1]):
+        fk = faults[b, f, F_KIND]
+        if fk < FK_AUV or int(faults[b, f, F_TARGET]) != i:
+            continue
+        if not (faults[b, f, F_START] <= t < faults[b, f, F_END]):
+            continue
+        ch = int(faults[b, f, F_CHANNEL])
+        fv = faults[b, f, F_VALUE]
+        if fk == FK_ACTUATOR_STUCK:
+            tau[ch] = fv
+        elif fk == FK_ACTUATOR_GAIN:
+            tau[ch] *= fv
+        elif fk == FK_ACTUATOR_LIMIT:
+            tau[ch] = min(max(tau[ch], -fv), fv)
+        elif fk == FK_AUV_LOST:  # thrusters off, it drifts
+            for c in range(3):
+                tau[c] = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def link_faults(
+    faults: np.ndarray, b: int, lk: int, j: int, t: float, key: np.uint64, counter: np.int64
+) -> tuple[bool, float]:
+    """The faults of link ``lk`` (sender AUV ``j``) of formation ``b`` on a packet sent at ``t``
+    [s]: ``(lost, extra delay [s])``. ``link_outage`` and a lost sender lose it, ``burst_loss``
+    with its probability (the uniform draw ``counter`` of ``key``), ``delay_spike`` adds."""
+    lost = False
+    extra = 0.0
+    for f in range(faults.shape[1]):
+        fk = faults[b, f, F_KIND]
+        if fk == FK_NONE or not (faults[b, f, F_START] <= t < faults[b, f, F_END]):
+            continue
+        tg = int(faults[b, f, F_TARGET])
+        if fk == FK_AUV_LOST and tg == j:  # the sender is silent
+            lost = True
+        elif tg == lk:
+            if fk == FK_LINK_OUTAGE:
+                lost = True
+            elif fk == FK_BURST_LOSS:
+                if uniform(key, counter) < faults[b, f, F_VALUE]:
+                    lost = True
+            elif fk == FK_DELAY_SPIKE:
+                extra += faults[b, f, F_VALUE]
+    return lost, extra

@@ -14,12 +14,16 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from .checks import is_count, is_positive
+from .dynamics import P_ELL
 from .signals import Harmonic, pack_signals
+from .virtual_point import point_kernel_trig
 
 __all__ = [
+    "error",
     "Graph",
     "Trajectory",
     "paper_leader",
@@ -31,6 +35,10 @@ __all__ = [
 ]
 
 TimeFunction = Callable[[float], tuple[np.ndarray, np.ndarray]]
+
+#: Rows of a tabulated trajectory and of the per-edge relative terms (``Simulation.o_rel``):
+#: 3 positions [m], then 3 velocities [m/s].
+TR_POS, TR_VEL = 0, 3
 
 
 @dataclass(frozen=True)
@@ -277,3 +285,76 @@ def shape_offsets(graph: Graph, positions: np.ndarray) -> tuple[Trajectory, ...]
         raise ValueError(f"positions must be ({graph.n_auv}, 3), got {positions.shape}")
     p = np.vstack([np.zeros(3), positions])
     return tuple(Trajectory.constant(tuple(p[i] - p[j])) for i, j in graph.edges)
+
+
+# --------------------------------------------------------------------------------------------
+# Inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def error(
+    i: int,
+    b: int,
+    x: np.ndarray,
+    prm: np.ndarray,
+    trg: np.ndarray,
+    phi: np.ndarray,
+    etrig: np.ndarray,
+    y0: np.ndarray,
+    y0d: np.ndarray,
+    offv: np.ndarray,
+    auv_ptr: np.ndarray,
+    auv_edges: np.ndarray,
+    edge_send: np.ndarray,
+    edge_link: np.ndarray,
+    yi: np.ndarray,
+    yid: np.ndarray,
+    yh: np.ndarray,
+    yhd: np.ndarray,
+    yj: np.ndarray,
+    yjd: np.ndarray,
+    e_seen: np.ndarray,
+    e_true: np.ndarray,
+    ff: np.ndarray,
+    o_rel: np.ndarray,
+) -> None:
+    """Eq. (19) for AUV ``i`` of formation ``b``: the perceived error ``e_seen[i] = sum_j
+    (y_i - y_hat_j - d_ij)`` (neighbours from their links' estimates ``phi (L, 10)``), the true
+    one ``e_true[i]`` (true neighbours ``x (B, N, 10)``), the feed-forward ``ff[i] = sum_j
+    (y_hat_j_dot + d_ij_dot)`` and per edge ``o_rel[b, ed] = (y_i - y_hat_j - d_ij,
+    y_hat_j_dot + d_ij_dot - y_i_dot)`` [m, m/s]. The leader is exact (``y0, y0d``). Virtual
+    points by eq. (3) with the cos/sin of pitch and yaw ``trg (N, 4)`` (truth) and ``etrig
+    (L, 4)`` (estimates); ``yi .. yjd (3,)`` are scratch (``yi, yid``: AUV ``i``'s point)."""
+    point_kernel_trig(
+        x[b, i], prm[b, i, P_ELL], trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], yi, yid
+    )
+    for c in range(3):
+        e_seen[i, c] = 0.0
+        e_true[i, c] = 0.0
+        ff[i, c] = 0.0
+    for q in range(auv_ptr[i], auv_ptr[i + 1]):
+        ed = auv_edges[q]
+        j = edge_send[ed]
+        if j < 0:
+            for c in range(3):
+                yh[c] = y0[c]
+                yhd[c] = y0d[c]
+                yj[c] = y0[c]
+        else:
+            lk = edge_link[ed]
+            point_kernel_trig(
+                phi[lk], prm[b, j, P_ELL], etrig[lk, 0], etrig[lk, 1], etrig[lk, 2],
+                etrig[lk, 3], yh, yhd,
+            )  # fmt: skip
+            point_kernel_trig(
+                x[b, j], prm[b, j, P_ELL], trg[j, 0], trg[j, 1], trg[j, 2], trg[j, 3],
+                yj, yjd,
+            )  # fmt: skip
+        for c in range(3):
+            rel = yi[c] - yh[c] - offv[ed, TR_POS + c]
+            e_seen[i, c] += rel
+            e_true[i, c] += yi[c] - yj[c] - offv[ed, TR_POS + c]
+            ff[i, c] += yhd[c] + offv[ed, TR_VEL + c]
+            o_rel[b, ed, TR_POS + c] = rel
+            o_rel[b, ed, TR_VEL + c] = yhd[c] + offv[ed, TR_VEL + c] - yid[c]

@@ -32,33 +32,173 @@ the accumulators of one formation into a JSON-ready dict. Keys and units:
 from __future__ import annotations
 
 import math
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
+import numba as nb
 import numpy as np
 
-from .core import (
-    A_EXIT,
-    A_IAE,
-    A_LASTV,
-    A_MAXT,
-    A_SAT,
-    A_SSMAX,
-    A_TV,
-    LK_AGEMAX,
-    LK_AGESUM,
-    LK_DELIV,
-    LK_LOST,
-    LK_OVER,
-    LK_SENT,
-    LK_SETP,
-    LK_SETV,
-    Simulation,
-)
+from .actuators import ACT_UMAX
+from .controllers import LO, UP
+from .dynamics import N_STATE
 
-__all__ = ["summarize", "link_names", "AXES", "CHANNELS"]
+if TYPE_CHECKING:
+    from .core import Simulation
+
+__all__ = [
+    "summarize",
+    "link_names",
+    "AXES",
+    "CHANNELS",
+    "MetricsConfig",
+    "accumulate",
+    "accumulate_inputs",
+    "accumulate_link",
+]
 
 AXES = ("x", "y", "z")
 CHANNELS = ("T1", "T4", "T5")
+
+#: Per-AUV accumulators ``acc (B, N, N_ACC)``, 3 values (axes or channels) from each offset:
+#: IAE, funnel exits, last time outside the settling band, steady-state max, max applied input,
+#: saturated steps, input total variation, the previous applied input.
+A_IAE, A_EXIT, A_LASTV, A_SSMAX, A_MAXT, A_SAT, A_TV, A_PREVT = 0, 3, 6, 9, 12, 15, 18, 21
+N_ACC = 24
+#: Per-link accumulators ``lacc (B, L, N_LACC)``: packets sent, lost, dropped (overflow),
+#: delivered; the sum and max of the newest sample's age; the last time the prediction's
+#: position / velocity error was outside its band.
+LK_SENT, LK_LOST, LK_OVER, LK_DELIV, LK_AGESUM, LK_AGEMAX, LK_SETP, LK_SETV = range(8)
+N_LACC = 8
+#: Per-formation accumulators ``facc (B, N_FACC)``: max over time of sum_i |e_i| per axis, and the
+#: end of the last accumulated interval [s].
+FA_MAXSUM, FA_END = 0, 3
+N_FACC = 4
+#: Packed :class:`MetricsConfig` ``(N_MPAR,)``.
+M_SETTLE_BAND, M_STEADY_FROM, M_BAND_POS, M_BAND_VEL = range(4)
+N_MPAR = 4
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """Thresholds of the in-kernel metrics.
+
+    Attributes:
+        settle_band: formation-error band for the settling time [m] (the paper's 0.1 m).
+        steady_from: start of the steady-state window [s]; clipped to half the horizon.
+        pred_band_pos: prediction position-error band for the link settling time [m].
+        pred_band_vel: prediction velocity-error band for the link settling time [m/s, rad/s].
+    """
+
+    settle_band: float = 0.1
+    steady_from: float = 60.0
+    pred_band_pos: float = 0.1
+    pred_band_vel: float = 0.05
+
+    def to_array(self, horizon: float) -> np.ndarray:
+        """Packed ``(N_MPAR,)`` for the kernel (layout ``M_*``)."""
+        out = np.empty(N_MPAR)
+        out[M_SETTLE_BAND] = self.settle_band
+        out[M_STEADY_FROM] = min(self.steady_from, 0.5 * horizon)
+        out[M_BAND_POS] = self.pred_band_pos
+        out[M_BAND_VEL] = self.pred_band_vel
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# Accumulation inside the simulation kernel (inlined into core._kernel)
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def accumulate(
+    acc: np.ndarray,
+    facc: np.ndarray,
+    o_err: np.ndarray,
+    o_fun: np.ndarray,
+    b: int,
+    t: float,
+    dt: float,
+    settle_band: float,
+    t_steady: float,
+) -> None:
+    """The error metrics of the interval ``[t, t + dt)`` of formation ``b``, on the TRUE errors
+    ``o_err (B, N, 3)`` [m] of phase A at ``t`` and the funnel ``o_fun (B, N, 3, 2)`` (upper,
+    lower) [m]: IAE (left Riemann sum), funnel exits, the last time outside ``settle_band``,
+    the steady-state max from ``t_steady`` [s], and ``max sum_i |e_i|`` (``facc``)."""
+    facc[b, FA_END] = t + dt
+    for c in range(3):
+        fs = 0.0
+        for i in range(o_err.shape[1]):
+            ec = o_err[b, i, c]
+            fs += abs(ec)
+            acc[b, i, A_IAE + c] += abs(ec) * dt
+            if ec >= o_fun[b, i, c, UP] or ec <= -o_fun[b, i, c, LO]:
+                acc[b, i, A_EXIT + c] += 1.0
+            if abs(ec) > settle_band:
+                acc[b, i, A_LASTV + c] = t
+            if t >= t_steady - 1e-9:
+                acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
+        facc[b, FA_MAXSUM + c] = max(facc[b, FA_MAXSUM + c], fs)
+
+
+@nb.njit(cache=True, inline="always")
+def accumulate_inputs(
+    acc: np.ndarray,
+    b: int,
+    i: int,
+    k: int,
+    ucmd: np.ndarray,
+    tau: np.ndarray,
+    act: np.ndarray,
+) -> None:
+    """The input metrics of AUV ``i`` of formation ``b`` at step ``k``: the command ``ucmd (3,)``
+    and the applied input ``tau (3,)`` [N, N m, N m], limits from the packed actuators
+    ``act (B, N, N_ACT)``: max applied, saturated steps (command beyond the limit), total
+    variation of the applied input."""
+    for c in range(3):
+        acc[b, i, A_MAXT + c] = max(acc[b, i, A_MAXT + c], abs(tau[c]))
+        if abs(ucmd[c]) > act[b, i, ACT_UMAX + c]:
+            acc[b, i, A_SAT + c] += 1.0
+        if k > 0:
+            acc[b, i, A_TV + c] += abs(tau[c] - acc[b, i, A_PREVT + c])
+        acc[b, i, A_PREVT + c] = tau[c]
+
+
+@nb.njit(cache=True, inline="always")
+def accumulate_link(
+    lacc: np.ndarray,
+    o_est: np.ndarray,
+    o_age: np.ndarray,
+    b: int,
+    lk: int,
+    t: float,
+    age: float,
+    phi: np.ndarray,
+    x: np.ndarray,
+    j: int,
+    band_p: float,
+    band_v: float,
+) -> None:
+    """Link ``lk`` of formation ``b`` at ``t``: store its estimate ``phi[lk] (10,)`` of sender
+    ``j`` into ``o_est (B, L, 10)`` and the newest sample's ``age`` [s] into ``o_age (B, L)``;
+    accumulate the age, and the last time the estimate's position (velocity ``u, v, w``) error
+    against the truth ``x (B, N, 10)`` exceeded ``band_p`` [m] (``band_v`` [m/s])."""
+    o_age[b, lk] = age
+    lacc[b, lk, LK_AGESUM] += age
+    lacc[b, lk, LK_AGEMAX] = max(lacc[b, lk, LK_AGEMAX], age)
+    pe_p = 0.0
+    pe_v = 0.0
+    for c in range(N_STATE):
+        dlt = phi[lk, c] - x[b, j, c]
+        o_est[b, lk, c] = phi[lk, c]
+        if c < 3:
+            pe_p += dlt * dlt
+        elif c >= 5 and c < 8:
+            pe_v += dlt * dlt
+    if math.sqrt(pe_p) > band_p:
+        lacc[b, lk, LK_SETP] = t
+    if math.sqrt(pe_v) > band_v:
+        lacc[b, lk, LK_SETV] = t
 
 
 def link_names(sim: Simulation) -> list[str]:
@@ -105,10 +245,10 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
         "duration": t_end,
         "steps": steps,
         "iae": _axes(acc[:, A_IAE : A_IAE + 3].sum(axis=0)),
-        "max_sum_abs_error": _axes(sim.facc[b, :3]),
+        "max_sum_abs_error": _axes(sim.facc[b, FA_MAXSUM : FA_MAXSUM + 3]),
         "settling_time": {ax: _settle(v, t_end, dt) for ax, v in zip(AXES, last, strict=True)},
         "steady_state_max_abs_error": _axes(acc[:, A_SSMAX : A_SSMAX + 3].max(axis=0)),
-        "steady_state_from": float(sim.mpar[1]),
+        "steady_state_from": float(sim.mpar[M_STEADY_FROM]),
         "funnel_exit_steps": {
             ax: int(v) for ax, v in zip(AXES, acc[:, A_EXIT : A_EXIT + 3].sum(axis=0), strict=True)
         },

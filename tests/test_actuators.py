@@ -113,8 +113,9 @@ def test_deadzone_never_exceeds_the_limit(u_max, horizon):
     np.testing.assert_array_equal(act.deadzone(horizon, u_max, horizon), u_max)
     p = ActuatorParams(u_max=tuple(u_max), model="deadzone", horizon=tuple(horizon))
     out = np.empty(3)
+    packed = p.to_array()[None, None]
     for row in u[::37]:
-        act.apply_kernel(np.ascontiguousarray(row), p.to_array(), out)
+        act.apply_kernel(np.ascontiguousarray(row), packed, 0, 0, out)
         assert np.all(np.abs(out) <= u_max)
 
 
@@ -123,12 +124,15 @@ def test_apply_kernel_equals_numpy(model):
     p = ActuatorParams(model=model)
     packed = p.to_array()
     assert packed.shape == (act.N_ACT,)
+    # the kernel's layout: (B, N, N_ACT), AUV 1 of formation 1 here
+    table = np.zeros((2, 3, act.N_ACT))
+    table[1, 1] = packed
     u = np.concatenate([grid(4001, 2.0), np.random.default_rng(0).normal(size=(500, 3)) * E])
     expected = act.apply(u, p)
     out = np.empty(3)
     got = np.empty_like(u)
     for k, row in enumerate(u):
-        act.apply_kernel(np.ascontiguousarray(row), packed, out)
+        act.apply_kernel(np.ascontiguousarray(row), table, 1, 1, out)
         got[k] = out
     np.testing.assert_allclose(got, expected, rtol=1e-14, atol=1e-12)
 
@@ -170,3 +174,68 @@ def test_unknown_model_message_lists_allowed():
         ActuatorParams(model="linear")
     for name in act.MODELS:
         assert name in str(info.value)
+
+
+def test_packed_layout_names():
+    p = ActuatorParams(u_max=(1.0, 2.0, 3.0), model="deadzone", horizon=(4.0, 5.0, 6.0))
+    row = p.to_array()
+    np.testing.assert_array_equal(row[act.ACT_UMAX : act.ACT_UMAX + 3], p.u_max)
+    np.testing.assert_array_equal(row[act.ACT_HORIZON : act.ACT_HORIZON + 3], p.horizon)
+    np.testing.assert_array_equal(row[act.ACT_ALPHA : act.ACT_ALPHA + 3], p.alpha)
+    assert row[act.ACT_MODEL] == act.MODELS["deadzone"] == act.AM_DEADZONE
+    assert act.MODELS["saturation"] == act.AM_SATURATION
+
+
+# ------------------------------------------------------------------- in the closed loop
+
+# Limits and horizons for which the dead-zone formula mu E a - mu a^2 / 2 at a = E lands one
+# rounding step above u_max in the kernel (the kernel's copy before it used apply_kernel did).
+UM_ODD = (0.3, 0.7, 7.0)
+E_ODD = (150.0, 3.0, 70.0)
+
+
+def _deadzone_sim(u_max=(100.0, 50.0, 25.0), horizon=None, **kw):
+    from auv_formation_env import scenario as scn
+    from auv_formation_env.core import Simulation
+
+    sc = scn.paper()
+    acts = tuple(ActuatorParams(u_max=u_max, model="deadzone", horizon=horizon) for _ in range(4))
+    return Simulation(sc.replace(actuators=acts), **kw)
+
+
+@pytest.mark.parametrize("u_max, horizon", [((100.0, 50.0, 25.0), None), (UM_ODD, E_ODD)])
+def test_live_actuator_path_is_the_tested_model_and_never_exceeds_u_max(u_max, horizon):
+    """Direct commands through the simulation: the applied input is the dead-zone model of the
+    command (numpy twin) and never beyond u_max, also at and beyond E."""
+    p = ActuatorParams(u_max=u_max, model="deadzone", horizon=horizon)
+    sim = _deadzone_sim(u_max, horizon, mode="direct", batch=2)
+    e = np.asarray(p.horizon)
+    rng = np.random.default_rng(5)
+    commands = [e, -e, 3 * e, e * (1 - 1e-15), 0.5 * e, -1e9 * np.ones(3)]
+    commands += [rng.uniform(-2, 2, 3) * e for _ in range(30)]
+    for u in commands:
+        a = np.broadcast_to(u, (2, 4, 3)).copy()
+        a[1] = -a[1]
+        sim.reset()
+        sim.advance(1, action=a)
+        np.testing.assert_array_equal(sim.o_cmd, a)
+        assert np.all(np.abs(sim.o_app) <= np.asarray(p.u_max))
+        np.testing.assert_allclose(sim.o_app, act.apply(a, p), rtol=1e-14, atol=1e-12)
+        beyond = np.abs(a) >= e
+        np.testing.assert_array_equal(
+            np.abs(sim.o_app)[beyond], np.broadcast_to(p.u_max, a.shape)[beyond]
+        )
+
+
+def test_closed_loop_with_the_deadzone_actuators():
+    """PPC + RSIOP on the paper scenario with the dead-zone plant (alpha = mu E = 1): every
+    recorded applied input is the dead-zone model of its command, within u_max, and the
+    formation converges as with saturation."""
+    p = ActuatorParams(model="deadzone")
+    sim = _deadzone_sim()
+    rec = sim.run(n_steps=3000)
+    assert np.all(np.isfinite(rec.state))
+    np.testing.assert_allclose(rec.applied, act.apply(rec.command, p), rtol=1e-13, atol=1e-12)
+    assert np.all(np.abs(rec.applied) <= U_MAX)
+    assert np.any(np.abs(rec.command) > 0.5 * E)  # the curved part of the model is used
+    assert np.abs(rec.error[0, -1]).max() < 0.5  # m

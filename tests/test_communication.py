@@ -264,3 +264,81 @@ def test_to_dict_forms():
     assert LossModel().to_dict() == {"model": "none"}
     d = LinkConfig(DelayModel.constant(1.0), period=0.5).to_dict()
     assert d["period"] == 0.5 and d["delay"]["bias"] == 1.0
+
+
+# --------------------------------------------------------------------------- one acoustic delay
+
+
+def test_the_acoustic_delay_has_one_implementation_and_the_prestart_uses_it():
+    """`delay_at_rest` (the kernel's pre-start packets and the pre-start history) is the receive
+    time delay's tau(t), or the acoustic model over the initial distance without jitter."""
+    d_h = DelayModel.harmonic(TAU_A)
+    d_a = DelayModel(model="acoustic", sound_speed=1400.0, processing=0.3, jitter=0.2)
+    rows, sigs = cm.pack_links([LinkConfig(d_h), LinkConfig(d_a)], 0.01)
+    x0 = np.zeros((1, 3, 10))
+    x0[0, 0, :3] = (3.0, -4.0, 12.0)
+    x0[0, 1, :3] = (-30.0, 7.0, 1.0)
+    link_recv = np.array([2, 2], dtype=np.int64)
+    link_send = np.array([0, 1], dtype=np.int64)
+    out = np.empty((1, 2))
+    cm.prestart_delays(rows[None], sigs[None], x0, link_recv, link_send, np.array([0]), out)
+    assert out[0, 0] == TAU_A(0.0)
+    dist = float(np.linalg.norm(x0[0, 1, :3] - x0[0, 2, :3]))
+    assert out[0, 1] == pytest.approx(0.3 + dist / 1400.0, rel=1e-15)
+    assert cm.acoustic_delay(dist, rows[None], 0, 1, 0.0) == out[0, 1]
+    assert cm.acoustic_delay(dist, rows[None], 0, 1, 0.5) == pytest.approx(out[0, 1] + 0.1)
+
+
+def test_receivers_start_with_the_acoustic_delay_at_rest():
+    """Before the first real packet the age is the delay at rest, the same in the pre-start
+    history (Python side) and in the kernel's pre-start packets."""
+    from auv_formation_env import scenario as scn
+    from auv_formation_env.core import Simulation
+    from auv_formation_env.estimators import EstimatorConfig
+
+    sc = scn.paper()
+    link = LinkConfig(DelayModel(model="acoustic", sound_speed=300.0, processing=0.25, jitter=0.1))
+    sc = sc.replace(links=tuple(None if j == 0 else link for _, j in sc.graph.edges))
+    sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"))
+    x0 = sc.initial_state()
+    for lk in range(sim.n_links):
+        i, j = sim.link_recv[lk], sim.link_send[lk]
+        tau0 = 0.25 + np.linalg.norm(x0[i, :3] - x0[j, :3]) / 300.0
+        assert sim.o_age[0, lk] == pytest.approx(tau0, rel=1e-14)
+        assert sim.r_send[0, lk, sim.r_newest[0, lk]] == -sim.o_age[0, lk]
+
+
+def test_prestart_packets_follow_the_delay_at_rest_until_the_first_real_packet():
+    """Before the first real packet arrives, the kernel's pre-start packets (sent on the send
+    grid at t - tau(t) < 0) set the newest sample's send time: max(-tau(0), floor((t - tau) /
+    period) period), tau the delay at rest of `delay_at_rest` (the pre-start history's)."""
+    from auv_formation_env import scenario as scn
+    from auv_formation_env.core import Simulation
+    from auv_formation_env.estimators import EstimatorConfig
+
+    base = scn.paper()
+    for delay in (
+        DelayModel(model="acoustic", sound_speed=60.0, processing=0.35, jitter=0.1),
+        DelayModel.harmonic(TAU_A),
+    ):
+        link = LinkConfig(delay, period=0.05)
+        sc = base.replace(links=tuple(None if j == 0 else link for _, j in base.graph.edges))
+        sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"))
+        per_t = link.period_steps(sim.dt) * sim.dt
+        expect = sim.n_send[0].copy()
+        checked = 0
+        for _ in range(60):
+            sim.advance(1)
+            t = sim.t
+            for lk in range(sim.n_links):
+                if sim.n_send[0, lk] >= 0.0:
+                    continue  # a real packet has arrived
+                i, j = int(sim.link_recv[lk]), int(sim.link_send[lk])
+                tau = cm.delay_at_rest(sim.lrow, sim.lsig, sim.x0, 0, lk, i, j, t)
+                sv = math.floor((t - tau) / per_t + 1e-9) * per_t
+                if expect[lk] < sv < 0.0:
+                    expect[lk] = sv
+                assert sim.n_send[0, lk] == pytest.approx(expect[lk], abs=1e-12)
+                assert sim.o_age[0, lk] == pytest.approx(t - expect[lk], abs=1e-12)
+                checked += 1
+        assert checked > 100 and np.all(expect > sim.n_send[0] - 1.0)

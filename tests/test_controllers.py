@@ -12,7 +12,9 @@ from auv_formation_env.actuators import ActuatorParams
 from auv_formation_env.controllers import ControllerConfig, funnel, mapping, mapping_pq
 from auv_formation_env.core import Simulation
 from auv_formation_env.disturbances import Disturbance
+from auv_formation_env.dynamics import IX_Q, IX_R, IX_U, P_ELL, P_M
 from auv_formation_env.estimators import EstimatorConfig
+from auv_formation_env.metrics import A_EXIT, A_MAXT
 from auv_formation_env.virtual_point import j1_star
 
 PAPER = scn.paper()
@@ -97,12 +99,12 @@ def _nominal(kind: str = "ppc"):
 def _lyapunov_terms(rec, sim, kind):
     """V, the ideal rate -W1'K1W1 - W2'K2W2, and the differentiator-error terms, (T,)."""
     prm = sim.prm[0]
-    mstar = prm[:, [0, 3, 4]]  # m11, m_q, m_r
-    ell = prm[:, 16]
+    mstar = prm[:, [P_M, P_M + 3, P_M + 4]]  # m11, m_q, m_r
+    ell = prm[:, P_ELL]
     k1 = np.array(sim.controller.k1)
     k2 = np.array(sim.controller.k2)
     x = rec.state[0]
-    nu = x[..., [5, 8, 9]]
+    nu = x[..., [IX_U, IX_Q, IX_R]]
     w1 = rec.w1[0]
     w2 = nu - rec.zeta0[0]
     v = 0.5 * (np.sum(w1 * w1, axis=(-1, -2)) + np.sum(mstar * w2 * w2, axis=(-1, -2)))
@@ -143,8 +145,8 @@ def test_lyapunov_rate_identity_in_the_nominal_closed_loop(kind):
 def test_ppc_keeps_the_true_error_inside_the_funnel_with_true_neighbours():
     sim = Simulation(PAPER, estimator=EstimatorConfig(kind="oracle"))
     sim.run()
-    assert sim.acc[0, :, 3:6].sum() == 0  # funnel exit steps
-    assert np.all(sim.acc[0, :, 12:15].max(axis=0) <= np.array([100.0, 50.0, 25.0]))
+    assert sim.acc[0, :, A_EXIT : A_EXIT + 3].sum() == 0  # funnel exit steps
+    assert np.all(sim.acc[0, :, A_MAXT : A_MAXT + 3].max(axis=0) <= np.array([100.0, 50.0, 25.0]))
 
 
 def test_backstepping_ignores_the_funnel_but_uses_the_same_gains():
@@ -157,3 +159,73 @@ def test_backstepping_ignores_the_funnel_but_uses_the_same_gains():
     c = Simulation(PAPER, controller=ControllerConfig(kind="ppc"))
     c.advance(500)
     assert not np.array_equal(a.state, c.state)
+
+
+def test_eq21_has_one_implementation_and_the_metrics_funnel_is_it():
+    """The numpy funnel, the controller's and the metrics' funnel (o_fun, Records.upper/lower)
+    all evaluate controllers._eq21."""
+    from auv_formation_env import controllers as cn
+
+    assert cn.funnel_bound.py_func is cn._eq21
+    cfg = ControllerConfig()
+    sim = Simulation(PAPER)
+    rec = sim.run(n_steps=2000, record_every=50)
+    t = rec.t[:, None, None]
+    up, _ = funnel(t, sim.g0m[0, :, :, cn.UP], cfg.g_inf, cfg.decay)
+    lo, _ = funnel(t, sim.g0m[0, :, :, cn.LO], cfg.g_inf, cfg.decay)
+    np.testing.assert_allclose(rec.upper[0], up, rtol=1e-14)
+    np.testing.assert_allclose(rec.lower[0], lo, rtol=1e-14)
+    assert set(np.unique(sim.g0m)) == {cfg.g0_small, cfg.g0_large}
+
+
+def test_kernel_codes_are_the_tables():
+    from auv_formation_env import controllers as cn
+
+    assert (cn.CK_NONE, cn.CK_PPC, cn.CK_BACKSTEPPING) == tuple(
+        cn.KINDS[k] for k in ("none", "ppc", "backstepping")
+    )
+    assert (cn.FS_ZERO, cn.FS_FIRST_MESSAGE) == (
+        cn.FUNNEL_STARTS["zero"],
+        cn.FUNNEL_STARTS["first_message"],
+    )
+    packed = ControllerConfig(startup="hold", funnel_start="first_message").to_array()
+    assert packed[cn.C_HOLD] == cn.SU_HOLD and packed[cn.C_START] == cn.FS_FIRST_MESSAGE
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(
+    nu=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5),
+    theta=st.floats(-1.4, 1.4),
+    lin=st.lists(st.floats(0.0, 50.0), min_size=5, max_size=5),
+)
+def test_control_laws_c_d_g_are_the_plants(nu, theta, lin):
+    """The C* nu*, D* nu* and g* that control_finish writes out (eq. 27) are the plant's rows
+    u, q, r of eq. (2) (dynamics._deriv): with W1 = 0 (no feedback), W2 = 0 (zeta_0 = nu*), no
+    differentiator rate and alpha = 1, the command is -M* times the unforced acceleration."""
+    import math
+
+    import numba as nb
+
+    from auv_formation_env import controllers as cn
+    from auv_formation_env import dynamics as dyn
+
+    @nb.njit
+    def finish(ctl, x, prm, cs):
+        u = np.empty(3)
+        info = np.empty((1, cn.N_INFO))
+        th, ps = x[0, 0, dyn.IX_THETA], x[0, 0, dyn.IX_PSI]
+        cn.control_finish(
+            ctl, x, prm, 0, 0, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps),
+            np.ones(3), 1.0, 0.0, u, info, cs,
+        )  # fmt: skip
+        return u
+
+    p = dyn.VehicleParams(linear_damping=tuple(lin), gm_l=0.3)
+    x = np.concatenate([[1.0, 2.0, 3.0, theta, 0.4], nu])
+    cs = np.zeros(cn.CS_SIZE)
+    cs[cn.CS_Z0 : cn.CS_Z0 + 3] = x[[dyn.IX_U, dyn.IX_Q, dyn.IX_R]]
+    u = finish(ControllerConfig().to_array(), x[None, None], p.to_array()[None, None], cs)
+    acc = dyn.rhs_batch(x, np.zeros(3), np.zeros(5), p)[[dyn.IX_U, dyn.IX_Q, dyn.IX_R]]
+    m_star = np.array([p.m11, p.m_q, p.m_r])
+    scale = 1.0 + np.abs(m_star * acc).max()
+    np.testing.assert_allclose(u, -m_star * acc, rtol=1e-12, atol=1e-12 * scale)

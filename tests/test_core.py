@@ -13,7 +13,9 @@ from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.core import Records, Simulation
 from auv_formation_env.disturbances import Disturbance
+from auv_formation_env.dynamics import P_ELL
 from auv_formation_env.estimators import EstimatorConfig
+from auv_formation_env.metrics import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
 
 PAPER = scn.paper()
 
@@ -82,8 +84,9 @@ def test_loss_keeps_newest_sample_and_its_age():
     est = rec.pred_error[0, :, 0] + rec.state[0, :, 0]
     np.testing.assert_allclose(est[ok], rec.state[0, send_step[ok], 0], atol=1e-12)
     lk = sim.lacc[0, 0]
-    assert abs(lk[1] / lk[0] - 0.5) < 0.03  # lost / sent
-    assert lk[3] == lk[0] - lk[1] - lk[2] - sim.q_cnt[0, 0]  # delivered = sent - lost - dropped
+    assert abs(lk[LK_LOST] / lk[LK_SENT] - 0.5) < 0.03
+    # delivered = sent - lost - dropped - in flight
+    assert lk[LK_DELIV] == lk[LK_SENT] - lk[LK_LOST] - lk[LK_OVER] - sim.q_cnt[0, 0]
 
 
 def test_gilbert_elliott_losses_are_bursty_with_the_stationary_rate():
@@ -92,7 +95,7 @@ def test_gilbert_elliott_losses_are_bursty_with_the_stationary_rate():
     sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"), batch=8)
     sim.advance(20000)
     lacc = sim.lacc
-    rate = lacc[..., 1].sum() / lacc[..., 0].sum()
+    rate = lacc[..., LK_LOST].sum() / lacc[..., LK_SENT].sum()
     assert abs(rate - loss.mean_loss) < 0.02
     # bursts: long gaps (5+ packets) are far more frequent than with independent losses at
     # the same rate (mean burst 1 / p_bad_good = 5 packets vs 1 / (1 - rate) = 1.1)
@@ -228,7 +231,7 @@ def test_per_edge_relative_errors_sum_to_the_perceived_error_and_match_numpy():
     sim = Simulation(lossy(), batch=2, seeds=[0, 1])
     sim.advance(437)
     t = sim.t
-    ell = sim.prm[0, :, 16]
+    ell = sim.prm[0, :, P_ELL]
     y, yd = point(sim.x[0, :, :5], ell), point_rate(sim.x[0], ell)
     lead, lead_d = PAPER.leader(t)
     seen = np.zeros((PAPER.n_auv, 3))
@@ -383,3 +386,62 @@ def test_metrics_of_a_diverged_formation_do_not_depend_on_the_batch():
         alone.advance(100, action=action[1:])
     assert sim.status[1] >= 0 and sim.status[0] < 0
     assert summarize(sim, 1) == summarize(alone, 0)
+
+
+# ----------------------------------------------------------------------------- kernel groups
+
+
+def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
+    """The kernel takes its arrays in named groups (core.KERNEL_GROUPS), taken from the
+    Simulation by attribute name, and unpacks each by position: every ``name = group[k]`` at
+    its top must be field ``k`` of the group, and no group may be unpacked or reached otherwise
+    (numba 0.68's parallel dead-code elimination drops writes through a tuple unpacking or a
+    namedtuple field, see KERNEL_GROUPS)."""
+    import ast
+    import dataclasses
+    import inspect
+    import textwrap
+
+    from auv_formation_env import core
+
+    fn = ast.parse(textwrap.dedent(inspect.getsource(core._kernel.py_func))).body[0]
+    assert [a.arg for a in fn.args.args] == list(core.KERNEL_GROUPS)
+    groups = set(core.KERNEL_GROUPS)
+    unpacked = []
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Subscript):
+            sub = node.value
+            if isinstance(sub.value, ast.Name) and sub.value.id in groups:
+                (target,) = node.targets
+                k = sub.slice.value
+                assert isinstance(target, ast.Name) and isinstance(k, int)
+                assert core.KERNEL_GROUPS[sub.value.id][k] == target.id, (sub.value.id, k)
+                unpacked.append((sub.value.id, k))
+    # each use of a group's name is one of those statements, each field at most once
+    uses = [n for n in ast.walk(fn) if isinstance(n, ast.Name) and n.id in groups]
+    assert len(uses) == len(unpacked) == len(set(unpacked))
+    assert {g for g, _ in unpacked} == groups  # every group is read
+    assert core.KERNEL_GROUPS["rec"] == tuple("rec_" + f.name for f in dataclasses.fields(Records))
+    run = inspect.signature(core._run_group).parameters
+    assert tuple(run) == core.KERNEL_GROUPS["run"]
+    assert core._run_group(*range(len(run))) == tuple(range(len(run)))
+
+
+def test_kernel_groups_hold_the_simulation_arrays():
+    """The groups are taken once, by name; the state is only ever changed in place."""
+    from auv_formation_env import core
+
+    def check(sim):
+        assert len(sim._groups) == len(core._GET)
+        for group, g in zip(sim._groups, core._GET, strict=True):
+            assert g in core.KERNEL_GROUPS
+            for arr, name in zip(group, core.KERNEL_GROUPS[g], strict=True):
+                assert arr is getattr(sim, name), name
+
+    sim = Simulation(lossy(), batch=2)
+    check(sim)
+    sim.advance(20, action=np.ones((2, 4, 3)))
+    sim.reset(only=[1])
+    sim.set_scenario(0, lossy(seed=4))
+    sim.reset()
+    check(sim)

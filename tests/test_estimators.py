@@ -302,3 +302,73 @@ def test_kinematic_forecast_carries_the_pose_by_the_midpoint_rule(steps):
         assert big > 0  # the libm path was taken
     elif steps == 10:
         assert big == 0
+
+
+# ------------------------------------------------------------------ kernel phases and twins
+
+
+def test_kernel_resampling_equals_numpy_interp_on_a_ring_buffer():
+    """`grid_weights` + `resample` (the kernel's) against np.interp (the one in
+    `rsiop_forecast`): irregular spacing, a wrapped ring buffer, targets before the oldest."""
+    import numba as nb
+
+    from auv_formation_env.estimators import grid_weights, resample
+
+    @nb.njit
+    def at_grid(r_send, r_state, newest, n_valid, s_new, sigma, m):
+        gi = np.empty(m, dtype=np.int64)
+        gf = np.empty(m)
+        out = np.empty((10, m))
+        grid_weights(r_send, 0, 0, newest, n_valid, r_send.shape[2], s_new, sigma, gi, gf)
+        resample(r_state, 0, 0, 0, gi, gf, out)
+        return out
+
+    rng = np.random.default_rng(3)
+    rsize = 24
+    for trial in range(40):
+        n_valid = int(rng.integers(2, rsize + 1))
+        times = np.cumsum(rng.uniform(0.005, 0.05, n_valid) * (1 + 5 * (rng.random(n_valid) < 0.1)))
+        values = rng.normal(size=(n_valid, 10)).cumsum(axis=0)
+        newest = int(rng.integers(0, rsize))
+        # the slots outside the valid range hold stale samples (the kernel's ring is always full)
+        r_send = np.full((1, 1, rsize), -1e3)
+        r_state = np.full((1, 1, rsize, 10), 1e6)
+        slots = (newest - np.arange(n_valid - 1, -1, -1)) % rsize  # oldest .. newest
+        r_send[0, 0, slots] = times
+        r_state[0, 0, slots] = values
+        m = int(rng.integers(1, 30))
+        sigma = (times[-1] - times[0]) * rng.uniform(0.01, 0.2) * (1 + (trial % 4 == 0))
+        got = at_grid(r_send, r_state, newest, n_valid, times[-1], sigma, m)
+        targets = times[-1] - sigma * np.arange(m)
+        for c in range(10):
+            want = np.interp(targets, times, values[:, c])
+            np.testing.assert_allclose(got[c], want, rtol=1e-12, atol=1e-12)
+
+
+def test_dead_reckoning_is_eta_plus_j_nu_age_of_the_newest_sample():
+    """The kernel's dead reckoning against the numpy kinematics (dynamics.kinematics_matrix)."""
+    link = LinkConfig(DelayModel.constant(1.3), period=0.2, loss=LossModel("bernoulli", p=0.3))
+    sc = PAPER.replace(links=tuple(None if j == 0 else link for _, j in PAPER.graph.edges))
+    sim = Simulation(sc, estimator=EstimatorConfig(kind="dead-reckoning"), batch=2)
+    for _ in range(6):
+        sim.advance(157)
+        age = sim.o_age[..., None]
+        eta, nu = sim.n_state[..., :5], sim.n_state[..., 5:]
+        want = eta + age * np.einsum("...ij,...j->...i", kinematics_matrix(eta), nu)
+        assert np.all(sim.o_age > 0.0)
+        np.testing.assert_allclose(sim.o_est[..., :5], want, rtol=1e-13, atol=1e-12)
+        np.testing.assert_array_equal(sim.o_est[..., 5:], nu)
+
+
+def test_kernel_codes_are_the_tables():
+    from auv_formation_env import estimators as es
+
+    assert (es.EK_ORACLE, es.EK_DELAYED, es.EK_DEAD_RECKONING, es.EK_RSIOP) == tuple(
+        es.KINDS[k] for k in ("oracle", "delayed", "dead-reckoning", "rsiop")
+    )
+    assert (es.EM_COMPONENTS, es.EM_KINEMATIC) == (es.MODELS["components"], es.MODELS["kinematic"])
+    assert (es.OS_FIXED, es.OS_AIC) == (es.ORDER_SELECTIONS["fixed"], es.ORDER_SELECTIONS["aic"])
+    assert (es.PR_VELOCITY, es.PR_ACCELERATION) == (
+        es.PRIORS["velocity"],
+        es.PRIORS["acceleration"],
+    )

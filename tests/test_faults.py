@@ -10,6 +10,7 @@ from auv_formation_env.core import Simulation
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.fault_report import recovery_time
 from auv_formation_env.faults import Fault
+from auv_formation_env.metrics import LK_LOST, LK_SENT
 
 PAPER = scn.paper()
 
@@ -27,8 +28,8 @@ def test_link_outage_stops_deliveries_and_the_age_grows():
     assert np.all(np.diff(age[during]) > 0)  # nothing new arrives
     assert age[np.searchsorted(t, 8.9)] == pytest.approx(8.9 - 5.0, abs=0.03)  # last sent at 5 s
     assert age[-1] < 2.1  # back to the delay after the outage
-    assert sim.lacc[0, 0, 1] == pytest.approx(400, abs=1)  # 4 s of packets lost
-    assert sim.lacc[0, 1, 1] == 0  # the other links are untouched
+    assert sim.lacc[0, 0, LK_LOST] == pytest.approx(400, abs=1)  # 4 s of packets lost
+    assert sim.lacc[0, 1, LK_LOST] == 0  # the other links are untouched
 
 
 def test_delay_spike_adds_to_the_age():
@@ -41,7 +42,7 @@ def test_delay_spike_adds_to_the_age():
 
 def test_burst_loss_loses_the_given_fraction():
     sim, _ = run_with(Fault("burst_loss", 0.0, 20.0, link=(3, 1), value=0.5))
-    lost, sent = sim.lacc[0, 1, 1], sim.lacc[0, 1, 0]
+    lost, sent = sim.lacc[0, 1, LK_LOST], sim.lacc[0, 1, LK_SENT]
     assert abs(lost / sent - 0.5) < 0.05
 
 
@@ -174,3 +175,15 @@ def test_env_takes_faults_as_an_argument():
     np.testing.assert_array_equal(env.core.sim.o_app[0, 1], 0.0)
     with pytest.raises(ValueError, match="faults"):
         afe.parallel_env(faults=[{"kind": "auv_lost", "begin": 0.0}])
+
+
+def test_kernel_codes_are_the_kinds_table():
+    from auv_formation_env import faults as fl
+
+    codes = {k: getattr(fl, "FK_" + k.upper()) for k in fl.KINDS}
+    assert codes == fl.KINDS
+    assert all(fl.KINDS[k] < fl.FK_AUV for k in fl.LINK_KINDS)
+    assert all(fl.KINDS[k] >= fl.FK_AUV for k in fl.AUV_KINDS)
+    assert fl.FK_NONE not in fl.KINDS.values()
+    rows = fl.pack_faults([], ((1, 0),), 1, width=2)
+    assert np.all(rows[:, fl.F_KIND] == fl.FK_NONE)
