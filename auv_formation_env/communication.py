@@ -29,7 +29,9 @@ import numpy as np
 
 from .checks import is_nonnegative, is_positive
 from .dynamics import N_STATE
-from .metrics import LK_DELIV
+from .faults import link_faults
+from .metrics import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
+from .rng import uniform
 from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 
 __all__ = [
@@ -39,7 +41,9 @@ __all__ = [
     "DELAY_MODELS",
     "LOSS_MODELS",
     "arrival_time",
+    "send",
     "deliver",
+    "prestart",
     "acoustic_delay",
     "delay_at_rest",
     "prestart_delays",
@@ -338,8 +342,8 @@ def distance(x: np.ndarray, b: int, i: int, j: int) -> float:
 def acoustic_delay(dist: float, lrow: np.ndarray, b: int, lk: int, jitter_u: float) -> float:
     """The ``acoustic`` model's delay [s] of link ``lk`` of formation ``b`` over ``dist`` [m]:
     ``dist / sound_speed + processing + jitter * jitter_u``, ``jitter_u`` uniform in [0, 1).
-    The one implementation: packets in flight and the pre-start packets (``core._kernel``) and
-    the pre-start history (:func:`delay_at_rest`, :func:`prestart_delays`)."""
+    The one implementation: packets in flight (:func:`send`), the pre-start packets
+    (:func:`delay_at_rest`, no jitter) and the pre-start history (:func:`prestart_delays`)."""
     return dist / lrow[b, lk, L_SOUND] + lrow[b, lk, L_PROC] + lrow[b, lk, L_JITTER] * jitter_u
 
 
@@ -380,6 +384,85 @@ def prestart_delays(
             out[m, lk] = delay_at_rest(
                 lrow, lsig, x0, sel[m], lk, link_recv[lk], link_send[lk], 0.0
             )
+
+
+@nb.njit(cache=True, inline="always")
+def packet_lost(
+    lrow: np.ndarray, ge_bad: np.ndarray, b: int, lk: int, key: np.uint64, counter: np.int64
+) -> bool:
+    """Whether the loss model of link ``lk`` loses the packet whose draws start at ``counter``;
+    a Gilbert-Elliott chain ``ge_bad (B, L)`` (1 = bad) moves first."""
+    lm = lrow[b, lk, L_LOSS_MODEL]
+    if lm == LM_BERNOULLI:
+        return uniform(key, counter + U_LOSS) < lrow[b, lk, L_P]
+    if lm == LM_GILBERT_ELLIOTT:
+        if ge_bad[b, lk] == 1:
+            if uniform(key, counter + U_TRANSITION) < lrow[b, lk, L_PBG]:
+                ge_bad[b, lk] = 0
+        else:
+            if uniform(key, counter + U_TRANSITION) < lrow[b, lk, L_PGB]:
+                ge_bad[b, lk] = 1
+        pl = lrow[b, lk, L_LB] if ge_bad[b, lk] == 1 else lrow[b, lk, L_LG]
+        return uniform(key, counter + U_LOSS) < pl
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def send(
+    b: int,
+    lk: int,
+    k: int,
+    t: float,
+    i: int,
+    j: int,
+    key: np.uint64,
+    x: np.ndarray,
+    lrow: np.ndarray,
+    lsig: np.ndarray,
+    faults: np.ndarray,
+    ge_bad: np.ndarray,
+    q_state: np.ndarray,
+    q_send: np.ndarray,
+    q_arr: np.ndarray,
+    q_head: np.ndarray,
+    q_cnt: np.ndarray,
+    last_arr: np.ndarray,
+    lacc: np.ndarray,
+) -> None:
+    """Step ``k`` (time ``t`` [s]) of link ``lk`` (``j -> i``) of formation ``b``: when its
+    period divides ``k``, send the state ``x[b, j]``: lost (loss model, faults) or queued with
+    its send and arrival times in the FIFO ring ``q_* (B, L, Q, ...)``; a packet arrives no
+    earlier than the previous one (a FIFO modem), and one beyond the link's delay bound (or a
+    full queue) is dropped. Counts go to ``lacc`` (``LK_SENT``, ``LK_LOST``, ``LK_OVER``)."""
+    per = int(lrow[b, lk, L_PERIOD])
+    if k % per != 0:
+        return
+    n_links = lrow.shape[1]
+    lacc[b, lk, LK_SENT] += 1.0
+    cnt = (np.int64(k // per) * n_links + lk) * N_DRAWS
+    lost = packet_lost(lrow, ge_bad, b, lk, key, cnt)
+    f_lost, extra = link_faults(faults, b, lk, j, t, key, cnt + U_BURST)
+    if lost or f_lost:
+        lacc[b, lk, LK_LOST] += 1.0
+        return
+    if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
+        arr = arrival_time(lsig[b, lk], t)
+    else:
+        arr = t + acoustic_delay(distance(x, b, i, j), lrow, b, lk, uniform(key, cnt + U_JITTER))
+    arr += extra
+    if arr < last_arr[b, lk]:
+        arr = last_arr[b, lk]
+    hq = q_send.shape[2]
+    if arr - t > lrow[b, lk, L_MAXDELAY] + 1e-9 or q_cnt[b, lk] >= hq:
+        lacc[b, lk, LK_OVER] += 1.0
+        return
+    slot = (q_head[b, lk] + q_cnt[b, lk]) % hq
+    q_send[b, lk, slot] = t
+    q_arr[b, lk, slot] = arr
+    for c in range(N_STATE):
+        q_state[b, lk, slot, c] = x[b, j, c]
+    q_cnt[b, lk] += 1
+    last_arr[b, lk] = arr
 
 
 @nb.njit(cache=True, inline="always")
@@ -438,3 +521,27 @@ def deliver(
         lacc[b, lk, LK_DELIV] += 1.0
         n_del += 1
     return n_del
+
+
+@nb.njit(cache=True, inline="always")
+def prestart(
+    b: int,
+    lk: int,
+    t: float,
+    dt: float,
+    i: int,
+    j: int,
+    x0: np.ndarray,
+    lrow: np.ndarray,
+    lsig: np.ndarray,
+    n_send: np.ndarray,
+) -> None:
+    """Before link ``lk``'s first real packet, the pre-start packets (the initial state
+    ``x0[b, j]``, sent at ``t - tau(t) < 0`` on the send grid) keep arriving: the newest
+    sample's send time ``n_send[b, lk]`` [s] follows them, so its age is the delay."""
+    if n_send[b, lk] < 0.0:
+        sv = t - delay_at_rest(lrow, lsig, x0, b, lk, i, j, t)
+        per_t = int(lrow[b, lk, L_PERIOD]) * dt
+        sv = math.floor(sv / per_t + 1e-9) * per_t
+        if n_send[b, lk] < sv < 0.0:
+            n_send[b, lk] = sv

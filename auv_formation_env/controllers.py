@@ -39,7 +39,7 @@ import numba as nb
 import numpy as np
 
 from .checks import is_count, is_positive, is_real, is_tuple_of
-from .dynamics import IX_Q, IX_R, IX_U, IX_V, IX_W, P_DL, P_DQ, P_ELL, P_M, P_WGM
+from .dynamics import IX_Q, IX_R, IX_U, IX_V, IX_W, P_DL, P_DQ, P_ELL, P_M, P_WGM, actuated_terms
 
 __all__ = ["ControllerConfig", "KINDS", "funnel", "funnel_bound", "mapping", "mapping_pq"]
 
@@ -226,6 +226,50 @@ def funnel_sides(ctl: np.ndarray, e: np.ndarray, r: int, g0: np.ndarray, b: int,
         else:
             g0[b, i, c, UP] = ctl[C_G0S]
             g0[b, i, c, LO] = ctl[C_G0L]
+
+
+@nb.njit(cache=True, inline="always")
+def funnel_time(
+    ctl: np.ndarray,
+    oracle: bool,
+    fresh: np.ndarray,
+    b: int,
+    i: int,
+    t: float,
+    auv_ptr: np.ndarray,
+    auv_edges: np.ndarray,
+    edge_link: np.ndarray,
+    r_send: np.ndarray,
+    r_newest: np.ndarray,
+) -> float:
+    """The funnel clock of AUV ``i`` of formation ``b`` at ``t`` [s]: ``t`` (``funnel_start =
+    "zero"``), else the time since it has heard from every neighbour since the start
+    (``fresh (B, N)``, -1 until then, updated here; an ``oracle`` knows the truth from the
+    start), 0 before. Its links are ``edge_link[auv_edges[auv_ptr[i]:auv_ptr[i + 1]]]``
+    (-1 for the leader); the newest received sample's send time ``r_send[b, lk,
+    r_newest[b, lk]]`` is negative until a post-start message arrives."""
+    if fresh[b, i] < 0.0:
+        heard = True
+        if oracle:
+            fresh[b, i] = 0.0
+        for q in range(auv_ptr[i], auv_ptr[i + 1]):
+            lk = edge_link[auv_edges[q]]
+            if lk >= 0 and r_send[b, lk, r_newest[b, lk]] < 0.0:
+                heard = False
+        if heard:
+            fresh[b, i] = t
+    if ctl[C_START] == FS_ZERO:
+        return t
+    if fresh[b, i] >= 0.0:
+        return t - fresh[b, i]
+    return 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def feedback_gate(ctl: np.ndarray, fresh: np.ndarray, b: int, i: int) -> float:
+    """The error-feedback gate of AUV ``i``: 0 while a ``"hold"`` start-up waits for its first
+    messages (``fresh[b, i] < 0``, see :func:`funnel_time`), else 1."""
+    return 0.0 if ctl[C_HOLD] == SU_HOLD and fresh[b, i] < 0.0 else 1.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -442,16 +486,12 @@ def control_finish(
     jt2 = ell * (-sps * pw1x + cps * pw1y)
     m11, m22, m33 = prm[b, i, P_M], prm[b, i, P_M + 1], prm[b, i, P_M + 2]
     mq, mr = prm[b, i, P_M + 3], prm[b, i, P_M + 4]
-    # C* nu*, D* nu* and g*: the plant's rows u, q, r of eq. (2) (dynamics._deriv; a test ties
-    # them)
-    au = abs(uu)
-    c0 = m33 * w * q - m22 * v * r
-    c1 = (m11 - m33) * uu * w
-    c2 = (m22 - m11) * uu * v
-    d0 = (prm[b, i, P_DQ] * au + prm[b, i, P_DL]) * uu
-    d1 = (prm[b, i, P_DQ + 3] * au + prm[b, i, P_DL + 3]) * q
-    d2 = (prm[b, i, P_DQ + 4] * au + prm[b, i, P_DL + 4]) * r
-    g1 = prm[b, i, P_WGM] * sth
+    # C* nu*, D* nu* and g* of (27): the plant's own terms (dynamics.actuated_terms)
+    c0, c1, c2, d0, d1, d2, g1 = actuated_terms(
+        uu, v, w, q, r, sth, m11, m22, m33, prm[b, i, P_DQ], prm[b, i, P_DQ + 3],
+        prm[b, i, P_DQ + 4], prm[b, i, P_DL], prm[b, i, P_DL + 3], prm[b, i, P_DL + 4],
+        prm[b, i, P_WGM],
+    )  # fmt: skip
     k2u, k2q, k2r = ctl[C_K2], ctl[C_K2 + 1], ctl[C_K2 + 2]
     u[0] = (-k2u * (uu - cs[Z0]) - b_i * jt0 + c0 + d0 + m11 * cs[ZD]) / alpha[0]
     u[1] = (-k2q * (q - cs[Z0 + 1]) - b_i * jt1 + c1 + d1 + g1 + mq * cs[ZD + 1]) / alpha[1]

@@ -44,78 +44,51 @@ import numpy as np
 from .actuators import ACT_ALPHA, apply_kernel
 from .checks import is_count
 from .communication import (
-    DM_RECEIVE_TIME,
-    L_DELAY_MODEL,
-    L_LB,
-    L_LG,
-    L_LOSS_MODEL,
     L_MAXDELAY,
-    L_P,
-    L_PBG,
     L_PERIOD,
-    L_PGB,
     LINK_KEY,
-    LM_BERNOULLI,
-    LM_GILBERT_ELLIOTT,
-    N_DRAWS,
-    U_BURST,
-    U_JITTER,
-    U_LOSS,
-    U_TRANSITION,
-    acoustic_delay,
-    arrival_time,
     deliver,
-    distance,
     pack_links,
+    prestart,
     prestart_delays,
+    send,
 )
 from .controllers import (
     C_DECAY,
     C_GINF,
-    C_HOLD,
-    C_START,
     CS_SIZE,
-    FS_ZERO,
     INFO_W1,
     INFO_ZETA,
     INFO_ZETA0,
     LO,
     N_INFO,
-    SU_HOLD,
     UP,
     ControllerConfig,
     control_begin,
     control_finish,
+    feedback_gate,
     funnel_bound,
     funnel_sides,
+    funnel_time,
     levant_steps,
 )
-from .disturbances import GM_SIGMA, GM_TAU, gm_step
-from .dynamics import IX_PSI, IX_THETA, IX_U, N_STATE, pack_params, pose_trig, rk4_inplace
+from .disturbances import GM_SIGMA, current, force, gm_coefficients, gm_step
+from .dynamics import IX_PSI, IX_THETA, N_STATE, pack_params, pose_trig, rk4_inplace
 from .estimators import (
     E_AICEVERY,
     E_AICW,
     E_KIND,
-    E_MODEL,
     E_N,
     E_SEL,
     E_SMOOTH,
     E_SPACING,
-    EK_DEAD_RECKONING,
-    EK_DELAYED,
     EK_ORACLE,
-    EM_KINEMATIC,
     OS_AIC,
     EstimatorConfig,
-    aic_order,
-    dead_reckoning,
-    grid_weights,
-    pose_forecast,
-    resample,
-    rsiop_component,
+    estimate_link,
 )
-from .faults import actuator_faults, link_faults, pack_faults
-from .formation import TR_POS, TR_VEL, error
+from .faults import actuator_faults, pack_faults
+from .formation import error, references
 from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
     A_EXIT,
     A_IAE,
@@ -145,9 +118,8 @@ from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-export
     accumulate_inputs,
     accumulate_link,
 )
-from .rng import formation_keys, uniform
+from .rng import formation_keys
 from .scenario import Scenario, ScenarioError
-from .signals import sig_value, sig_value_rate
 from .threads import call_kernel
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
@@ -282,6 +254,28 @@ def _trig(x, b, i, out):
     out[i, 0], out[i, 1], out[i, 2], out[i, 3] = pose_trig(x[b, i, IX_THETA], x[b, i, IX_PSI])
 
 
+@nb.njit(cache=True, inline="always")
+def _command(mode, u_ref, u_ext, b, i, out):
+    """The command ``out (3,)`` of AUV ``i``: the reference, reference + action, or the action."""
+    for c in range(3):
+        if mode == MODE_REFERENCE:
+            out[c] = u_ref[b, i, c]
+        elif mode == MODE_RESIDUAL:
+            out[c] = u_ref[b, i, c] + u_ext[b, i, c]
+        else:
+            out[c] = u_ext[b, i, c]
+
+
+@nb.njit(cache=True, inline="always")
+def _diverged(x, b, i):
+    """A non-finite state or a pitch at +-90 deg (where the kinematics are singular)."""
+    ok = True
+    for c in range(N_STATE):
+        if not math.isfinite(x[b, i, c]):
+            ok = False
+    return not ok or abs(x[b, i, IX_THETA]) >= 0.5 * math.pi - 1e-6
+
+
 # error_model="numpy": divisions need no Python ZeroDivisionError checks (non-finite states are
 # caught by the status check instead).
 # fastmath: only the flags that keep IEEE semantics for NaN/inf (the status check needs them) and
@@ -293,20 +287,10 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
     """Advance the active formations ``n_iter`` steps (phase B, then phase A at the new time;
     the module docstring), or with ``prepare`` run phase A once at the current step.
 
-    One parallel loop over the formations (a serial body, or one behind a prange wrapper, is
-    slower). The equations that have their own function are inlined from their module:
-    ``actuators.apply_kernel`` (6)-(8), ``faults.actuator_faults`` / ``link_faults``,
-    ``disturbances.gm_step``, ``communication.acoustic_delay`` (the one acoustic delay, also the
-    pre-start history's) and ``deliver``, ``estimators.grid_weights`` / ``resample`` /
-    ``rsiop_component`` / ``dead_reckoning`` / ``pose_forecast``, ``formation.error`` (19),
-    ``controllers.funnel_bound`` (21) and the control law, ``metrics.accumulate*``,
-    ``dynamics.rk4_inplace``. The rest (the command, the Gilbert-Elliott chain and the queue of
-    a send, the pre-start packets, the estimator dispatch, the leader and offsets, the funnel
-    clock) is written here: every parameter of an inlined call is a copy that numba's parfor
-    passes propagate through the whole body, at a cost in compile time proportional to their
-    number (measured in the docs), so the carve stops where the cold compile would grow by more
-    than 5 %. The groups are :data:`KERNEL_GROUPS`; the arrays, shapes and units are
-    :class:`Simulation`'s (and :class:`Records`').
+    One parallel loop over the formations whose body calls the named phases, each inlined from
+    the module of its equation (so the body stays one parfor: a serial body, or one behind a
+    prange wrapper, is slower). The groups are :data:`KERNEL_GROUPS`; the arrays, shapes and
+    units are :class:`Simulation`'s (and :class:`Records`').
     """
     # ---- the groups, unpacked by position (never through a tuple unpacking: see KERNEL_GROUPS)
     kb = run[0]
@@ -395,15 +379,12 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
     # ---- sizes and settings shared by the batch
     n_b, n_auv = x.shape[0], x.shape[1]
     n_links, n_edges = link_recv.shape[0], edge_send.shape[0]
-    hq, rsize = q_send.shape[2], r_send.shape[2]
     p_ord, n_fc = beta.shape[3], int(est[E_N])
-    ekind, kinematic = est[E_KIND], est[E_MODEL] == EM_KINEMATIC
+    oracle = est[E_KIND] == EK_ORACLE
     smooth, spacing = est[E_SMOOTH] == 1.0, est[E_SPACING]
-    use_aic, aic_w = est[E_SEL] == OS_AIC, int(est[E_AICW])
-    n_aic = aic_w + p_ord + 1 if use_aic else 1  # grid points of the AIC window
+    n_aic = int(est[E_AICW]) + p_ord + 1 if est[E_SEL] == OS_AIC else 1
     aic_steps = max(1, int(round(est[E_AICEVERY] / dt)))
     n_rec = rec_t.shape[0]
-    use_lead_tab, use_off_tab = lead_tab.shape[0] > 0, off_tab.shape[0] > 0
     use_dist_tab = dist_tab.shape[0] > 0
     n_tab = max(lead_tab.shape[0], off_tab.shape[0], dist_tab.shape[0])
     settle_band, t_ss = mpar[M_SETTLE_BAND], mpar[M_STEADY_FROM]
@@ -455,46 +436,27 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
         etrig = np.empty((n_links, 4))
         for i in range(n_auv):
             _trig(x, b, i, trg)
-        # Gauss-Markov currents only when some intensity is non-zero (otherwise they stay 0)
-        gm_on = gm[b, GM_TAU] > 0.0 and (
-            gm[b, GM_SIGMA] != 0.0
-            or gm[b, GM_SIGMA + 1] != 0.0
-            or gm[b, GM_SIGMA + 2] != 0.0
-            or gm[b, GM_SIGMA + 3] != 0.0
-            or gm[b, GM_SIGMA + 4] != 0.0
-        )
-        phi_gm = math.exp(-dt / gm[b, GM_TAU]) if gm_on else 0.0
-        kick = math.sqrt(max(0.0, 1.0 - phi_gm * phi_gm))
+        gm_on, phi_gm, kick = gm_coefficients(gm, b, dt)
         k = kb[b]
         for _ in range(n_iter):
             if status[b] >= 0:
                 break
-            # ========== phase B: act over [t_k, t_k+1) ==========
             if not prepare:
+                # ========== phase B: act over [t_k, t_k+1) ==========
                 t = k * dt
-                rowd = min(k, n_tab - 1)
                 accumulate(acc, facc, o_err, o_fun, b, t, dt, settle_band, t_ss)
-                # the formation's current (the same for every AUV), once per step
-                for c in range(5):
-                    dbase[c] = dscale[b] * sig_value(dsig[b, c], t)
+                current(dsig, dscale, b, t, dbase)  # the same for every AUV
                 rr = k // rec_every
                 do_rec = k % rec_every == 0 and rr < n_rec
                 for i in range(n_auv):
-                    for c in range(3):
-                        if mode == MODE_REFERENCE:
-                            ucmd[c] = u_ref[b, i, c]
-                        elif mode == MODE_RESIDUAL:
-                            ucmd[c] = u_ref[b, i, c] + u_ext[b, i, c]
-                        else:
-                            ucmd[c] = u_ext[b, i, c]
+                    _command(mode, u_ref, u_ext, b, i, ucmd)
                     apply_kernel(ucmd, act, b, i, tau)  # eqs. (6)-(8)
                     actuator_faults(faults, b, i, t, tau)
-                    for c in range(5):
-                        dist[c] = dbase[c] + gm_state[b, i, c]
-                        if use_dist_tab:
-                            dist[c] += dist_tab[rowd, i, c]
-                    c_th, s_th, c_ps, s_ps = trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3]
-                    rk4_inplace(x[b, i], tau, dist, prm[b, i], dt, c_th, s_th, c_ps, s_ps)
+                    force(dbase, gm_state, dist_tab, use_dist_tab, min(k, n_tab - 1), b, i, dist)
+                    rk4_inplace(
+                        x[b, i], tau, dist, prm[b, i], dt, trg[i, 0], trg[i, 1], trg[i, 2],
+                        trg[i, 3],
+                    )  # fmt: skip
                     _trig(x, b, i, trg)
                     accumulate_inputs(acc, b, i, k, ucmd, tau, act)
                     for c in range(3):
@@ -505,148 +467,36 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
                             rec_applied[b, rr, i, c] = tau[c]
                     if gm_on:
                         gm_step(gm_state, gm, keys[b], b, i, k, n_auv, phi_gm, kick)
-                    ok = True
-                    for c in range(N_STATE):
-                        if not math.isfinite(x[b, i, c]):
-                            ok = False
-                    if not ok or abs(x[b, i, IX_THETA]) >= 0.5 * math.pi - 1e-6:
+                    if _diverged(x, b, i):
                         status[b] = k
                 k += 1
                 if status[b] >= 0:
                     break
             # ========== phase A: sense and decide at t_k ==========
             t = k * dt
-            rowt = min(k, n_tab - 1)
-            # the leader's point and the offsets d_ij (formation.Trajectory)
-            if use_lead_tab:
-                for c in range(3):
-                    y0[c] = lead_tab[rowt, TR_POS + c]
-                    y0d[c] = lead_tab[rowt, TR_VEL + c]
-            else:
-                for c in range(3):
-                    y0[c], y0d[c] = sig_value_rate(leadsig[b, c], t)
-            for ed in range(n_edges):
-                for c in range(3):
-                    if use_off_tab:
-                        offv[ed, TR_POS + c] = off_tab[rowt, ed, TR_POS + c]
-                        offv[ed, TR_VEL + c] = off_tab[rowt, ed, TR_VEL + c]
-                    else:
-                        offv[ed, TR_POS + c], offv[ed, TR_VEL + c] = sig_value_rate(
-                            osig[b, ed, c], t
-                        )
+            references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), t, y0, y0d, offv)
             lkey = keys[b] ^ LINK_KEY
-            # ---- links: send, deliver, estimate (communication.py, estimators.py)
+            dt_adapt = 0.0 if prepare else dt
+            aic_now = not prepare and k % aic_steps == 0
             for lk in range(n_links):
-                j = link_send[lk]
-                ir = link_recv[lk]
-                per = int(lrow[b, lk, L_PERIOD])
-                if k % per == 0:
-                    m = k // per
-                    lacc[b, lk, LK_SENT] += 1.0
-                    cnt = (np.int64(m) * n_links + lk) * N_DRAWS
-                    lm = lrow[b, lk, L_LOSS_MODEL]
-                    lost = False
-                    if lm == LM_BERNOULLI:
-                        lost = uniform(lkey, cnt + U_LOSS) < lrow[b, lk, L_P]
-                    elif lm == LM_GILBERT_ELLIOTT:
-                        if ge_bad[b, lk] == 1:
-                            if uniform(lkey, cnt + U_TRANSITION) < lrow[b, lk, L_PBG]:
-                                ge_bad[b, lk] = 0
-                        else:
-                            if uniform(lkey, cnt + U_TRANSITION) < lrow[b, lk, L_PGB]:
-                                ge_bad[b, lk] = 1
-                        pl = lrow[b, lk, L_LB] if ge_bad[b, lk] == 1 else lrow[b, lk, L_LG]
-                        lost = uniform(lkey, cnt + U_LOSS) < pl
-                    f_lost, extra = link_faults(faults, b, lk, j, t, lkey, cnt + U_BURST)
-                    if lost or f_lost:
-                        lacc[b, lk, LK_LOST] += 1.0
-                    else:
-                        if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
-                            arr = arrival_time(lsig[b, lk], t)
-                        else:
-                            arr = t + acoustic_delay(
-                                distance(x, b, ir, j), lrow, b, lk, uniform(lkey, cnt + U_JITTER)
-                            )
-                        arr += extra
-                        if arr < last_arr[b, lk]:
-                            arr = last_arr[b, lk]  # FIFO: no packet overtakes an earlier one
-                        if arr - t > lrow[b, lk, L_MAXDELAY] + 1e-9 or q_cnt[b, lk] >= hq:
-                            lacc[b, lk, LK_OVER] += 1.0
-                        else:
-                            slot = (q_head[b, lk] + q_cnt[b, lk]) % hq
-                            q_send[b, lk, slot] = t
-                            q_arr[b, lk, slot] = arr
-                            for c in range(N_STATE):
-                                q_state[b, lk, slot, c] = x[b, j, c]
-                            q_cnt[b, lk] += 1
-                            last_arr[b, lk] = arr
+                j, ir = link_send[lk], link_recv[lk]
+                send(
+                    b, lk, k, t, ir, j, lkey, x, lrow, lsig, faults, ge_bad, q_state, q_send,
+                    q_arr, q_head, q_cnt, last_arr, lacc,
+                )  # fmt: skip
                 if deliver(
                     b, lk, t, spacing, smooth, q_state, q_send, q_arr, q_head, q_cnt, r_state,
                     r_send, r_newest, r_n, n_state, n_send, lacc,
                 ):  # fmt: skip
                     hkey[lk] = -1
-                # before the first real packet: the pre-start packets (initial state, sent at
-                # t - tau(t) < 0 on the send grid) keep arriving, so the age is the delay
-                if n_send[b, lk] < 0.0:
-                    if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
-                        sv = t - sig_value(lsig[b, lk], t)
-                    else:
-                        sv = t - acoustic_delay(distance(x0, b, ir, j), lrow, b, lk, 0.0)
-                    per_t = per * dt
-                    sv = math.floor(sv / per_t + 1e-9) * per_t
-                    if n_send[b, lk] < sv < 0.0:
-                        n_send[b, lk] = sv
-                # the estimate of the sender's state now
+                prestart(b, lk, t, dt, ir, j, x0, lrow, lsig, n_send)
                 age = t - n_send[b, lk]
-                nw = r_newest[b, lk]
-                have_trig = False
-                if ekind == EK_ORACLE:
-                    for c in range(N_STATE):
-                        phi[lk, c] = x[b, j, c]
-                    for c in range(4):
-                        etrig[lk, c] = trg[j, c]
-                    have_trig = True
-                elif ekind == EK_DELAYED or age <= 1e-12:
-                    for c in range(N_STATE):
-                        phi[lk, c] = n_state[b, lk, c]
-                elif ekind == EK_DEAD_RECKONING:
-                    dead_reckoning(n_state, b, lk, age, phi)
-                else:  # RSIOP: the history on the grid sigma = age / n, the AR forecasts
-                    s_new = r_send[b, lk, nw]
-                    sigma = (t - s_new) / n_fc
-                    nv = r_n[b, lk]
-                    dta = 0.0 if prepare else dt
-                    c_first = IX_U if kinematic else 0
-                    if use_aic and not prepare and k % aic_steps == 0:
-                        # Akaike re-selection of each component's order on the same grid
-                        grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
-                        resample(r_state, b, lk, c_first, gia, gfa, ga)
-                        for c in range(c_first, N_STATE):
-                            for mm in range(n_aic - 1):
-                                ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
-                            pn = aic_order(ga[c], p_ord, aic_w)
-                            for mm in range(pn, p_ord):
-                                beta[b, lk, c, mm] = 0.0
-                                qbeta[b, lk, c, mm] = 0.0
-                            p_sel[b, lk, c] = pn
-                    grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
-                    resample(r_state, b, lk, c_first, gi, gf, g)
-                    for c in range(c_first, N_STATE):
-                        p_c = p_sel[b, lk, c] if use_aic else p_ord
-                        phi[lk, c] = rsiop_component(
-                            g, beta, qbeta, b, lk, c, p_c, est, dta, work, vpath
-                        )
-                    if kinematic:
-                        pose_forecast(
-                            r_state, b, lk, nw, vpath, sigma, n_fc, htrig, hkey, phi, etrig
-                        )
-                        have_trig = True
-                if not have_trig:
-                    etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = pose_trig(
-                        phi[lk, IX_THETA], phi[lk, IX_PSI]
-                    )
+                estimate_link(
+                    est, b, lk, j, t, dt_adapt, aic_now, age, x, trg, n_state, r_state, r_send,
+                    r_newest, r_n, beta, qbeta, p_sel, phi, etrig, htrig, hkey, g, gi, gf, work, ga,
+                    gia, gfa, vpath,
+                )  # fmt: skip
                 accumulate_link(lacc, o_est, o_age, b, lk, t, age, phi, x, j, band_p, band_v)
-            # ---- controllers (controllers.py) on the errors (19) with estimated neighbours
             rr = k // rec_every
             do_rec = k % rec_every == 0 and rr < n_rec
             if do_rec and b == 0:
@@ -656,32 +506,15 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
                     i, b, x, prm, trg, phi, etrig, y0, y0d, offv, auv_ptr, auv_edges, edge_send,
                     edge_link, yi, yid, yh, yhd, yj, yjd, e_seen, e_true, ff, o_rel,
                 )  # fmt: skip
-                # funnel clock: from t = 0, or from the first post-start message of every
-                # neighbour (ControllerConfig.funnel_start)
-                if fresh[b, i] < 0.0:
-                    heard = True  # an oracle knows the truth from the start
-                    if ekind == EK_ORACLE:
-                        fresh[b, i] = 0.0
-                    for q in range(auv_ptr[i], auv_ptr[i + 1]):
-                        lk = edge_link[auv_edges[q]]
-                        if lk >= 0 and r_send[b, lk, r_newest[b, lk]] < 0.0:
-                            heard = False
-                    if heard:
-                        fresh[b, i] = t
-                if ctl[C_START] == FS_ZERO:
-                    tf = t
-                elif fresh[b, i] >= 0.0:
-                    tf = t - fresh[b, i]
-                else:
-                    tf = 0.0
+                tfa[i] = funnel_time(
+                    ctl, oracle, fresh, b, i, t, auv_ptr, auv_edges, edge_link, r_send, r_newest
+                )
                 # the funnel's exp, once for the AUVs that share a funnel time
-                tfa[i] = tf
-                if i > 0 and tf == tfa[i - 1]:
+                if i > 0 and tfa[i] == tfa[i - 1]:
                     exa[i] = exa[i - 1]
                 else:
-                    exa[i] = math.exp(-decay * tf)
-                # error feedback gated off during a "hold" start-up
-                fba[i] = 0.0 if ctl[C_HOLD] == SU_HOLD and fresh[b, i] < 0.0 else 1.0
+                    exa[i] = math.exp(-decay * tfa[i])
+                fba[i] = feedback_gate(ctl, fresh, b, i)
                 control_begin(
                     ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], e_seen, ff,
                     float(auv_ptr[i + 1] - auv_ptr[i]), exa[i], g0, zeta0, zeta1, k == 0, fba[i],

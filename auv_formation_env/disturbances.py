@@ -23,9 +23,9 @@ import numpy as np
 
 from .checks import is_nonnegative, is_positive, is_tuple_of
 from .rng import normal_pair
-from .signals import Harmonic, pack_signals
+from .signals import Harmonic, pack_signals, sig_value
 
-__all__ = ["Disturbance", "paper_disturbance", "gm_step"]
+__all__ = ["Disturbance", "paper_disturbance", "current", "force", "gm_coefficients", "gm_step"]
 
 #: Packed Gauss-Markov parameters per formation ``(N_GM,)``: the 5 stationary standard deviations,
 #: then the correlation time (:meth:`Disturbance.gm_packed`).
@@ -133,6 +133,52 @@ def paper_disturbance() -> Disturbance:
 # --------------------------------------------------------------------------------------------
 # Inside the simulation kernel (inlined into core._kernel)
 # --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def current(dsig: np.ndarray, dscale: np.ndarray, b: int, t: float, out: np.ndarray) -> None:
+    """The harmonic part ``scale * h(t)`` ``out (5,)`` [N, N m] of formation ``b`` (the same for
+    its AUVs): the packed channels ``dsig (B, 5, 2 + 3K)`` and scales ``dscale (B,)``; the twin
+    of :meth:`Disturbance.deterministic`."""
+    for c in range(5):
+        out[c] = dscale[b] * sig_value(dsig[b, c], t)
+
+
+@nb.njit(cache=True, inline="always")
+def force(
+    base: np.ndarray,
+    gm_state: np.ndarray,
+    tab: np.ndarray,
+    use_tab: bool,
+    row: int,
+    b: int,
+    i: int,
+    out: np.ndarray,
+) -> None:
+    """``Delta_i`` ``out (5,)`` [N, N m] of AUV ``i`` of formation ``b`` over a step: the harmonic
+    part ``base (5,)``, the Gauss-Markov state ``gm_state (B, N, 5)`` and, ``use_tab``, row
+    ``row`` of the tabulated user function ``tab (T, N, 5)``."""
+    for c in range(5):
+        out[c] = base[c] + gm_state[b, i, c]
+        if use_tab:
+            out[c] += tab[row, i, c]
+
+
+@nb.njit(cache=True, inline="always")
+def gm_coefficients(gm: np.ndarray, b: int, dt: float) -> tuple[bool, float, float]:
+    """``(on, phi, kick)`` of formation ``b``'s Gauss-Markov currents over a step ``dt`` [s]:
+    ``phi = exp(-dt / T)``, ``kick = sqrt(1 - phi^2)``; ``on`` is False (and the state stays 0)
+    when every intensity of ``gm (B, N_GM)`` is zero."""
+    on = gm[b, GM_TAU] > 0.0 and (
+        gm[b, GM_SIGMA] != 0.0
+        or gm[b, GM_SIGMA + 1] != 0.0
+        or gm[b, GM_SIGMA + 2] != 0.0
+        or gm[b, GM_SIGMA + 3] != 0.0
+        or gm[b, GM_SIGMA + 4] != 0.0
+    )
+    phi = math.exp(-dt / gm[b, GM_TAU]) if on else 0.0
+    kick = math.sqrt(max(0.0, 1.0 - phi * phi))
+    return on, phi, kick
 
 
 @nb.njit(cache=True, inline="always")

@@ -53,6 +53,7 @@ __all__ = [
     "kinematics_matrix",
     "N_STATE",
     "N_PARAM",
+    "actuated_terms",
 ]
 
 N_STATE = 10
@@ -243,6 +244,42 @@ def position_rate(
 
 
 @nb.njit(cache=True, inline="always")
+def actuated_terms(
+    u: float,
+    v: float,
+    w: float,
+    q: float,
+    r: float,
+    sth: float,
+    m11: float,
+    m22: float,
+    m33: float,
+    dq_u: float,
+    dq_q: float,
+    dq_r: float,
+    dl_u: float,
+    dl_q: float,
+    dl_r: float,
+    wgm: float,
+) -> tuple[float, float, float, float, float, float, float]:
+    """The rows of the actuated channels (surge, pitch, yaw) of eq. (2)'s ``C(nu) nu``,
+    ``D(nu) nu`` and ``g``: ``(C*_u, C*_q, C*_r, D*_u, D*_q, D*_r, g*_q)`` [N, N m], from
+    ``nu = (u, v, w, q, r)``, ``sin(theta)``, the masses, the ``|u|``-proportional damping
+    ``dq_*``, the linear damping ``dl_*`` and ``wgm = m g GM_L``. The plant (:func:`_deriv`) and
+    the control law (28) (``controllers.control_finish``) both use it: one implementation."""
+    au = abs(u)
+    return (
+        m33 * w * q - m22 * v * r,
+        (m11 - m33) * u * w,
+        (m22 - m11) * u * v,
+        (dq_u * au + dl_u) * u,
+        (dq_q * au + dl_q) * q,
+        (dq_r * au + dl_r) * r,
+        wgm * sth,
+    )
+
+
+@nb.njit(cache=True, inline="always")
 def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma: no cover
     """Eqs. (1)-(2) on scalars: ``nu = (u, v, w, q, r)``, the cos/sin of pitch and yaw, the
     body forces ``f = (T1 + D_u, D_v, D_w, T4 + D_q, T5 + D_r)`` and the packed parameters."""
@@ -263,6 +300,18 @@ def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma:
         (f3 - (m11 - m33) * u * w - (p[P_DQ + 3] * au + p[P_DL + 3]) * q - p[P_WGM] * sth) / mq,
         (f4 - (m22 - m11) * u * v - (p[P_DQ + 4] * au + p[P_DL + 4]) * r) / mr,
     )
+
+
+@nb.njit(cache=True, inline="always")
+def _stage(u, v, w, q, r, ct, st, cp, sp, k, h, f0, f1, f2, f3, f4, p):  # pragma: no cover
+    """The derivative at the RK4 stage ``x + h k``: ``nu + h k_nu``, pitch and yaw rotated by
+    ``h k[3]`` and ``h k[4]`` from the start's cos/sin."""
+    c_t, s_t = rotate(ct, st, h * k[3])
+    c_p, s_p = rotate(cp, sp, h * k[4])
+    return _deriv(
+        u + h * k[5], v + h * k[6], w + h * k[7], q + h * k[8], r + h * k[9],
+        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
@@ -300,34 +349,10 @@ def rk4_inplace(
     f3, f4 = tau[1] + dist[3], tau[2] + dist[4]
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     a = _deriv(u, v, w, q, r, ct, st, cp, sp, f0, f1, f2, f3, f4, p)
-    # the stages at x + h k: nu + h k_nu, pitch and yaw rotated by h k[3], h k[4] from the
-    # start's cos/sin (written out, not a helper: every inlined call's parameters are copies
-    # that numba's parfor passes propagate through the kernel, which costs compile time)
     h = 0.5 * dt
-    cd_t, sd_t = cis(h * a[3])
-    cd_p, sd_p = cis(h * a[4])
-    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
-    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
-    b = _deriv(
-        u + h * a[5], v + h * a[6], w + h * a[7], q + h * a[8], r + h * a[9],
-        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
-    cd_t, sd_t = cis(h * b[3])
-    cd_p, sd_p = cis(h * b[4])
-    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
-    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
-    c = _deriv(
-        u + h * b[5], v + h * b[6], w + h * b[7], q + h * b[8], r + h * b[9],
-        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
-    cd_t, sd_t = cis(dt * c[3])
-    cd_p, sd_p = cis(dt * c[4])
-    c_t, s_t = rotate_by(ct, st, cd_t, sd_t)
-    c_p, s_p = rotate_by(cp, sp, cd_p, sd_p)
-    d = _deriv(
-        u + dt * c[5], v + dt * c[6], w + dt * c[7], q + dt * c[8], r + dt * c[9],
-        c_t, s_t, c_p, s_p, f0, f1, f2, f3, f4, p,
-    )  # fmt: skip
+    b = _stage(u, v, w, q, r, ct, st, cp, sp, a, h, f0, f1, f2, f3, f4, p)
+    c = _stage(u, v, w, q, r, ct, st, cp, sp, b, h, f0, f1, f2, f3, f4, p)
+    d = _stage(u, v, w, q, r, ct, st, cp, sp, c, dt, f0, f1, f2, f3, f4, p)
     w6 = dt / 6.0
     for m in range(N_STATE):
         x[m] = x[m] + w6 * (a[m] + 2.0 * b[m] + 2.0 * c[m] + d[m])

@@ -66,16 +66,7 @@ from .dynamics import (
     rotate_by,
 )
 
-__all__ = [
-    "EstimatorConfig",
-    "KINDS",
-    "aic_order",
-    "rsiop_forecast",
-    "grid_weights",
-    "resample",
-    "dead_reckoning",
-    "pose_forecast",
-]
+__all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast", "estimate_link"]
 
 #: Estimator names and their kernel codes.
 KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
@@ -613,3 +604,109 @@ def pose_forecast(
     phi[lk, IX_PSI] = ps
     # the estimate's cos/sin: the rotations' (equal to libm's to 1e-12)
     etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
+
+
+@nb.njit(cache=True, inline="always")
+def estimate_link(
+    est: np.ndarray,
+    b: int,
+    lk: int,
+    j: int,
+    t: float,
+    dt_adapt: float,
+    aic_now: bool,
+    age: float,
+    x: np.ndarray,
+    trg: np.ndarray,
+    n_state: np.ndarray,
+    r_state: np.ndarray,
+    r_send: np.ndarray,
+    r_newest: np.ndarray,
+    r_n: np.ndarray,
+    beta: np.ndarray,
+    qbeta: np.ndarray,
+    p_sel: np.ndarray,
+    phi: np.ndarray,
+    etrig: np.ndarray,
+    htrig: np.ndarray,
+    hkey: np.ndarray,
+    g: np.ndarray,
+    gi: np.ndarray,
+    gf: np.ndarray,
+    work: np.ndarray,
+    ga: np.ndarray,
+    gia: np.ndarray,
+    gfa: np.ndarray,
+    vpath: np.ndarray,
+) -> None:
+    """The estimate ``phi[lk] (10,)`` of sender ``j`` by link ``lk`` of formation ``b`` at ``t``
+    [s], and its cos/sin of pitch and yaw ``etrig[lk] (4,)``, by the estimator ``est``
+    (packed :class:`EstimatorConfig`):
+
+    * oracle: the truth ``x[b, j]`` (its cos/sin ``trg[j]``);
+    * delayed (and any estimator while the newest sample is current, ``age <= 1e-12``): the
+      newest sample ``n_state[b, lk]``;
+    * dead reckoning: :func:`dead_reckoning` of the newest sample over ``age`` [s];
+    * RSIOP: the received history ``r_state, r_send (B, L, R, ...)`` (ring buffers, newest
+      ``r_newest``, ``r_n`` valid) resampled on the grid ``sigma = (t - s_newest) / n``
+      (:func:`grid_weights`, :func:`resample`), per component the adaptive AR forecast
+      (:func:`rsiop_component`, one adaptation step of ``dt_adapt`` [s], 0 skips it) and, for
+      the kinematic model, the pose carried along the forecast velocities
+      (:func:`pose_forecast`). With Akaike selection, ``aic_now`` re-selects each
+      component's order ``p_sel (B, L, 10)`` first (:func:`aic_order`).
+
+    ``beta, qbeta (B, L, 10, P)`` are the AR states; ``htrig, hkey`` the pose forecast's cache;
+    the rest is scratch: ``g (10, P + 2)``, ``gi, gf (P + 2,)``, ``work
+    (2 P + 2,)``, ``ga (10, M)``, ``gia, gfa (M,)`` for the AIC window of ``M`` grid points,
+    ``vpath (10, n + 1)``.
+    """
+    kind = est[E_KIND]
+    have_trig = False
+    if kind == EK_ORACLE:
+        for c in range(N_STATE):
+            phi[lk, c] = x[b, j, c]
+        for c in range(4):
+            etrig[lk, c] = trg[j, c]
+        have_trig = True
+    elif kind == EK_DELAYED or age <= 1e-12:
+        for c in range(N_STATE):
+            phi[lk, c] = n_state[b, lk, c]
+    elif kind == EK_DEAD_RECKONING:
+        dead_reckoning(n_state, b, lk, age, phi)
+    else:
+        nw = r_newest[b, lk]
+        n_fc = int(est[E_N])
+        p_ord = beta.shape[3]
+        use_aic = est[E_SEL] == OS_AIC
+        s_new = r_send[b, lk, nw]
+        sigma = (t - s_new) / n_fc
+        nv = r_n[b, lk]
+        rsize = r_send.shape[2]
+        kinematic = est[E_MODEL] == EM_KINEMATIC
+        c_first = IX_U if kinematic else 0
+        if use_aic and aic_now:
+            # Akaike re-selection of each component's order on the same grid
+            grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
+            resample(r_state, b, lk, c_first, gia, gfa, ga)
+            aic_w = int(est[E_AICW])
+            n_aic = ga.shape[1]
+            for c in range(c_first, N_STATE):
+                for mm in range(n_aic - 1):
+                    ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
+                pn = aic_order(ga[c], p_ord, aic_w)
+                for mm in range(pn, p_ord):
+                    beta[b, lk, c, mm] = 0.0
+                    qbeta[b, lk, c, mm] = 0.0
+                p_sel[b, lk, c] = pn
+        grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
+        resample(r_state, b, lk, c_first, gi, gf, g)
+        for c in range(c_first, N_STATE):
+            p_c = p_sel[b, lk, c] if use_aic else p_ord
+            phi[lk, c] = rsiop_component(g, beta, qbeta, b, lk, c, p_c, est, dt_adapt, work, vpath)
+        if kinematic:
+            pose_forecast(r_state, b, lk, nw, vpath, sigma, n_fc, htrig, hkey, phi, etrig)
+            have_trig = True
+    if not have_trig:
+        etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = pose_trig(
+            phi[lk, IX_THETA], phi[lk, IX_PSI]
+        )

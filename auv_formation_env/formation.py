@@ -19,11 +19,12 @@ import numpy as np
 
 from .checks import is_count, is_positive
 from .dynamics import P_ELL
-from .signals import Harmonic, pack_signals
+from .signals import Harmonic, pack_signals, sig_value_rate
 from .virtual_point import point_kernel_trig
 
 __all__ = [
     "error",
+    "references",
     "Graph",
     "Trajectory",
     "paper_leader",
@@ -290,6 +291,40 @@ def shape_offsets(graph: Graph, positions: np.ndarray) -> tuple[Trajectory, ...]
 # --------------------------------------------------------------------------------------------
 # Inside the simulation kernel (inlined into core._kernel)
 # --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, inline="always")
+def references(
+    lead_tab: np.ndarray,
+    off_tab: np.ndarray,
+    leadsig: np.ndarray,
+    osig: np.ndarray,
+    b: int,
+    row: int,
+    t: float,
+    y0: np.ndarray,
+    y0d: np.ndarray,
+    offv: np.ndarray,
+) -> None:
+    """The leader's point ``y0, y0d (3,)`` [m, m/s] and every edge's offset ``d_ij`` and its
+    rate ``offv (E, 6)`` of formation ``b`` at ``t`` [s]: from the harmonic rows ``leadsig
+    (B, 3, 2 + 3K)`` and ``osig (B, E, 3, 2 + 3K)``, or (when tabulated, non-empty) from row
+    ``row`` of ``lead_tab (T, 6)`` and ``off_tab (T, E, 6)``."""
+    if lead_tab.shape[0] > 0:
+        for c in range(3):
+            y0[c] = lead_tab[row, TR_POS + c]
+            y0d[c] = lead_tab[row, TR_VEL + c]
+    else:
+        for c in range(3):
+            y0[c], y0d[c] = sig_value_rate(leadsig[b, c], t)
+    use_tab = off_tab.shape[0] > 0
+    for ed in range(offv.shape[0]):
+        for c in range(3):
+            if use_tab:
+                offv[ed, TR_POS + c] = off_tab[row, ed, TR_POS + c]
+                offv[ed, TR_VEL + c] = off_tab[row, ed, TR_VEL + c]
+            else:
+                offv[ed, TR_POS + c], offv[ed, TR_VEL + c] = sig_value_rate(osig[b, ed, c], t)
 
 
 @nb.njit(cache=True, inline="always")

@@ -451,3 +451,45 @@ def test_bad_dt_raises(dt):
 def test_bad_substeps_raises():
     with pytest.raises(ValueError, match="substeps"):
         dyn.step(np.zeros(10), np.zeros(3), None, 0.01, substeps=0)
+
+
+@HSET
+@given(nu_strategy, st.floats(-1.4, 1.4))
+def test_actuated_terms_are_the_rows_of_c_nu_d_nu_and_g(nu, theta):
+    """The plant's and the control law's C*, D*, g* (one function) against the numpy C(nu)
+    and the damping and restoring of VehicleParams."""
+    p = VehicleParams(linear_damping=(1.0, 2.0, 3.0, 4.0, 5.0))
+    row = p.to_array()
+    got = dyn.actuated_terms(
+        *nu, math.sin(theta), *row[dyn.P_M : dyn.P_M + 3], row[dyn.P_DQ], row[dyn.P_DQ + 3],
+        row[dyn.P_DQ + 4], row[dyn.P_DL], row[dyn.P_DL + 3], row[dyn.P_DL + 4], row[dyn.P_WGM],
+    )  # fmt: skip
+    c_nu = dyn.coriolis_matrix(nu, p) @ nu
+    d_diag = np.array([p.x_u, p.y_v, p.z_w, p.m_qq, p.n_r]) * abs(nu[0]) + p.linear_damping
+    d_nu = d_diag * nu
+    scale = 1.0 + np.abs(c_nu).max() + np.abs(d_nu).max()
+    np.testing.assert_allclose(got[:3], c_nu[[0, 3, 4]], rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(got[3:6], d_nu[[0, 3, 4]], rtol=1e-12, atol=1e-12 * scale)
+    assert got[6] == pytest.approx(p.restoring * math.sin(theta), rel=1e-14, abs=1e-300)
+
+
+@HSET
+@given(nu_strategy, st.floats(-1.4, 1.4), st.lists(finite, min_size=3, max_size=3))
+def test_the_control_laws_c_d_g_are_the_plants(nu, theta, tau):
+    """controllers.control_finish's C*, D*, g* (dynamics.actuated_terms) against the plant's
+    own rows in _deriv: the accelerations of rhs equal (T + Delta - C* - D* - g*) / M*."""
+    p = VehicleParams(linear_damping=(1.0, 2.0, 3.0, 4.0, 5.0), gm_l=0.3)
+    row = p.to_array()
+    x = np.concatenate([[1.0, 2.0, 3.0, theta, 0.4], nu])
+    dist = np.array([0.5, -0.2, 0.1, 0.3, -0.4])
+    acc = dyn.rhs_batch(x, np.array(tau) * 50.0, dist, p)[[dyn.IX_U, dyn.IX_Q, dyn.IX_R]]
+    c_u, c_q, c_r, d_u, d_q, d_r, g_q = dyn.actuated_terms(
+        *nu, math.sin(theta), *row[dyn.P_M : dyn.P_M + 3], row[dyn.P_DQ], row[dyn.P_DQ + 3],
+        row[dyn.P_DQ + 4], row[dyn.P_DL], row[dyn.P_DL + 3], row[dyn.P_DL + 4], row[dyn.P_WGM],
+    )  # fmt: skip
+    f = np.array(tau) * 50.0 + dist[[0, 3, 4]]
+    want = (f - np.array([c_u, c_q + g_q, c_r]) - np.array([d_u, d_q, d_r])) / row[
+        [dyn.P_M, dyn.P_M + 3, dyn.P_M + 4]
+    ]
+    scale = 1.0 + np.abs([c_u, c_q, c_r, d_u, d_q, d_r, g_q, *f]).max() / row[dyn.P_M]
+    np.testing.assert_allclose(acc, want, rtol=1e-12, atol=1e-13 * scale)
