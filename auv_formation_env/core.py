@@ -42,7 +42,7 @@ import numba as nb
 import numpy as np
 
 from .actuators import ACT_ALPHA, apply_kernel
-from .checks import is_count
+from .checks import is_count, is_seed
 from .communication import (
     L_MAXDELAY,
     L_PERIOD,
@@ -57,6 +57,7 @@ from .controllers import (
     C_DECAY,
     C_GINF,
     CS_SIZE,
+    INFO_REC,
     INFO_W1,
     INFO_ZETA,
     INFO_ZETA0,
@@ -64,6 +65,8 @@ from .controllers import (
     N_INFO,
     UP,
     ControllerConfig,
+    antiwindup,
+    antiwindup_coefficients,
     control_begin,
     control_finish,
     feedback_gate,
@@ -94,7 +97,10 @@ from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-export
     A_IAE,
     A_LASTV,
     A_MAXT,
+    A_OUT,
+    A_OUTSS,
     A_PREVT,
+    A_REC,
     A_SAT,
     A_SSMAX,
     A_TV,
@@ -124,9 +130,10 @@ from .threads import call_kernel
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
 
-#: Action modes: how an external action combines with the reference command.
+#: Action modes: how an external action combines with the reference command (name -> kernel
+#: code; the one table, :data:`auv_formation_env.env_core.ACTION_MODES` is this dict).
 MODES = {"reference": 0, "residual": 1, "direct": 2}
-MODE_REFERENCE, MODE_RESIDUAL = MODES["reference"], MODES["residual"]
+MODE_REFERENCE, MODE_RESIDUAL, MODE_DIRECT = MODES["reference"], MODES["residual"], MODES["direct"]
 
 #: Largest memory the link buffers of one Simulation may take [bytes].
 MAX_BUFFER_BYTES = 4 * 2**30
@@ -232,7 +239,7 @@ KERNEL_GROUPS = {
         "lead_tab", "off_tab", "dist_tab", "ctl", "est", "mpar",
     ),
     "plant": ("x", "x0", "u_ext", "gm_state", "status"),
-    "ctrl": ("u_ref", "g0", "g0m", "zeta0", "zeta1", "fresh"),
+    "ctrl": ("u_ref", "g0", "g0m", "zeta0", "zeta1", "fresh", "foff", "aw"),
     "links": (
         "q_state", "q_send", "q_arr", "q_head", "q_cnt", "last_arr", "ge_bad", "r_state", "r_send",
         "r_newest", "r_n", "n_state", "n_send",
@@ -334,6 +341,8 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
     zeta0 = ctrl[3]
     zeta1 = ctrl[4]
     fresh = ctrl[5]
+    foff = ctrl[6]
+    aw = ctrl[7]
     q_state = links[0]
     q_send = links[1]
     q_arr = links[2]
@@ -437,6 +446,7 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
         for i in range(n_auv):
             _trig(x, b, i, trg)
         gm_on, phi_gm, kick = gm_coefficients(gm, b, dt)
+        aw_on, ed_aw = antiwindup_coefficients(ctl, dt)
         k = kb[b]
         for _ in range(n_iter):
             if status[b] >= 0:
@@ -452,6 +462,8 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
                     _command(mode, u_ref, u_ext, b, i, ucmd)
                     apply_kernel(ucmd, act, b, i, tau)  # eqs. (6)-(8)
                     actuator_faults(faults, b, i, t, tau)
+                    if aw_on:  # the guards' anti-windup widening
+                        antiwindup(aw, b, i, ucmd, tau, act, ctl, ed_aw)
                     force(dbase, gm_state, dist_tab, use_dist_tab, min(k, n_tab - 1), b, i, dist)
                     rk4_inplace(
                         x[b, i], tau, dist, prm[b, i], dt, trg[i, 0], trg[i, 1], trg[i, 2],
@@ -518,8 +530,9 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
                 control_begin(
                     ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], e_seen, ff,
                     float(auv_ptr[i + 1] - auv_ptr[i]), exa[i], g0, zeta0, zeta1, k == 0, fba[i],
-                    info, cscr,
+                    info, cscr, tfa[i], foff, aw,
                 )  # fmt: skip
+                acc[b, i, A_REC] += info[i, INFO_REC]
             levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)  # all AUVs side by side
             for i in range(n_auv):
                 for c in range(3):
@@ -759,6 +772,8 @@ class Simulation:
         self.p_sel = np.full((b, nl, N_STATE), p, dtype=np.int64)  # AR order in use
         self.gm_state = np.zeros((b, n, 5))
         self.status = np.full(b, -1, dtype=np.int64)
+        self.foff = np.zeros((b, n, 3))
+        self.aw = np.zeros((b, n))
         self.o_err = np.zeros((b, n, 3))
         self.o_seen = np.zeros((b, n, 3))
         self.o_fun = np.zeros((b, n, 3, 2))
@@ -856,9 +871,14 @@ class Simulation:
         if seeds is None:
             seeds = [self.scenarios[i].seed + int(i) for i in sel]
         seeds = np.atleast_1d(np.asarray(seeds))
-        if seeds.shape != (m,) or not np.issubdtype(seeds.dtype, np.integer) or np.any(seeds < 0):
+        if (
+            seeds.shape != (m,)
+            or not np.issubdtype(seeds.dtype, np.integer)
+            or not all(is_seed(int(v)) for v in seeds)
+        ):
             raise ValueError(
-                f"seeds must be {m} integers >= 0 (one per restarted formation), got {seeds!r}"
+                f"seeds must be {m} integers >= 0 and < 2**62 (one per restarted formation), "
+                f"got {seeds!r}"
             )
         self.seeds[sel] = seeds.astype(np.int64)
         self.keys[sel] = formation_keys(seeds)
@@ -886,6 +906,8 @@ class Simulation:
             self.q_arr,
             self.last_arr,
             self.gm_state,
+            self.foff,
+            self.aw,
             self.acc,
             self.lacc,
             self.facc,

@@ -49,20 +49,64 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from .actuators import ACT_UMAX
 from .checks import is_count, is_nonnegative, is_positive, is_seed, is_tuple_of
 from .communication import LossModel
-from .controllers import ControllerConfig
-from .core import A_SAT, Simulation
+from .controllers import LO, UP, ControllerConfig
+from .core import A_SAT, MODE_DIRECT, MODE_RESIDUAL, MODES, Simulation
+from .dynamics import IX_PSI, IX_THETA, IX_U, IX_V, IX_X, IX_Z, N_STATE, P_ELL
 from .estimators import EstimatorConfig
-from .formation import SHAPES, shape_offsets, shape_positions
+from .faults import F_END, F_KIND, F_START, FK_NONE
+from .formation import SHAPES, TR_POS, TR_VEL, shape_offsets, shape_positions
 from .scenario import Scenario, ScenarioError, builtin, load
 
-__all__ = ["FormationCore", "RewardConfig", "RandomizeSpec", "ACTION_MODES", "OBS_BOUND"]
+__all__ = [
+    "FormationCore",
+    "RewardConfig",
+    "RandomizeSpec",
+    "ACTION_MODES",
+    "OBS_BOUND",
+    "INFO_KEYS",
+    "AGENT_INFO_KEYS",
+]
 
-ACTION_MODES = ("residual", "direct", "reference")
+#: Action modes: the core's one table (:data:`~auv_formation_env.core.MODES`, name -> code).
+ACTION_MODES = MODES
 OBS_BOUND = 10.0
+#: Layout of an observation (module docstring): the AUV's own part, offsets of its blocks and
+#: its length ``OWN``; then ``K`` neighbour slots of ``SLOT`` numbers, offsets within a slot.
+OB_TRIG, OB_U, OB_NU, OB_ERR, OB_UP, OB_LO, OB_W1, OB_UREF = 0, 4, 5, 9, 12, 15, 18, 21
 OWN = 24
+SL_POS, SL_VEL, SL_AGE, SL_USED = 0, 3, 6, 7
 SLOT = 8
+#: Numbers per AUV in :meth:`FormationCore.state`: the true state, its true errors over the
+#: funnel, and the funnel's two sides.
+STATE_PER_AUV = N_STATE + 3 + 3 * 2
+
+
+def obs_slots(obs_dim: int) -> int | None:
+    """The number of neighbour slots ``K`` of an observation of length ``obs_dim = OWN + SLOT
+    K`` (``K >= 1``); None when no ``K`` fits."""
+    k, r = divmod(obs_dim - OWN, SLOT)
+    return k if r == 0 and k >= 1 else None
+
+
+#: Infos of one AUV: true error (19) and the funnel's half-widths (3,) [m] at the end of the
+#: period; ``cost`` 1.0 when the true error is on or outside the funnel then, else 0.0;
+#: ``saturation``, the fraction of saturated channel-steps in the period; ``prediction_error``,
+#: the mean distance [m] between the AUV's estimates of its neighbours and their true positions.
+AGENT_INFO_KEYS = (
+    "true_error",
+    "funnel_upper",
+    "funnel_lower",
+    "cost",
+    "saturation",
+    "prediction_error",
+)
+#: Every info key: those of :data:`AGENT_INFO_KEYS` and, for the whole formation, ``time`` [s],
+#: ``diverged`` (the simulation stopped: non-finite state or pitch at +-pi/2) and
+#: ``faults_active`` (the number of faults active now).
+INFO_KEYS = (*AGENT_INFO_KEYS, "time", "diverged", "faults_active")
 
 
 @dataclass(frozen=True)
@@ -252,22 +296,22 @@ def _observe(
     for b in range(n_b):
         for i in range(n_auv):
             o[:] = 0.0
-            th, ps = x[b, i, 3], x[b, i, 4]
-            o[0] = math.sin(th)
-            o[1] = math.cos(th)
-            o[2] = math.sin(ps)
-            o[3] = math.cos(ps)
-            o[4] = x[b, i, 5] / 2.0
-            for c in range(4):
-                o[5 + c] = x[b, i, 6 + c]
+            th, ps = x[b, i, IX_THETA], x[b, i, IX_PSI]
+            o[OB_TRIG] = math.sin(th)
+            o[OB_TRIG + 1] = math.cos(th)
+            o[OB_TRIG + 2] = math.sin(ps)
+            o[OB_TRIG + 3] = math.cos(ps)
+            o[OB_U] = x[b, i, IX_U] / 2.0
+            for c in range(4):  # v, w, q, r
+                o[OB_NU + c] = x[b, i, IX_V + c]
             for c in range(3):
                 e = seen[b, i, c]
-                rho = fun[b, i, c, 0] if e >= 0.0 else fun[b, i, c, 1]
-                o[9 + c] = e / rho
-                o[12 + c] = fun[b, i, c, 0] / g0l
-                o[15 + c] = fun[b, i, c, 1] / g0l
-                o[18 + c] = w1[b, i, c] / (1.0 + abs(w1[b, i, c]))
-                o[21 + c] = uref[b, i, c] / act[b, i, c]
+                rho = fun[b, i, c, UP] if e >= 0.0 else fun[b, i, c, LO]
+                o[OB_ERR + c] = e / rho
+                o[OB_UP + c] = fun[b, i, c, UP] / g0l
+                o[OB_LO + c] = fun[b, i, c, LO] / g0l
+                o[OB_W1 + c] = w1[b, i, c] / (1.0 + abs(w1[b, i, c]))
+                o[OB_UREF + c] = uref[b, i, c] / act[b, i, ACT_UMAX + c]
             slot = 0
             for qq in range(auv_ptr[i], auv_ptr[i + 1]):
                 if slot >= n_slots:
@@ -275,10 +319,10 @@ def _observe(
                 ed = auv_edges[qq]
                 base = OWN + SLOT * slot
                 for c in range(3):
-                    o[base + c] = rel[b, ed, c] / 10.0
-                    o[base + 3 + c] = rel[b, ed, 3 + c] / 2.0
-                o[base + 6] = age[b, edge_link[ed]] / 5.0 if edge_send[ed] >= 0 else 0.0
-                o[base + 7] = 1.0
+                    o[base + SL_POS + c] = rel[b, ed, TR_POS + c] / 10.0
+                    o[base + SL_VEL + c] = rel[b, ed, TR_VEL + c] / 2.0
+                o[base + SL_AGE] = age[b, edge_link[ed]] / 5.0 if edge_send[ed] >= 0 else 0.0
+                o[base + SL_USED] = 1.0
                 slot += 1
             for c in range(o.shape[0]):
                 obs[b, i, c] = min(max(o[c], -bound), bound)
@@ -293,8 +337,9 @@ def _saturated(acc, b, i):
 @nb.njit(cache=True)
 def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
     """Clip the action ``a (B, N, 3)`` to ``[-1, 1]`` into ``last`` and scale it into the
-    simulation's external input ``u_ext`` (``mode`` 0 residual: ``a * authority * u_max``, 1
-    direct: ``a * u_max``, 2 reference: zero); ``sat0 (B, N)`` gets the saturation counters
+    simulation's external input ``u_ext`` (``mode``, a :data:`ACTION_MODES` code: residual
+    ``a * authority * u_max``, direct ``a * u_max``, reference zero); ``sat0 (B, N)`` gets the
+    saturation counters
     before the step. Returns False, writing nothing, when ``a`` holds NaN or inf."""
     n_b, n_auv = a.shape[0], a.shape[1]
     for b in range(n_b):
@@ -306,10 +351,10 @@ def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
         for i in range(n_auv):
             for c in range(3):
                 v = min(max(float(a[b, i, c]), -1.0), 1.0)
-                if mode == 0:
+                if mode == MODE_RESIDUAL:
                     last[b, i, c] = v
                     u_ext[b, i, c] = v * authority * u_max[b, i, c]
-                elif mode == 1:
+                elif mode == MODE_DIRECT:
                     last[b, i, c] = v
                     u_ext[b, i, c] = v * u_max[b, i, c]
                 else:
@@ -364,7 +409,7 @@ def _active_faults(faults, kb, dt, n_faults):
         t = kb[b] * dt
         cnt = 0
         for f in range(faults.shape[1]):
-            if faults[b, f, 0] >= 0 and faults[b, f, 3] <= t and t < faults[b, f, 4]:
+            if faults[b, f, F_KIND] != FK_NONE and faults[b, f, F_START] <= t < faults[b, f, F_END]:
                 cnt += 1
         n_faults[b] = cnt
 
@@ -399,7 +444,9 @@ class FormationCore:
         control_period: agent period [s], a multiple of the scenario's ``dt`` (default 0.1 s).
         action_mode: ``"residual"`` (default), ``"direct"`` or ``"reference"``.
         residual_authority: residual scale as a fraction of each channel's limit, in (0, 1].
-        controller, estimator: the reference controller and the estimator.
+        controller, estimator: the reference controller (default: the guarded reference,
+            :meth:`ControllerConfig.guarded`; ``ControllerConfig()`` is the paper's) and the
+            estimator (default: RSIOP).
         reward: the reward weights.
         terminate_on_exit: end an episode when any AUV's true error leaves the funnel.
         randomize: ``None``/``False``, ``True`` (defaults of :class:`RandomizeSpec`) or a spec.
@@ -476,7 +523,8 @@ class FormationCore:
         self.control_period = n_sub * base.dt
         self.action_mode = action_mode
         self.residual_authority = float(residual_authority)
-        self.controller = ControllerConfig() if controller is None else controller
+        # v1 default: the guarded reference (ControllerConfig() is the paper's, v0's)
+        self.controller = ControllerConfig.guarded() if controller is None else controller
         self.estimator = EstimatorConfig() if estimator is None else estimator
         self.reward_config = RewardConfig() if reward is None else reward
         self.terminate_on_exit = bool(terminate_on_exit)
@@ -487,7 +535,7 @@ class FormationCore:
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
         self.obs_dim = OWN + SLOT * self.n_slots
-        mode = {"residual": "residual", "direct": "direct", "reference": "reference"}[action_mode]
+        mode = action_mode
         scs = [base] * self.num_envs
         buffer = None
         if self.spec is not None:
@@ -521,8 +569,9 @@ class FormationCore:
     def reset(self, seeds: Sequence[int] | None = None, only: np.ndarray | None = None):
         """Restart formations (all, or the boolean mask ``only``) and return all observations.
 
-        ``seeds`` holds one integer per restarted formation; ``None`` draws them from the
-        formations' own seeded streams (so repeated resets differ but stay reproducible).
+        ``seeds`` holds one integer in ``[0, 2**62)`` per restarted formation; ``None`` draws
+        them from the formations' own seeded streams (so repeated resets differ but stay
+        reproducible). Bad arguments raise ``ValueError`` before anything changes.
         """
         if only is None:
             sel = np.arange(self.num_envs)
@@ -538,8 +587,13 @@ class FormationCore:
             seeds = [int(self._rngs[b].integers(0, 2**31 - 1)) for b in sel]
         if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__len__"):
             raise ValueError(f"reset needs a sequence of {sel.size} seeds, got {seeds!r}")
+        # checked before any state is touched: a refused reset leaves the formations' seed
+        # streams and scenarios as they were
         if len(seeds) != sel.size or not all(is_seed(s) for s in seeds):
-            raise ValueError(f"reset needs {sel.size} integer seeds >= 0, got {list(seeds)!r}")
+            raise ValueError(
+                f"reset needs {sel.size} integer seeds >= 0 and < 2**62 (one per restarted "
+                f"formation), got {list(seeds)!r}"
+            )
         seeds = [int(s) for s in seeds]
         for b, s in zip(sel, seeds, strict=True):
             self._rngs[b] = np.random.default_rng(np.random.SeedSequence([s, 99]))
@@ -576,7 +630,7 @@ class FormationCore:
 
     def _apply(self, action, u_ext: np.ndarray, sat0: np.ndarray) -> None:
         a = self._check_action(action)
-        mode = ACTION_MODES.index(self.action_mode)
+        mode = ACTION_MODES[self.action_mode]
         if not _apply_action(
             a, mode, self.residual_authority, self.u_max, self._last_action, u_ext,
             self.sim.acc, sat0,
@@ -617,18 +671,47 @@ class FormationCore:
         if self.terminate_on_exit:
             terminated |= outside.any(axis=-1)
         truncated = (self.steps >= self.max_steps) & ~terminated
-        info = {
-            "true_error": e.copy(),
-            "funnel_upper": s.o_fun[..., 0].copy(),
-            "funnel_lower": s.o_fun[..., 1].copy(),
-            "cost": outside.astype(np.float64),
+        info = self._info(outside.astype(np.float64), sat, pred, diverged, n_faults)
+        return StepResult(obs, reward, terminated, truncated, info)
+
+    def _info(self, cost, sat, pred, diverged, n_faults) -> dict[str, np.ndarray]:
+        """The info dict (keys :data:`INFO_KEYS`) of the current state and the given arrays."""
+        s = self.sim
+        return {
+            "true_error": s.o_err.copy(),
+            "funnel_upper": s.o_fun[..., UP].copy(),
+            "funnel_lower": s.o_fun[..., LO].copy(),
+            "cost": cost,
             "saturation": sat,
             "prediction_error": pred,
             "time": s.times,
             "diverged": diverged,
             "faults_active": n_faults,
         }
-        return StepResult(obs, reward, terminated, truncated, info)
+
+    def reset_info(self) -> dict[str, np.ndarray]:
+        """The info of the current state as a reset reports it: the keys, shapes and dtypes of
+        :meth:`step`'s info (:data:`INFO_KEYS`), with the quantities of the state now (true
+        error, funnel, prediction error, time, diverged, faults active) and zero for those of a
+        control period (``cost``, ``saturation``: no period has run since the reset).
+
+        Returns:
+            ``true_error``, ``funnel_upper``, ``funnel_lower`` ``(B, N, 3)`` [m];
+            ``cost``, ``saturation``, ``prediction_error`` [m] ``(B, N)`` float64;
+            ``time`` [s] ``(B,)`` float64, ``diverged`` ``(B,)`` bool, ``faults_active``
+            ``(B,)`` int64.
+        """
+        s = self.sim
+        nb_, n = self.num_envs, self.n_auv
+        rc = self.reward_config
+        pred = np.empty((nb_, n))
+        _rewards(
+            s.o_err, s.o_fun, s.status, np.zeros((nb_, n, 3)), s.x, s.o_est, s.link_send,
+            s.link_recv, rc.w_error, rc.w_effort, rc.exit_penalty, np.empty((nb_, n)),
+            np.empty((nb_, n), dtype=np.bool_), pred,
+        )  # fmt: skip
+        zero = np.zeros((nb_, n))
+        return self._info(zero, zero.copy(), pred, s.status >= 0, self.faults_active())
 
     def faults_active(self) -> np.ndarray:
         """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""
@@ -638,15 +721,15 @@ class FormationCore:
         return out
 
     def state(self) -> np.ndarray:
-        """Global state ``(B, N * 16 + 1)`` float32 for centralised critics: true poses and
-        velocities (positions relative to the leader / 100 m), true errors / funnel, time /
-        horizon."""
+        """Global state ``(B, N * STATE_PER_AUV + 1)`` float32 for centralised critics: true
+        poses and velocities (positions relative to the leader / 100 m), true errors / funnel,
+        the funnel's sides / g0_large, time / horizon."""
         s = self.sim
         lead = np.array([sc.leader(t)[0] for sc, t in zip(s.scenarios, s.times, strict=True)])
         x = s.x.copy()
-        x[..., :3] = (x[..., :3] - lead[:, None, :]) / 100.0
+        x[..., IX_X : IX_Z + 1] = (x[..., IX_X : IX_Z + 1] - lead[:, None, :]) / 100.0
         e = s.o_err
-        rho = np.where(e >= 0.0, s.o_fun[..., 0], s.o_fun[..., 1])
+        rho = np.where(e >= 0.0, s.o_fun[..., UP], s.o_fun[..., LO])
         parts = [x.reshape(self.num_envs, -1), (e / rho).reshape(self.num_envs, -1)]
         parts.append(s.o_fun.reshape(self.num_envs, -1) / self.controller.g0_large)
         parts.append((s.times / self.horizon)[:, None])
@@ -656,7 +739,7 @@ class FormationCore:
     @property
     def state_dim(self) -> int:
         """Length of :meth:`state`."""
-        return self.n_auv * (10 + 3 + 6) + 1
+        return self.n_auv * STATE_PER_AUV + 1
 
 
 def render_data(core: FormationCore, b: int = 0):
@@ -665,18 +748,20 @@ def render_data(core: FormationCore, b: int = 0):
     from .virtual_point import point
 
     s = core.sim
-    ell = s.prm[b, :, 16]
+    ell = s.prm[b, :, P_ELL]
     pts = point(s.x[b, :, :5], ell)
     t = float(s.times[b])
     lead = s.scenarios[b].leader(t)[0]
     e = s.o_err[b]
-    rho = np.where(e >= 0.0, s.o_fun[b, ..., 0], s.o_fun[b, ..., 1])
+    rho = np.where(e >= 0.0, s.o_fun[b, ..., UP], s.o_fun[b, ..., LO])
     return t, pts, lead, e / rho
 
 
 class LazyRendering:
     """Rendering shared by the env adapters: nothing is drawn (nor matplotlib imported) until
-    the first :meth:`render`; from then on every reset and step extends the trail.
+    the first :meth:`render`; from then on every reset and step extends the trail. The
+    process's matplotlib backend is never changed (see :mod:`auv_formation_env.render`);
+    copies and pickles drop the renderer (the copy's trail starts at its next render).
 
     Args:
         mode: ``None``, ``"rgb_array"`` or ``"human"``.
@@ -689,12 +774,14 @@ class LazyRendering:
             raise ValueError(f"render_mode must be None, 'rgb_array' or 'human', got {mode!r}")
         self.mode = mode
         self.renderer = None
-        self._ax = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "renderer": None}
 
     def reset(self, core: FormationCore) -> None:
-        """A new episode: restart the trail."""
+        """A new episode: restart the trail (new panels if the formation was resampled)."""
         if self.renderer is not None:
-            self.renderer.clear()
+            self.renderer.clear(core.n_auv, core.sim.scenarios[0].graph.edges)
             self.renderer.push(*render_data(core))
 
     def step(self, core: FormationCore) -> None:
@@ -709,23 +796,16 @@ class LazyRendering:
         if self.renderer is None:
             from .render import Renderer
 
-            self.renderer = Renderer(core.n_auv)
+            edges = core.sim.scenarios[0].graph.edges
+            self.renderer = Renderer(core.n_auv, edges=edges, mode=self.mode)
             self.renderer.push(*render_data(core))
-        frame = self.renderer.frame()
         if self.mode == "human":
-            import matplotlib.pyplot as plt
-
-            if self._ax is None:
-                _, self._ax = plt.subplots()
-            self._ax.clear()
-            self._ax.imshow(frame)
-            self._ax.axis("off")
-            plt.pause(0.001)
+            self.renderer.show()  # a live window; without one it warned once, draws nothing
             return None
-        return frame
+        return self.renderer.frame()
 
     def close(self) -> None:
-        """Release the figure."""
+        """Release the figure (close the window)."""
         if self.renderer is not None:
             self.renderer.close()
             self.renderer = None

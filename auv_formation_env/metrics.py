@@ -27,6 +27,17 @@ the accumulators of one formation into a JSON-ready dict. Keys and units:
 ``links``
     Per link: packets sent, lost, delivered and dropped for overflow; mean and max age [s] of the
     newest received sample.
+``inside_funnel_fraction``
+    Fraction of AUV-time (AUV, step pairs) with the true error inside the funnel on every axis.
+``inside_funnel_fraction_steady``
+    The same from ``steady_from`` on, for the worst AUV (the smallest over AUVs).
+``funnel_recoveries``
+    Number of funnel recoveries of the guarded controller (over AUVs and axes; 0 without guards).
+``diverged``
+    Whether the formation diverged (a vehicle at 90 deg pitch, or a non-finite state).
+``success``
+    Not diverged, and every AUV's true error inside its funnel for at least
+    :data:`SUCCESS_INSIDE` (95 %) of the time from ``steady_from`` on.
 """
 
 from __future__ import annotations
@@ -40,7 +51,7 @@ import numpy as np
 
 from .actuators import ACT_UMAX
 from .controllers import LO, UP
-from .dynamics import N_STATE
+from .dynamics import IX_U, IX_W, IX_Z, N_STATE
 
 if TYPE_CHECKING:
     from .core import Simulation
@@ -50,20 +61,28 @@ __all__ = [
     "link_names",
     "AXES",
     "CHANNELS",
+    "SUCCESS_INSIDE",
     "MetricsConfig",
     "accumulate",
     "accumulate_inputs",
     "accumulate_link",
 ]
 
+#: Least fraction of the time from ``steady_from`` on that every AUV's true error must spend
+#: inside its funnel for an episode to count as a success.
+SUCCESS_INSIDE = 0.95
+
 AXES = ("x", "y", "z")
 CHANNELS = ("T1", "T4", "T5")
 
 #: Per-AUV accumulators ``acc (B, N, N_ACC)``, 3 values (axes or channels) from each offset:
 #: IAE, funnel exits, last time outside the settling band, steady-state max, max applied input,
-#: saturated steps, input total variation, the previous applied input.
+#: saturated steps, input total variation, the previous applied input; then one value each: the
+#: steps with the true error outside its funnel (any axis), the same from ``steady_from`` on, and
+#: the funnel recoveries of the guarded controller.
 A_IAE, A_EXIT, A_LASTV, A_SSMAX, A_MAXT, A_SAT, A_TV, A_PREVT = 0, 3, 6, 9, 12, 15, 18, 21
-N_ACC = 24
+A_OUT, A_OUTSS, A_REC = 24, 25, 26
+N_ACC = 27
 #: Per-link accumulators ``lacc (B, L, N_LACC)``: packets sent, lost, dropped (overflow),
 #: delivered; the sum and max of the newest sample's age; the last time the prediction's
 #: position / velocity error was outside its band.
@@ -124,7 +143,8 @@ def accumulate(
     """The error metrics of the interval ``[t, t + dt)`` of formation ``b``, on the TRUE errors
     ``o_err (B, N, 3)`` [m] of phase A at ``t`` and the funnel ``o_fun (B, N, 3, 2)`` (upper,
     lower) [m]: IAE (left Riemann sum), funnel exits, the last time outside ``settle_band``,
-    the steady-state max from ``t_steady`` [s], and ``max sum_i |e_i|`` (``facc``)."""
+    the steady-state max from ``t_steady`` [s], ``max sum_i |e_i|`` (``facc``), and the steps
+    with an AUV's error outside its funnel on any axis (all, and from ``t_steady``)."""
     facc[b, FA_END] = t + dt
     for c in range(3):
         fs = 0.0
@@ -139,6 +159,16 @@ def accumulate(
             if t >= t_steady - 1e-9:
                 acc[b, i, A_SSMAX + c] = max(acc[b, i, A_SSMAX + c], abs(ec))
         facc[b, FA_MAXSUM + c] = max(facc[b, FA_MAXSUM + c], fs)
+    for i in range(o_err.shape[1]):
+        outside = False
+        for c in range(3):
+            ec = o_err[b, i, c]
+            if ec >= o_fun[b, i, c, UP] or ec <= -o_fun[b, i, c, LO]:
+                outside = True
+        if outside:
+            acc[b, i, A_OUT] += 1.0
+            if t >= t_steady - 1e-9:
+                acc[b, i, A_OUTSS] += 1.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -191,9 +221,9 @@ def accumulate_link(
     for c in range(N_STATE):
         dlt = phi[lk, c] - x[b, j, c]
         o_est[b, lk, c] = phi[lk, c]
-        if c < 3:
+        if c <= IX_Z:  # position x, y, z
             pe_p += dlt * dlt
-        elif c >= 5 and c < 8:
+        elif c >= IX_U and c <= IX_W:  # velocity u, v, w
             pe_v += dlt * dlt
     if math.sqrt(pe_p) > band_p:
         lacc[b, lk, LK_SETP] = t
@@ -257,6 +287,14 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
         "input_total_variation": _channels(acc[:, A_TV : A_TV + 3].sum(axis=0)),
     }
     out["funnel_exit_steps_total"] = int(sum(out["funnel_exit_steps"].values()))
+    # steps k < steps with k dt >= steady_from (as the kernel counts them)
+    k_ss = max(0, steps - math.ceil((float(sim.mpar[M_STEADY_FROM]) - 1e-9) / dt))
+    out["inside_funnel_fraction"] = float(1.0 - acc[:, A_OUT].sum() / n_samples)
+    steady = float(1.0 - acc[:, A_OUTSS].max() / k_ss) if k_ss > 0 else 1.0
+    out["inside_funnel_fraction_steady"] = steady
+    out["funnel_recoveries"] = int(acc[:, A_REC].sum())
+    out["diverged"] = bool(sim.status[b] >= 0)
+    out["success"] = bool(not out["diverged"] and steady >= SUCCESS_INSIDE)
     pred, links = {}, {}
     # phase A runs at steps 0..k, so k + 1 age samples
     n_obs = steps + 1

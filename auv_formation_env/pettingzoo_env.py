@@ -2,58 +2,157 @@
 
 See :mod:`auv_formation_env.env_core` for the observation table and the reward formula, and the
 README's environment page for the arguments.
+
+**Episode length.** ``horizon`` [s] and ``control_period`` [s] decide it (``horizon /
+control_period`` steps, every agent truncated at the last), or ``max_cycles``, PettingZoo's
+name for the same number of steps (control periods); giving both is an error unless they agree.
+
+**Infos** (keys :data:`~auv_formation_env.env_core.INFO_KEYS`, the same as the Gymnasium
+views'): per agent ``true_error``, ``funnel_upper``, ``funnel_lower`` (``(3,)`` float64 arrays,
+m), ``cost``, ``saturation``, ``prediction_error`` (floats), and the formation's ``time``
+(float, s), ``diverged`` (bool) and ``faults_active`` (int). At reset the per-period ``cost``
+and ``saturation`` are zero and the rest describe the initial state.
+
+**Agents.** All AUVs of a formation end together (termination and truncation are formation
+wide), so no agent dies mid-episode; after the final step ``agents`` is empty. With
+``randomize`` holding ``n_auv`` choices, ``possible_agents`` is the largest N and the AUVs above
+the episode's N are *absent*: never in ``agents`` nor in a step's dicts (PettingZoo's rule: step
+dicts hold the agents that acted). The ParallelEnv's reset still returns an observation
+(zeros) and an info (every key, zero) for every possible agent, as PettingZoo allows extra keys,
+so that toolchains which set up one slot per possible agent at reset (TorchRL's
+``PettingZooWrapper``: use ``use_mask=True, done_on_any=False``) find them; ``env.agents`` (or
+TorchRL's ``mask``) tells the present ones, and a step ignores actions given for absent agents
+(TorchRL sends one per possible agent). The AEC view's reset infos hold the present agents only
+(PettingZoo's AEC conversion requires it).
+
+**Bad input.** An action with the wrong shape, a non-numeric dtype, NaN or inf raises a
+``ValueError`` naming the agent and never reaches the state (out-of-range values are clipped to
+``[-1, 1]``). The AEC view checks each action at the step of the agent that gives it: a refused
+action is not buffered and the same agent is still to act, so it steps again with a valid one;
+accepted actions are buffered as copies. A seed outside ``[0, 2**62)`` is refused before the
+env changes, so the next reset behaves as on a fresh env.
 """
 
 from __future__ import annotations
 
-import functools
+import inspect
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from .checks import is_seed
-from .env_core import OBS_BOUND, FormationCore, LazyRendering, RandomizeSpec
+from .checks import SEED_RANGE, is_count, is_positive, is_seed
+from .env_core import (
+    AGENT_INFO_KEYS,
+    INFO_KEYS,
+    OBS_BOUND,
+    STATE_PER_AUV,
+    FormationCore,
+    LazyRendering,
+    RandomizeSpec,
+)
 from .scenario import generate
 
 __all__ = ["FormationParallelEnv", "parallel_env", "env"]
+
+_DEFAULT_PERIOD = inspect.signature(FormationCore).parameters["control_period"].default
+
+
+def _check_seed(seed: object) -> None:
+    """Refuse a reset seed that is not ``None`` or an integer in ``[0, 2**62)``."""
+    if seed is not None and not is_seed(seed):
+        raise ValueError(f"seed must be {SEED_RANGE} (or None), got {seed!r}")
+
+
+def _checked_action(agent: str, action: Any) -> np.ndarray:
+    """``action`` of ``agent`` as a new ``(3,)`` float64 array; ``ValueError`` naming the agent
+    and what is allowed unless it is a finite numeric ``(3,)`` array (values outside ``[-1, 1]``
+    are allowed: the core clips them)."""
+    allowed = "a finite numeric array of shape (3,)"
+    try:
+        v = np.asarray(action)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action of {agent} must be {allowed}; got {action!r} ({exc})") from None
+    if v.shape != (3,):
+        raise ValueError(f"action of {agent} must have shape (3,), got {v.shape}")
+    if not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
+        raise ValueError(f"action of {agent} must be numeric, got dtype {v.dtype}")
+    out = v.astype(np.float64)  # a copy: later changes to the caller's array do not reach it
+    if not np.isfinite(out).all():
+        raise ValueError(
+            f"action of {agent} contains NaN or inf ({v.tolist()}); actions must be finite "
+            "(values outside [-1, 1] are clipped); it is not applied"
+        )
+    return out
+
+
+def _episode_kwargs(kwargs: dict[str, Any], max_cycles: int | None) -> dict[str, Any]:
+    """``kwargs`` with ``max_cycles`` turned into the ``horizon`` it means [s]."""
+    if max_cycles is None:
+        return dict(kwargs)
+    if not is_count(max_cycles):
+        raise ValueError(
+            f"max_cycles must be an integer >= 1 (control periods per episode), got {max_cycles!r}"
+        )
+    period = kwargs.get("control_period", _DEFAULT_PERIOD)
+    if not is_positive(period):
+        return dict(kwargs)  # the core names the bad control_period
+    horizon = int(max_cycles) * float(period)
+    given = kwargs.get("horizon")
+    if given is not None and not (
+        is_positive(given) and abs(given - horizon) <= 1e-9 * max(1.0, horizon)
+    ):
+        raise ValueError(
+            f"horizon={given!r} s and max_cycles={max_cycles} (x control_period {period:g} s "
+            f"= {horizon:g} s) contradict each other; give one of them"
+        )
+    return {**kwargs, "horizon": horizon}
 
 
 class FormationParallelEnv(ParallelEnv):
     """One AUV formation with the Parallel API; every AUV is an agent.
 
-    Arguments are those of :class:`~auv_formation_env.env_core.FormationCore` (``scenario``,
-    ``control_period``, ``action_mode``, ``residual_authority``, ``controller``, ``estimator``,
-    ``reward``, ``terminate_on_exit``, ``randomize``, ``horizon``, ``max_neighbours``) plus
-    ``render_mode`` (``None``, ``"rgb_array"`` or ``"human"``). With ``randomize`` holding
-    ``n_auv`` choices, each reset draws N and a layered graph (``possible_agents`` is the
-    largest N).
+    Args:
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        max_cycles: episode length in control periods (PettingZoo's convention; default
+            ``horizon / control_period``); with ``horizon`` too, the two must agree.
+        **kwargs: those of :class:`~auv_formation_env.env_core.FormationCore` (``scenario``,
+            ``control_period``, ``action_mode``, ``residual_authority``, ``controller``,
+            ``estimator``, ``reward``, ``terminate_on_exit``, ``randomize``, ``horizon``,
+            ``max_neighbours``, ``faults``). With ``randomize`` holding ``n_auv`` choices, each
+            reset draws N and a layered graph (``possible_agents`` is the largest N; module
+            docstring for the absent agents).
     """
 
     metadata = {
-        "name": "auv_formation_v0",
+        "name": "auv_formation_v1",
         "render_modes": ["rgb_array", "human"],
         "render_fps": 10,
         "is_parallelizable": True,
     }
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+    #: Whether reset reports every possible agent (module docstring); the AEC view's does not.
+    _reset_all_possible = True
+
+    def __init__(
+        self, render_mode: str | None = None, max_cycles: int | None = None, **kwargs: Any
+    ) -> None:
         self._rendering = LazyRendering(render_mode)
         self.render_mode = render_mode
-        self._kwargs = dict(kwargs)
+        kwargs = _episode_kwargs(kwargs, max_cycles)
         spec = kwargs.get("randomize")
         if spec is True:
             spec = RandomizeSpec()
         self._n_choices = tuple(spec.n_auv) if isinstance(spec, RandomizeSpec) else ()
         if self._n_choices:
             kwargs = {**kwargs, "max_neighbours": kwargs.get("max_neighbours", 2)}
-            self._kwargs = kwargs
-            n_max = max(self._n_choices)
-            self.core = self._make_core(n_max)
-        else:
-            self.core = FormationCore(num_envs=1, **kwargs)
+        self._kwargs = kwargs
+        self.core = self._make_core(max(self._n_choices) if self._n_choices else None)
+        self._max_cycles = self.core.max_steps
+        self._rebuild = False
         self.possible_agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
         self.agents: list[str] = []
         self._obs_space = spaces.Box(
@@ -61,11 +160,17 @@ class FormationParallelEnv(ParallelEnv):
         )
         self._act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.state_space = spaces.Box(
-            -OBS_BOUND, OBS_BOUND, shape=(len(self.possible_agents) * 19 + 1,), dtype=np.float32
+            -OBS_BOUND,
+            OBS_BOUND,
+            shape=(len(self.possible_agents) * STATE_PER_AUV + 1,),
+            dtype=np.float32,
         )
         self._np_random_seed: int | None = None
 
-    def _make_core(self, n: int) -> FormationCore:
+    def _make_core(self, n: int | None) -> FormationCore:
+        """The core of the scenario (``n`` None) or of a generated layered formation of ``n``."""
+        if n is None:
+            return FormationCore(num_envs=1, **self._kwargs)
         kw = dict(self._kwargs)
         base = kw.pop("scenario", None)
         from .env_core import resolve_scenario
@@ -74,19 +179,42 @@ class FormationParallelEnv(ParallelEnv):
         sc = generate(n, graph="layered", horizon=kw.get("horizon") or base.horizon, dt=base.dt)
         return FormationCore(scenario=sc, num_envs=1, **kw)
 
-    @functools.cache  # noqa: B019 - spaces are fixed per env
+    @property
+    def max_cycles(self) -> int:
+        """Episode length in control periods. Setting it (PettingZoo's API test does) changes
+        the horizon from the next reset on."""
+        return self._max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        if not is_count(value):
+            raise ValueError(
+                f"max_cycles must be an integer >= 1 (control periods per episode), got {value!r}"
+            )
+        if int(value) != self._max_cycles:
+            rest = {k: v for k, v in self._kwargs.items() if k != "horizon"}
+            self._kwargs = _episode_kwargs(rest, int(value))
+            self._max_cycles = int(value)
+            self._rebuild = True
+
+    # The same space object on every call (PettingZoo's API test checks identity), held by the
+    # env itself: a functools.cache on the method would keep every env alive.
     def observation_space(self, agent: str) -> spaces.Box:
         """The agent's observation space (the table in :mod:`env_core`)."""
+        self._check_agent(agent)
         return self._obs_space
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Box:
         """``[-1, 1]^3``: residual or direct command normalised to the limits (clipped)."""
+        self._check_agent(agent)
         return self._act_space
 
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self.possible_agents:
+            raise ValueError(f"unknown agent {agent!r}; the agents are {self.possible_agents}")
+
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None and not is_seed(seed):
-            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        _check_seed(seed)  # before anything changes
         # a given seed is the core's seed; otherwise one is drawn from a stream that the last
         # given seed started (reproducible sequences of episodes)
         if seed is not None:
@@ -98,33 +226,58 @@ class FormationParallelEnv(ParallelEnv):
             s = int(self._seed_rng.integers(0, 2**31 - 1))
         if self._n_choices:
             n = int(np.random.default_rng([s, 5]).choice(self._n_choices))
-            if n != self.core.n_auv:
+            if n != self.core.n_auv or self._rebuild:
                 self.core = self._make_core(n)
+        elif self._rebuild:
+            self.core = self._make_core(None)
+        self._rebuild = False
         obs = self.core.reset(seeds=[s])
         self.agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
         self._rendering.reset(self.core)
-        return self._split_obs(obs), {a: {} for a in self.agents}
+        obs_d = self._split_obs(obs)
+        infos = self._split_info(self.core.reset_info())
+        if self._reset_all_possible:
+            for a in self.possible_agents[len(self.agents) :]:
+                obs_d[a] = np.zeros(self._obs_space.shape, dtype=np.float32)
+                infos[a] = _absent_info()
+        return obs_d, infos
 
     def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {a: obs[0, i] for i, a in enumerate(self.agents)}
 
+    def _split_info(self, info: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+        """Per-agent infos (module docstring) from the core's ``(1, N, ...)`` arrays."""
+        rows = {k: info[k][0] for k in ("true_error", "funnel_upper", "funnel_lower")}
+        vals = {k: info[k][0].tolist() for k in ("cost", "saturation", "prediction_error")}
+        common = {
+            "time": float(info["time"][0]),
+            "diverged": bool(info["diverged"][0]),
+            "faults_active": int(info["faults_active"][0]),
+        }
+        out = {}
+        for i, a in enumerate(self.agents):
+            d: dict[str, Any] = {k: rows[k][i] for k in rows}
+            d.update({k: vals[k][i] for k in vals})
+            d.update(common)
+            out[a] = d
+        return out
+
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        unknown = set(actions) - set(self.agents)
+        # actions of absent agents (possible, not in this episode) are ignored: toolchains with
+        # one slot per possible agent (TorchRL) send them; other names are an error
+        unknown = set(actions) - set(self.possible_agents)
         if unknown:
-            raise ValueError(f"actions for unknown or finished agents: {sorted(unknown)}")
+            raise ValueError(
+                f"actions for unknown agents {sorted(unknown)}; the agents are {self.agents}"
+            )
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for agents {missing}")
         act = np.zeros((1, self.core.n_auv, 3))
         for i, a in enumerate(self.agents):
-            v = np.asarray(actions[a])
-            if v.shape != (3,):
-                raise ValueError(f"action of {a} must have shape (3,), got {v.shape}")
-            if not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
-                raise ValueError(f"action of {a} must be numeric, got dtype {v.dtype}")
-            act[0, i] = v
+            act[0, i] = _checked_action(a, actions[a])
         r = self.core.step(act)
         obs = self._split_obs(r.obs)
         rewards = {a: float(r.reward[0, i]) for i, a in enumerate(self.agents)}
@@ -132,18 +285,7 @@ class FormationParallelEnv(ParallelEnv):
         trunc = bool(r.truncated[0])
         terminations = {a: term for a in self.agents}
         truncations = {a: trunc for a in self.agents}
-        infos = {
-            a: {
-                "true_error": r.info["true_error"][0, i],
-                "funnel_upper": r.info["funnel_upper"][0, i],
-                "funnel_lower": r.info["funnel_lower"][0, i],
-                "cost": float(r.info["cost"][0, i]),
-                "saturation": float(r.info["saturation"][0, i]),
-                "prediction_error": float(r.info["prediction_error"][0, i]),
-                "faults_active": int(r.info["faults_active"][0]),
-            }
-            for i, a in enumerate(self.agents)
-        }
+        infos = self._split_info(r.info)
         self._rendering.step(self.core)
         if self.render_mode == "human":
             self.render()
@@ -166,11 +308,55 @@ class FormationParallelEnv(ParallelEnv):
         self._rendering.close()
 
 
+def _absent_info() -> dict[str, Any]:
+    """The reset info of an absent agent: every key of a present agent's, zero."""
+    out: dict[str, Any] = {}
+    for k in INFO_KEYS:
+        if k in ("true_error", "funnel_upper", "funnel_lower"):
+            out[k] = np.zeros(3)
+        elif k in AGENT_INFO_KEYS or k == "time":
+            out[k] = 0.0
+        elif k == "diverged":
+            out[k] = False
+        else:
+            out[k] = 0
+    return out
+
+
+class _AECSource(FormationParallelEnv):
+    """The ParallelEnv under the AEC view: its reset reports the present agents only."""
+
+    _reset_all_possible = False
+
+
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:
     """The PettingZoo ParallelEnv (see :class:`FormationParallelEnv`)."""
     return FormationParallelEnv(**kwargs)
 
 
-def env(**kwargs: Any):
-    """The AEC view of :func:`parallel_env` (PettingZoo's conversion)."""
-    return parallel_to_aec(FormationParallelEnv(**kwargs))
+class _AECView(parallel_to_aec_wrapper):
+    """PettingZoo's conversion of the ParallelEnv to AEC, checking each action at the step of
+    the agent that gives it (the conversion only buffers actions and passes them to the parallel
+    step at the last agent's turn, so a bad action of ``auv_1`` used to fail at ``auv_4``'s step
+    and stay in the buffer, failing every later cycle)."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):
+            # refused before the buffer or the agent selection change: the agent acts again
+            action = _checked_action(agent, action)
+        super().step(action)
+
+
+class _OrderEnforcingAEC(OrderEnforcingWrapper):
+    """PettingZoo's order enforcement, refusing a bad seed before it marks the env as reset."""
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> None:
+        _check_seed(seed)
+        super().reset(seed=seed, options=options)
+
+
+def env(**kwargs: Any) -> OrderEnforcingWrapper:
+    """The AEC view of :func:`parallel_env`: PettingZoo's conversion (``parallel_to_aec``) and
+    order enforcement, with each action checked at its agent's step (module docstring)."""
+    return _OrderEnforcingAEC(_AECView(_AECSource(**kwargs)))

@@ -23,7 +23,7 @@ import numpy as np
 from auv_formation_env import atomic
 from auv_formation_env.cli import nonnegative_int
 from auv_formation_env.controllers import ControllerConfig
-from auv_formation_env.env_core import FormationCore, RandomizeSpec
+from auv_formation_env.env_core import OWN, SLOT, FormationCore, RandomizeSpec, obs_slots
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.metrics import summarize
 
@@ -39,57 +39,128 @@ __all__ = [
     "main",
 ]
 
-#: reference policies: name -> (controller kind, estimator kind)
+#: reference policies: name -> (controller name, estimator kind); controller names as in
+#: :data:`CONTROLLER_CONFIGS`
 CONTROLLERS = {
     "reference": ("ppc", "rsiop"),
     "ppc-rsiop": ("ppc", "rsiop"),
+    "ppc-guarded": ("ppc-guarded", "rsiop"),
     "ppc-delayed": ("ppc", "delayed"),
     "ppc-oracle": ("ppc", "oracle"),
+    "ppc-guarded-oracle": ("ppc-guarded", "oracle"),
     "backstepping": ("backstepping", "delayed"),
 }
 
 
-def load_policy(path: str | Path):
-    """An SB3 model from a ``.zip`` (PPO or SAC), on the CPU."""
-    from stable_baselines3 import PPO, SAC
+def controller_config(name: str) -> ControllerConfig:
+    """``"ppc"`` (the paper's), ``"ppc-guarded"`` (:meth:`ControllerConfig.guarded`) or
+    ``"backstepping"``."""
+    if name == "ppc-guarded":
+        return ControllerConfig.guarded()
+    return ControllerConfig(kind=name)
+
+
+def load_policy(path: str | Path, allow_pickle: bool = False):
+    """An SB3 model from a ``.zip`` (PPO or SAC) on the CPU, loaded without unpickling anything
+    (:func:`baselines.policy_io.load_sb3`), or an RLlib checkpoint directory of
+    :mod:`baselines.rllib_ppo`, which is a pickle and loads only with ``allow_pickle``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        baselines.policy_io.UnsafePolicyError: loading would unpickle (and not
+            ``allow_pickle``).
+        ValueError: not a policy.
+    """
+    from .policy_io import UnsafePolicyError, load_sb3
 
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no policy file {str(path)!r}")
-    if path.is_dir() and (path / "AUV_FORMATION_RLLIB").exists():
+    if path.is_dir():
+        if not (path / "AUV_FORMATION_RLLIB").exists():
+            raise ValueError(f"{str(path)!r} is a directory, not a policy .zip or RLlib checkpoint")
+        if not allow_pickle:
+            raise UnsafePolicyError(
+                f"{str(path)!r} is an RLlib checkpoint, which is a pickle: loading it can run "
+                "code; pass --allow-pickle (allow_pickle=True) only if you trust it"
+            )
         from .rllib_ppo import RLlibPolicy  # an RLlib checkpoint (baselines.rllib_ppo)
 
         return RLlibPolicy(path)
-    errors = []
-    for algo in (PPO, SAC):
-        try:
-            return algo.load(path, device="cpu")
-        except Exception as exc:  # noqa: BLE001 - try the next algorithm
-            errors.append(f"{algo.__name__}: {exc}")
-    raise ValueError(f"cannot load {str(path)!r} as PPO or SAC ({'; '.join(errors)})")
+    try:
+        return load_sb3(path, allow_pickle=allow_pickle)
+    except (UnsafePolicyError, FileNotFoundError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a file that is not one
+        raise ValueError(f"cannot load {str(path)!r} as an SB3 PPO or SAC model: {exc}") from exc
 
 
-def policy_env_settings(path: str | Path) -> dict[str, float]:
+class MissingPolicyConfigError(ValueError):
+    """A learned policy without the training ``config.json`` that fixes its settings."""
+
+
+def check_policy_spaces(model: Any, policy: str) -> int:
+    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K``
+    numbers, :func:`~auv_formation_env.env_core.obs_slots`);
+    ``ValueError`` naming both shapes if the policy was not trained on this environment."""
+    obs = tuple(getattr(getattr(model, "observation_space", None), "shape", None) or ())
+    act = tuple(getattr(getattr(model, "action_space", None), "shape", None) or ())
+    slots = obs_slots(obs[0]) if len(obs) == 1 else None
+    if slots is None or act != (3,):
+        raise ValueError(
+            f"policy {policy!r} was not trained on this environment: it observes shape {obs} "
+            f"and acts with shape {act}; the environment observes ({OWN} + {SLOT} K,) with K >= 1 "
+            "neighbour slots and acts with (3,)"
+        )
+    return slots
+
+
+def policy_config_path(path: str | Path) -> Path | None:
+    """The training ``config.json`` of a learned policy: beside it (``out/model.zip``), one
+    level up (``out/checkpoints/*.zip``), or inside an RLlib checkpoint directory; None if
+    there is none."""
+    path = Path(path)
+    if path.is_dir():
+        cands: tuple[Path, ...] = (path / "config.json",)
+    else:
+        cands = (path.parent / "config.json", path.parent.parent / "config.json")
+    return next((c for c in cands if c.is_file()), None)
+
+
+def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict[str, float]:
     """The env settings a learned policy acts under: ``residual_authority`` (a fraction of each
     channel's limit) and ``control_period`` [s], read from the ``config.json`` that training saved
-    beside it (``out/model.zip``, or ``out/checkpoints/*.zip`` one level down); the training
-    defaults (:class:`~baselines.config.TrainConfig`) when there is none, as for an RLlib
-    checkpoint or a model saved by hand."""
-    path = Path(path)
+    beside it (:func:`policy_config_path`).
+
+    Raises:
+        MissingPolicyConfigError: there is none (a policy copied without it would silently act
+            at the defaults), unless ``accept_defaults``: then the training defaults
+            (:class:`~baselines.config.TrainConfig`).
+    """
     cfg = TrainConfig()
-    cands = (path.parent / "config.json", path.parent.parent / "config.json")
-    for cand in cands if path.is_file() else ():
-        if cand.is_file():
-            try:
-                cfg = TrainConfig.load(cand)
-            except (OSError, ValueError, TypeError) as exc:
-                raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
-            break
+    cand = policy_config_path(path)
+    if cand is None and not accept_defaults:
+        raise MissingPolicyConfigError(
+            f"policy {str(path)!r} has no training config.json beside it (or one level up), so "
+            "its residual authority and control period are unknown; copy its run's config.json "
+            "beside it, or pass --accept-default-settings to act at the defaults "
+            f"(residual_authority {cfg.residual_authority}, control_period "
+            f"{cfg.control_period} s)"
+        )
+    if cand is not None:
+        try:
+            cfg = TrainConfig.load(cand)
+        except (OSError, ValueError, TypeError) as exc:
+            raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
     return _env_settings(cfg)
 
 
-def _env_settings(cfg: Any) -> dict[str, float]:
-    return {"residual_authority": cfg.residual_authority, "control_period": cfg.control_period}
+def _env_settings(cfg: Any) -> dict[str, Any]:
+    return {
+        "residual_authority": cfg.residual_authority,
+        "control_period": cfg.control_period,
+        "reference": cfg.reference,
+    }
 
 
 def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
@@ -140,13 +211,17 @@ def evaluate(
     record: bool = True,
     residual_authority: float | None = None,
     control_period: float | None = None,
+    allow_pickle: bool = False,
+    accept_default_settings: bool = False,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
 
     A learned policy acts with the residual authority and control period it was trained with
-    (:func:`policy_env_settings`) unless ``residual_authority`` / ``control_period`` [s] are
+    (:func:`policy_env_settings`; a policy without its ``config.json`` is refused unless
+    ``accept_default_settings``) unless ``residual_authority`` / ``control_period`` [s] are
     given; a reference controller runs at ``control_period`` (default 0.1 s), where it matters
-    only for the recorded traces and the per-period return.
+    only for the recorded traces and the per-period return. Policy files are loaded without
+    unpickling unless ``allow_pickle`` (:func:`load_policy`).
 
     A diverged formation is frozen, so its IAE stops growing there. Each episode therefore
     also has ``iae_held``: the IAE to the horizon with the last finite true error of each AUV
@@ -169,19 +244,21 @@ def evaluate(
         ck, ek = CONTROLLERS[policy]
         mode = "reference"
     else:
-        model = load_policy(policy)
-        settings = policy_env_settings(policy)
-        ck, ek = "ppc", "rsiop"
+        explicit = residual_authority is not None and control_period is not None
+        settings = policy_env_settings(policy, accept_defaults=accept_default_settings or explicit)
+        model = load_policy(policy, allow_pickle=allow_pickle)
+        ck = "ppc-guarded" if settings["reference"] == "guarded" else "ppc"
+        ek = "rsiop"
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
-        slots = (int(model.observation_space.shape[0]) - 24) // 8
+        slots = check_policy_spaces(model, str(policy))
         if hasattr(model, "n_auv"):
             model.n_auv = None  # set below, once the formation size is known
     core = FormationCore(
         scenario=scenario,
         num_envs=episodes,
         action_mode=mode,
-        controller=ControllerConfig(kind=ck),
+        controller=controller_config(ck),
         estimator=EstimatorConfig(kind=ek),
         randomize=randomize,
         horizon=horizon,
@@ -191,8 +268,19 @@ def evaluate(
         control_period=settings["control_period"] if control_period is None else control_period,
         max_neighbours=slots,
     )
-    obs = core.reset(seeds=[seed + k for k in range(episodes)])
     b, n = core.num_envs, core.n_auv
+    if record:  # traces (3) and funnel (6) floats per AUV, formation and control step
+        from auv_formation_env.runner import MEMORY_FRACTION, MemoryBudgetError, available_memory
+
+        need, avail = 8 * 9 * b * n * core.max_steps, available_memory()
+        if avail is not None and need > MEMORY_FRACTION * avail:
+            raise MemoryBudgetError(
+                f"the traces of {b} episode(s) of {core.max_steps} control steps of {n} AUVs "
+                f"would need {need / 2**30:,.1f} GiB but {avail / 2**30:,.1f} GiB is available "
+                f"(traces may use {MEMORY_FRACTION:.0%}); evaluate without them (record=False, "
+                "--no-plots), with fewer episodes or a shorter horizon"
+            )
+    obs = core.reset(seeds=[seed + k for k in range(episodes)])
     if model is not None and hasattr(model, "n_auv"):
         model.n_auv = n
     returns = np.zeros(b)
@@ -266,6 +354,10 @@ def _flat(m: dict[str, Any]) -> dict[str, float]:
         "mean_return": m["mean_return"],
         "cost": m["cost"],
         "diverged": float(m["diverged"]),
+        "success": float(m["success"]),
+        "inside_funnel": m["inside_funnel_fraction"],
+        "inside_funnel_steady": m["inside_funnel_fraction_steady"],
+        "recoveries": float(m["funnel_recoveries"]),
     }
 
 
@@ -281,24 +373,43 @@ def summarize_episodes(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]
     }
 
 
-def write_results(res: dict[str, Any], out: str | Path, plots: bool = True) -> None:
-    """``results.json``, ``results.csv`` and one PNG of true errors per episode."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+#: The files ``evaluate`` writes (patterns; older sets without a manifest are cleaned by them).
+LEGACY_FILES = ("results.json", "results.csv", "episode_*.png")
+
+
+def write_results(
+    res: dict[str, Any],
+    out: str | Path,
+    plots: bool = True,
+    output_set: atomic.OutputSet | None = None,
+) -> None:
+    """``results.json``, ``results.csv`` and one PNG of true errors per episode, as one output
+    set (:class:`~auv_formation_env.atomic.OutputSet`; with ``output_set`` the caller commits
+    it)."""
+    own = output_set is None
+    oset = atomic.OutputSet(out, "evaluate", LEGACY_FILES) if own else output_set
+    try:
+        _write_results(res, oset.staging, plots)
+        if own:
+            oset.commit()
+    finally:
+        if own and not oset.committed:
+            oset.abort()
+
+
+def _write_results(res: dict[str, Any], out: Path, plots: bool) -> None:
     doc = {k: v for k, v in res.items() if k not in ("traces", "funnel")}
     atomic.write_text(out / "results.json", json.dumps(doc, indent=1, allow_nan=False))
     rows = [{"episode": k, "seed": r["seed"], **_flat(r)} for k, r in enumerate(res["episodes"])]
     atomic.write_csv(out / "results.csv", list(rows[0]), [list(r.values()) for r in rows])
     if plots and "traces" in res:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from auv_formation_env.plotting import new_figure
 
         tr, fu = res["traces"], res["funnel"]
         t = (np.arange(tr.shape[0]) + 1) * res["dt"]
         for k in range(tr.shape[1]):
-            fig, axes = plt.subplots(1, 3, figsize=(12, 3.2), sharex=True)
+            fig = new_figure((12, 3.2))
+            axes = fig.subplots(1, 3, sharex=True)
             for c, ax in enumerate(axes):
                 for i in range(tr.shape[2]):
                     ax.plot(t, tr[:, k, i, c], lw=0.9, label=f"AUV{i + 1}")
@@ -310,11 +421,28 @@ def write_results(res: dict[str, Any], out: str | Path, plots: bool = True) -> N
             fig.suptitle(f"{res['policy']}: episode {k} (seed {res['episodes'][k]['seed']})")
             fig.tight_layout()
             atomic.save_figure(fig, out / f"episode_{k:03d}.png", dpi=90)
-            plt.close(fig)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="evaluate", description="Evaluate a policy.")
+def add_policy_flags(p: argparse.ArgumentParser) -> None:
+    """``--allow-pickle`` and ``--accept-default-settings`` (evaluate, benchmark)."""
+    p.add_argument(
+        "--allow-pickle",
+        action="store_true",
+        help="also load policies that are pickles (RLlib checkpoints, old files): they can run "
+        "code; only for files you trust",
+    )
+    p.add_argument(
+        "--accept-default-settings",
+        action="store_true",
+        help="let a learned policy without its training config.json act at the default "
+        "residual authority and control period",
+    )
+
+
+def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
+    from .policy_io import PICKLE_WARNING
+
+    p = argparse.ArgumentParser(prog=prog, description="Evaluate a policy.", epilog=PICKLE_WARNING)
     p.add_argument("--policy", required=True, help=f"{sorted(CONTROLLERS)} or a model .zip")
     p.add_argument("--scenario", default="paper", help="'paper', 'randomized' or a TOML file")
     p.add_argument("--episodes", type=int, default=10)
@@ -324,28 +452,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    add_policy_flags(p)
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    done = args.out / "results.json"
-    key = {
-        k: str(v)
-        for k, v in sorted(vars(args).items())
-        if k not in ("no_plots", "backend", "address")
-    }
-    if Path(args.policy).exists():
-        import hashlib
+def result_key(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything an ``evaluate`` run's results depend on (:mod:`baselines.digest`): the
+    policy (its file and training config by digest), the scenario's content, the episodes,
+    seed, horizon, the plots asked for, the backend and the code."""
+    from .digest import code_digest, policy_digest, scenario_digest
 
-        key["policy_sha256"] = hashlib.sha256(Path(args.policy).read_bytes()).hexdigest()
-    if done.exists():
+    policy = str(args.policy)
+    config = None if policy in CONTROLLERS else policy_config_path(policy)
+    return {
+        "policy": policy_digest(policy, config),
+        "scenario": {"name": str(args.scenario), "sha256": scenario_digest(args.scenario)},
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "horizon": args.horizon,
+        "plots": not args.no_plots,
+        "backend": args.backend,
+        "accept_default_settings": args.accept_default_settings,
+        "code": code_digest(),
+    }
+
+
+def main(argv=None, prog: str = "evaluate") -> int:
+    args = build_parser(prog).parse_args(argv)
+    done = args.out / "results.json"
+    key = result_key(args)
+    manifest = atomic.read_manifest(args.out, verify=True)
+    if manifest is not None and manifest.get("command") == "evaluate" and done.exists():
         try:
-            if json.loads(done.read_text()).get("args") == key:
+            if json.loads(done.read_text()).get("key") == key:
                 print(f"{done} is complete for these arguments; nothing to do")
                 return 0
-        except (OSError, ValueError):
+        except (OSError, ValueError, AttributeError):
             pass
+    oset = atomic.OutputSet(args.out, "evaluate", LEGACY_FILES)  # --out writable: checked now
+    try:
+        return _run_main(args, key, oset)
+    finally:
+        if not oset.committed:
+            oset.abort()
+
+
+def _run_main(args: argparse.Namespace, key: dict[str, Any], oset: atomic.OutputSet) -> int:
+    trust = dict(
+        allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings
+    )
     scenario, spec = args.scenario, None
     if scenario == "randomized":
         from .train import train_distribution
@@ -356,14 +511,16 @@ def main(argv=None) -> int:
 
         res = evaluate_ray(
             args.policy, scenario, args.episodes, args.seed, args.horizon, spec,
-            address=args.address,
+            record=not args.no_plots, address=args.address, **trust,
         )  # fmt: skip
     else:
         res = evaluate(
-            args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec
-        )
-    res["args"] = key
-    write_results(res, args.out, plots=not args.no_plots)
+            args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec,
+            record=not args.no_plots, **trust,
+        )  # fmt: skip
+    res["key"] = key
+    write_results(res, args.out, plots=not args.no_plots, output_set=oset)
+    oset.commit()
     s = res["summary"]
     print(
         f"{args.policy}: IAE total {s['iae_total']['mean']:.1f} "
@@ -376,4 +533,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from auv_formation_env.threads import use_fast_layer
+
+    use_fast_layer()  # a process of its own that never forks after running a kernel
     raise SystemExit(main())

@@ -101,9 +101,14 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
     path = train(cfg, progress=False)
     ckpt = sorted((tmp_path / "ppo" / "checkpoints").glob("*.zip"))[-1]
     for policy in (path, ckpt):  # the config is beside the model, or one level up
-        assert policy_env_settings(policy) == {"residual_authority": 0.5, "control_period": 0.2}
+        assert policy_env_settings(policy) == {
+            "residual_authority": 0.5,
+            "control_period": 0.2,
+            "reference": "guarded",
+        }
     res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False)
     assert res["residual_authority"] == 0.5 and res["control_period"] == pytest.approx(0.2)
+    assert res["controller"] == "ppc-guarded"  # it was trained on the guarded reference
     same = evaluate(
         str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False,
         residual_authority=0.5, control_period=0.2,
@@ -114,11 +119,17 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
         str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False, residual_authority=0.1
     )
     assert other["residual_authority"] == 0.1
-    # no config beside a model: the training defaults
+    # no config beside a model: refused (it would act at the defaults without a word) unless
+    # the defaults are accepted explicitly
     lone = tmp_path / "lone" / "model.zip"
     lone.parent.mkdir()
     lone.write_bytes(path.read_bytes())
-    assert policy_env_settings(lone) == {"residual_authority": 0.2, "control_period": 0.1}
+    with pytest.raises(ValueError, match="no training config.json.*--accept-default-settings"):
+        policy_env_settings(lone)
+    with pytest.raises(ValueError, match="no training config.json"):
+        evaluate(str(lone), "paper", episodes=1, horizon=1.0, record=False)
+    defaults = {"residual_authority": 0.2, "control_period": 0.1, "reference": "guarded"}
+    assert policy_env_settings(lone, accept_defaults=True) == defaults
     (lone.parent / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="training config"):
         policy_env_settings(lone)
@@ -223,8 +234,8 @@ def test_sigterm_saves_a_checkpoint_and_auto_resume_continues(tmp_path):
     time.sleep(8.0)  # let it learn a little
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=240)
-    assert proc.returncode == 0, stderr
-    assert "interrupted at" in stdout
+    assert proc.returncode == 128 + signal.SIGTERM, stderr  # never 0: the model is not done
+    assert "interrupted by signal" in stdout and "Traceback" not in stderr
     stats = json.loads((out / "train_stats.json").read_text())
     assert stats["interrupted_by_signal"] == signal.SIGTERM
     ckpts = list((out / "checkpoints").glob("ppo_*_steps.zip"))
@@ -295,12 +306,28 @@ def test_evaluate_cli_skips_a_finished_run(tmp_path, capsys):
 
 
 def test_profile_training_reports_the_environment_share(capsys):
+    import re
+
     from baselines import profile_training
 
     assert profile_training.main(["--steps", "256"]) == 0
     out = capsys.readouterr().out
-    share = float(out.split("environment")[1].split("=")[1].split("%")[0])
-    assert 0.0 < share < 100.0
+    m = re.search(
+        r"PPO (\d+) timesteps in ([\d.]+) s .*environment ([\d.]+) s = ([\d.]+) % of the wall "
+        r"time \((\d+) step_wait and (\d+) reset calls timed\)",
+        out,
+    )
+    assert m, out
+    timesteps, total, env_s, share = int(m[1]), float(m[2]), float(m[3]), float(m[4])
+    calls, resets = int(m[5]), int(m[6])
+    # every VecEnv step of the run was timed (128 transitions each, 256 timesteps asked, one
+    # rollout of n_steps = 128 per slot: 16384), and the one reset of learn()
+    assert timesteps == 128 * 128 and calls == timesteps // 128 and resets == 1
+    assert 0.0 < env_s < total and abs(share - 100.0 * env_s / total) <= 100 * 0.1 / total + 0.1
+    ms = re.search(r"environment ([\d.]+) ms, SB3 ([\d.]+) ms", out)
+    env_ms, sb3_ms = float(ms[1]), float(ms[2])
+    assert env_ms * calls == pytest.approx(1e3 * env_s, abs=0.05 * calls + 50)
+    assert (env_ms + sb3_ms) * calls == pytest.approx(1e3 * total, abs=0.01 * calls + 50)
     assert "per VecEnv step (128 transitions)" in out
     # the shipped policy's own settings, not the dataclass defaults
     shipped = json.loads(profile_training.SHIPPED_CONFIG.read_text())
@@ -331,7 +358,12 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
     iae = {}
     for path, authority in want.items():
         assert path.exists(), path
-        assert policy_env_settings(path) == {"residual_authority": authority, "control_period": 0.1}
+        # trained before v1: on the paper's controller, and scored on it
+        assert policy_env_settings(path) == {
+            "residual_authority": authority,
+            "control_period": 0.1,
+            "reference": "paper",
+        }
         res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert res["residual_authority"] == authority
         iae[path] = res["episodes"][0]["iae"]
@@ -339,3 +371,242 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
         ref = evaluate("reference", "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert iae[path] != ref["episodes"][0]["iae"]
     assert iae[SHIPPED_POLICY] != iae[SHIPPED_POLICY_A03]
+
+
+def _tiny(out, **kw) -> TrainConfig:
+    base = dict(
+        steps=256, out=str(out), num_formations=2, horizon=3.0, checkpoint_every=128,
+        n_steps=16, batch_size=64, tensorboard=False,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_a_run_owns_its_directory_and_auto_resume_skips_another_runs_checkpoints(tmp_path):
+    import shutil
+
+    from baselines.train import RunDirectoryError, checkpoint_info
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(_tiny(a, steps=512), progress=False)
+    train(_tiny(b, seed=1), progress=False)
+    run_b = json.loads((b / "config.json").read_text())["run_id"]
+    assert run_b and run_b != json.loads((a / "config.json").read_text())["run_id"]
+    # a fresh run into a directory holding a run is refused, naming the ways out
+    with pytest.raises(RunDirectoryError, match="--resume auto.*--overwrite"):
+        train(_tiny(b, seed=2), progress=False)
+    # run A's newest checkpoint (512 steps) lands in B's directory: auto-resume must not take it
+    shutil.copy(a / "checkpoints" / "ppo_512_steps.zip", b / "checkpoints" / "ppo_512_steps.zip")
+    train(_tiny(b, seed=1, steps=384, resume="auto"), progress=False)
+    stats = json.loads((b / "train_stats.json").read_text())
+    assert stats["resumed_from"] == 256 and stats["run_id"] == run_b
+    assert checkpoint_info(b / "model.zip")["run_id"] == run_b
+    assert json.loads((b / "config.json").read_text())["run_id"] == run_b
+    for ck in (b / "checkpoints").glob("ppo_*_steps.zip"):
+        want = checkpoint_info(a / "checkpoints" / "ppo_512_steps.zip")["run_id"]
+        assert checkpoint_info(ck)["run_id"] == (want if ck.name == "ppo_512_steps.zip" else run_b)
+    # --overwrite replaces the run: a new id, the old checkpoints gone
+    train(_tiny(b, seed=3), progress=False, overwrite=True)
+    assert json.loads((b / "config.json").read_text())["run_id"] not in (run_b, None)
+    assert not (b / "checkpoints" / "ppo_512_steps.zip").exists()
+
+
+def test_auto_resume_falls_back_when_the_newest_checkpoint_is_truncated(tmp_path, capsys):
+    out = tmp_path / "run"
+    train(_tiny(out), progress=False)
+    for f in (out / "checkpoints" / "ppo_256_steps.zip", out / "model.zip"):
+        data = f.read_bytes()
+        f.write_bytes(data[: len(data) // 2])  # a disk-full or killed copy
+    train(_tiny(out, steps=384, resume="auto"), progress=False)
+    stats = json.loads((out / "train_stats.json").read_text())
+    assert stats["resumed_from"] == 128
+    assert stats["resumed_from_checkpoint"].endswith("ppo_128_steps.zip")
+    assert "trying the previous checkpoint" in capsys.readouterr().out
+
+
+def test_resume_refuses_another_algorithms_checkpoint_and_bad_booleans(tmp_path, capsys):
+    out = tmp_path / "run"
+    train(_tiny(out), progress=False)
+    ck = str(out / "checkpoints" / "ppo_128_steps.zip")
+    args = ["train", "--algo", "sac", "--resume", ck, "--out", str(tmp_path / "s"), "--quiet"]
+    assert cli(args + ["--tensorboard", "false"]) == 2
+    err = capsys.readouterr().err
+    assert "is a ppo checkpoint; this is --algo sac" in err and "Traceback" not in err
+    for flag in ("--tensorboard", "--normalize-reward"):
+        with pytest.raises(SystemExit) as info:
+            cli(["train", flag, "flase", "--out", str(tmp_path / "x")])
+        assert info.value.code == 2
+        assert "expected true or false, got 'flase'" in capsys.readouterr().err
+
+
+def test_the_progress_bar_ends_at_the_step_count_the_run_reaches(tmp_path, capsys):
+    from baselines.train import planned_timesteps
+
+    cfg = _tiny(tmp_path / "run", steps=200)  # not a multiple of the 128-step rollout
+    train(cfg, progress=True)
+    done = json.loads((tmp_path / "run" / "train_stats.json").read_text())["timesteps"]
+    assert done == planned_timesteps(cfg, 0, 8) == 256
+    err = capsys.readouterr().err
+    counts = [tuple(map(int, m)) for m in __import__("re").findall(r"(\d+)/(\d+) \[", err)]
+    assert counts and all(n <= total == 256 for n, total in counts)
+    assert counts[-1] == (256, 256)
+
+
+def test_evaluate_recomputes_when_the_scenario_file_is_edited(tmp_path, capsys):
+    path = tmp_path / "my.toml"
+    d = scn.tomllib.loads(scn.paper().to_toml())
+    path.write_text(scn.Scenario.to_toml(scn.from_dict(d)))
+    out = tmp_path / "e"
+    args = ["evaluate", "--policy", "reference", "--scenario", str(path), "--episodes", "1"]
+    args += ["--horizon", "4", "--out", str(out), "--no-plots"]
+    assert cli(args) == 0
+    first = json.loads((out / "results.json").read_text())["summary"]["iae_total"]["mean"]
+    assert cli(args) == 0 and "nothing to do" in capsys.readouterr().out
+    for link in d["links"][1:]:  # the delays, longer
+        link["delay"]["bias"] += 1.0
+    path.write_text(scn.from_dict(d).to_toml())
+    assert cli(args) == 0
+    assert "nothing to do" not in capsys.readouterr().out
+    second = json.loads((out / "results.json").read_text())["summary"]["iae_total"]["mean"]
+    fresh = tmp_path / "fresh"
+    assert cli(args[:-3] + ["--out", str(fresh), "--no-plots"]) == 0
+    assert (
+        second == json.loads((fresh / "results.json").read_text())["summary"]["iae_total"]["mean"]
+    )
+    assert second != first
+
+
+def test_benchmark_recomputes_a_cell_when_the_policys_config_changes(tmp_path, monkeypatch):
+    import shutil
+
+    import baselines.benchmark as bm
+
+    pol = tmp_path / "pol"
+    pol.mkdir()
+    for name in ("model.zip", "config.json"):
+        shutil.copy(bm.SHIPPED_POLICY.parent / name, pol / name)
+    kw = dict(policies=[str(pol / "model.zip")], out=tmp_path / "b", episodes=1, horizon=1.0)
+    run_benchmark("quick", **kw)
+
+    def fail(*a, **k):
+        raise AssertionError("recomputed")
+
+    monkeypatch.setattr(bm, "evaluate", fail)
+    run_benchmark("quick", **kw)  # same policy, same config: the cells are reused
+    cfg = json.loads((pol / "config.json").read_text())
+    cfg["residual_authority"] = 0.3
+    (pol / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(AssertionError, match="recomputed"):
+        run_benchmark("quick", **kw)
+
+
+def test_a_corrupt_benchmark_cell_is_recomputed(tmp_path, capsys):
+    kw = dict(policies=["reference"], out=tmp_path, episodes=1, horizon=1.0)
+    first = run_benchmark("quick", **kw)
+    for cell, junk in zip(
+        sorted((tmp_path / "cells").glob("*.json")), ("[1, 2]", '{"key'), strict=True
+    ):
+        cell.write_text(junk)
+    again = run_benchmark("quick", **kw)
+    assert capsys.readouterr().out.count("ignoring the unreadable cell") == 2
+    assert [r["summary"] for r in again] == [r["summary"] for r in first]
+
+
+def _crafted_policy(tmp_path, **entries):
+    """The shipped model with pickled entries replaced by ones that create a marker file."""
+    import base64
+    import io
+    import os
+    import pickle
+    import shutil
+    import zipfile
+
+    from baselines.benchmark import SHIPPED_POLICY
+
+    marker = tmp_path / "code_ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    blob = base64.b64encode(pickle.dumps(Payload())).decode()
+    pol = tmp_path / "crafted"
+    pol.mkdir(exist_ok=True)
+    shutil.copy(SHIPPED_POLICY.parent / "config.json", pol / "config.json")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(SHIPPED_POLICY) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "data":
+                doc = json.loads(data)
+                for key in entries:
+                    doc.setdefault(key, {":type:": "x"})[":serialized:"] = blob
+                data = json.dumps(doc).encode()
+            zout.writestr(item, data)
+    (pol / "model.zip").write_bytes(buf.getvalue())
+    return pol / "model.zip", marker
+
+
+def test_a_crafted_policy_file_does_not_run_its_code(tmp_path, capsys):
+    path, marker = _crafted_policy(tmp_path, lr_schedule=1, observation_space=1)
+    args = ["evaluate", "--policy", str(path), "--episodes", "1", "--horizon", "1", "--no-plots"]
+    assert cli(args + ["--out", str(tmp_path / "e")]) == 0  # rebuilt from plain data: it runs
+    assert not marker.exists()
+    # an entry that can only be unpickled is refused, naming the way to load trusted files
+    path, marker = _crafted_policy(tmp_path, payload=1)
+    assert cli(args[:2] + [str(path)] + args[3:] + ["--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert "'payload' is a pickle" in err and "--allow-pickle" in err and not marker.exists()
+    for cmd in ("evaluate", "benchmark", "train"):
+        with pytest.raises(SystemExit):
+            cli([cmd, "--help"])
+        assert "can run code when loaded" in capsys.readouterr().out
+
+
+def test_a_loaded_policy_acts_as_sb3_loads_it():
+    from baselines.benchmark import SHIPPED_POLICY
+    from baselines.policy_io import load_sb3
+
+    obs = np.random.default_rng(0).uniform(-3, 3, (64, 40)).astype(np.float32)
+    a = PPO.load(SHIPPED_POLICY, device="cpu").predict(obs, deterministic=True)[0]
+    b = load_sb3(SHIPPED_POLICY).predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_policies_that_are_pickles_or_do_not_fit_are_refused(tmp_path, capsys):
+    from baselines.evaluate import load_policy
+    from baselines.policy_io import UnsafePolicyError
+
+    rl = tmp_path / "rllib"
+    rl.mkdir()
+    (rl / "AUV_FORMATION_RLLIB").write_text("shared")
+    with pytest.raises(UnsafePolicyError, match="RLlib checkpoint.*--allow-pickle"):
+        load_policy(rl)
+    # a policy of another environment (Pendulum: 3 observations, 1 action)
+    pend = tmp_path / "pend"
+    pend.mkdir()
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=16, batch_size=16, device="cpu").save(pend / "m.zip")
+    TrainConfig().save(pend / "config.json")
+    args = ["evaluate", "--policy", str(pend / "m.zip"), "--episodes", "1", "--horizon", "1"]
+    assert cli(args + ["--out", str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err
+    assert "was not trained on this environment: it observes shape (3,)" in err
+    assert "max_neighbours" not in err
+
+
+def test_configs_saved_before_the_guarded_reference_mean_the_paper(tmp_path):
+    """A training config without 'reference' (every policy trained before v1) rides on the
+    paper's controller, as it was trained; new configs default to the guarded one."""
+    import json
+
+    from baselines.config import TrainConfig
+
+    cfg = TrainConfig()
+    assert cfg.reference == "guarded" and cfg.controller().guards is not None
+    doc = cfg.to_dict()
+    del doc["reference"]
+    (tmp_path / "config.json").write_text(json.dumps(doc))
+    old = TrainConfig.load(tmp_path / "config.json")
+    assert old.reference == "paper" and old.controller().guards is None
+    with pytest.raises(ValueError, match="reference must be one of"):
+        TrainConfig(reference="best")

@@ -453,6 +453,10 @@ def test_bad_substeps_raises():
         dyn.step(np.zeros(10), np.zeros(3), None, 0.01, substeps=0)
 
 
+#: The actuated channels (surge, pitch, yaw) in nu = (u, v, w, q, r) and in the disturbance.
+NU_ACT = [dyn.IX_U - dyn.IX_U, dyn.IX_Q - dyn.IX_U, dyn.IX_R - dyn.IX_U]
+
+
 @HSET
 @given(nu_strategy, st.floats(-1.4, 1.4))
 def test_actuated_terms_are_the_rows_of_c_nu_d_nu_and_g(nu, theta):
@@ -468,8 +472,8 @@ def test_actuated_terms_are_the_rows_of_c_nu_d_nu_and_g(nu, theta):
     d_diag = np.array([p.x_u, p.y_v, p.z_w, p.m_qq, p.n_r]) * abs(nu[0]) + p.linear_damping
     d_nu = d_diag * nu
     scale = 1.0 + np.abs(c_nu).max() + np.abs(d_nu).max()
-    np.testing.assert_allclose(got[:3], c_nu[[0, 3, 4]], rtol=1e-12, atol=1e-12 * scale)
-    np.testing.assert_allclose(got[3:6], d_nu[[0, 3, 4]], rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(got[:3], c_nu[NU_ACT], rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(got[3:6], d_nu[NU_ACT], rtol=1e-12, atol=1e-12 * scale)
     assert got[6] == pytest.approx(p.restoring * math.sin(theta), rel=1e-14, abs=1e-300)
 
 
@@ -487,7 +491,7 @@ def test_the_control_laws_c_d_g_are_the_plants(nu, theta, tau):
         *nu, math.sin(theta), *row[dyn.P_M : dyn.P_M + 3], row[dyn.P_DQ], row[dyn.P_DQ + 3],
         row[dyn.P_DQ + 4], row[dyn.P_DL], row[dyn.P_DL + 3], row[dyn.P_DL + 4], row[dyn.P_WGM],
     )  # fmt: skip
-    f = np.array(tau) * 50.0 + dist[[0, 3, 4]]
+    f = np.array(tau) * 50.0 + dist[NU_ACT]
     want = (f - np.array([c_u, c_q + g_q, c_r]) - np.array([d_u, d_q, d_r])) / row[
         [dyn.P_M, dyn.P_M + 3, dyn.P_M + 4]
     ]

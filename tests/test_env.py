@@ -14,7 +14,8 @@ from pettingzoo.test import api_test, parallel_api_test
 
 import auv_formation_env as afe
 from auv_formation_env import scenario as scn
-from auv_formation_env.communication import LossModel
+from auv_formation_env.communication import L_MAXDELAY, LossModel
+from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.gym_env import FormationSingleEnv
 from auv_formation_env.runner import run
@@ -91,7 +92,11 @@ def test_gymnasium_check_env(env_id):
 
     env = gym.make(env_id, **SHORT)
     check_env(env.unwrapped)
-    assert env.spec.max_episode_steps == 3000
+    # no registered TimeLimit: the env truncates itself at its horizon (20 s = 200 steps)
+    assert env.spec.max_episode_steps is None
+    assert env.unwrapped.max_episode_steps == 200
+    # the passive checker and the full checker on the wrapped env (reset infos included)
+    check_env(gym.make(env_id, horizon=1.0, disable_env_checker=False).unwrapped)
 
 
 @pytest.mark.parametrize("env_id", list(afe.registration.IDS))
@@ -103,7 +108,7 @@ def test_sb3_check_env(env_id):
 def test_module_id_form_works_without_prior_import():
     code = (
         "import gymnasium as gym; "
-        "e = gym.make('auv_formation_env:auv_formation_env/FormationSingle-v0', horizon=5.0); "
+        "e = gym.make('auv_formation_env:auv_formation_env/FormationSingle-v1', horizon=5.0); "
         "o, _ = e.reset(seed=0); print(o.shape)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -111,10 +116,16 @@ def test_module_id_form_works_without_prior_import():
     assert "(40,)" in out.stdout
 
 
-def test_zero_residual_reproduces_the_reference_controller():
+@pytest.mark.parametrize("guarded", [True, False])
+def test_zero_residual_reproduces_the_reference_controller(guarded):
+    """A zero residual over the env's reference (v1: the guarded one; the paper's one argument
+    away) equals the closed-loop runner of that controller to 1e-9."""
     sc = scn.paper()
-    ref = run(sc, record_every=10)
-    env = afe.parallel_env(scenario=sc)
+    ctl = ControllerConfig.guarded() if guarded else ControllerConfig()
+    ref = run(sc, ctl, record_every=10)
+    env = (
+        afe.parallel_env(scenario=sc) if guarded else afe.parallel_env(scenario=sc, controller=ctl)
+    )
     env.reset(seed=0)
     zero = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
     errs = []
@@ -130,7 +141,7 @@ def test_vector_env_equals_single_envs_bit_for_bit():
     spec = RandomizeSpec(loss=(0.1, 0.3))
     seeds = [3, 4, 5]
     vec = gym.make_vec(
-        "auv_formation_env/FormationSingle-v0",
+        "auv_formation_env/FormationSingle-v1",
         num_envs=3,
         vectorization_mode="vector_entry_point",
         randomize=spec,
@@ -152,11 +163,11 @@ def test_vector_env_equals_single_envs_bit_for_bit():
 
 def test_vector_env_truncates_and_autoresets_next_step():
     vec = gym.make_vec(
-        "auv_formation_env/Formation-v0", num_envs=2, vectorization_mode="vector_entry_point"
+        "auv_formation_env/Formation-v1", num_envs=2, vectorization_mode="vector_entry_point"
     )
     assert vec.unwrapped.max_episode_steps == 3000
     vec = gym.make_vec(
-        "auv_formation_env/Formation-v0",
+        "auv_formation_env/Formation-v1",
         num_envs=2,
         vectorization_mode="vector_entry_point",
         max_episode_steps=5,
@@ -231,7 +242,7 @@ def test_rgb_array_render_headless():
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.std() > 0  # something was drawn
-    g = gym.make("auv_formation_env/Formation-v0", render_mode="rgb_array", **SHORT)
+    g = gym.make("auv_formation_env/Formation-v1", render_mode="rgb_array", **SHORT)
     g.reset(seed=0)
     assert g.render().shape == frame.shape
     env.close()
@@ -326,7 +337,7 @@ def test_bad_env_arguments():
         with pytest.raises(ValueError, match="'n_auv' must hold integers >= 1"):
             RandomizeSpec(n_auv=n)
     with pytest.raises(ValueError, match="learner"):
-        gym.make("auv_formation_env/FormationSingle-v0", learner=9)
+        gym.make("auv_formation_env/FormationSingle-v1", learner=9)
     with pytest.raises(scn.ScenarioError):
         afe.parallel_env(scenario="no/such/file.toml")
     for cp in (float("inf"), float("nan"), True, 0.0, -0.1):
@@ -380,9 +391,11 @@ def test_seeds_must_be_non_negative_integers_everywhere():
     for bad in ([0, 1.5], [0, True], [0, "1"], [0], 3, "01"):
         with pytest.raises(ValueError, match="seeds"):
             core.reset(seeds=bad)
-    vec = gym.make_vec("auv_formation_env/Formation-v0", num_envs=2, **SHORT)
+    vec = gym.make_vec("auv_formation_env/Formation-v1", num_envs=2, **SHORT)
     for bad in (1.5, "a", -1, True):
-        with pytest.raises(ValueError, match="seed must be an integer >= 0, a list of 2"):
+        with pytest.raises(
+            ValueError, match="seed must be an integer >= 0 and <= 2\\*\\*62 - 2 .*a list of 2"
+        ):
             vec.reset(seed=bad)
     with pytest.raises(ValueError, match="2 integer seeds >= 0"):
         vec.reset(seed=[1, 2.5])
@@ -414,7 +427,7 @@ def test_randomized_scenarios_vary_and_stay_inside_the_funnel_at_start():
     s = core.sim
     e, fun = s.o_err, s.o_fun
     assert np.all(e < fun[..., 0]) and np.all(e > -fun[..., 1])
-    assert len(set(np.round(s.lrow[:, 0, 11], 6))) > 8  # delays differ
+    assert len(set(np.round(s.lrow[:, 0, L_MAXDELAY], 6))) > 8  # delays (so their bounds) differ
     assert len(set(np.round(s.dscale, 6))) > 8  # current strength differs
     assert isinstance(s.scenarios[0].links[1].loss, LossModel)
 
@@ -428,4 +441,437 @@ def test_human_render_mode_runs_headless():
     while env.agents:
         env.step({a: np.zeros(3, dtype=np.float32) for a in env.agents})
     assert env.render() is None
+    env.close()
+
+
+# ------------------------------------------------------------------ infos (issue 16)
+
+INFO_TYPES = {
+    "true_error": np.ndarray,
+    "funnel_upper": np.ndarray,
+    "funnel_lower": np.ndarray,
+    "cost": float,
+    "saturation": float,
+    "prediction_error": float,
+    "time": float,
+    "diverged": bool,
+    "faults_active": int,
+}
+
+
+def test_reset_infos_carry_the_step_keys_in_every_adapter():
+    from auv_formation_env.env_core import INFO_KEYS
+
+    assert tuple(INFO_TYPES) == INFO_KEYS
+    pz = afe.parallel_env(**SHORT)
+    _, reset_infos = pz.reset(seed=0)
+    _, _, _, _, step_infos = pz.step({a: np.zeros(3, dtype=np.float32) for a in pz.agents})
+    assert set(reset_infos) == set(pz.possible_agents) == set(step_infos)
+    for infos in (reset_infos, step_infos):
+        for info in infos.values():
+            assert list(info) == list(INFO_KEYS)
+            for k, t in INFO_TYPES.items():
+                assert type(info[k]) is t, k
+                if t is np.ndarray:
+                    assert info[k].shape == (3,) and info[k].dtype == np.float64
+    first = reset_infos["auv_4"]
+    assert first["time"] == 0.0 and first["cost"] == 0.0 and first["saturation"] == 0.0
+    assert first["diverged"] is False and first["faults_active"] == 0
+    # the state's quantities are the initial ones (not zeros): AUV4's error starts at 3 m
+    core = FormationCore(**SHORT)
+    core.reset(seeds=[0])
+    np.testing.assert_array_equal(first["true_error"], core.sim.o_err[0, 3])
+    np.testing.assert_array_equal(first["funnel_upper"], core.sim.o_fun[0, 3, :, 0])
+    assert np.all(first["funnel_upper"] > 0) and np.any(first["true_error"] != 0)
+    assert step_infos["auv_4"]["time"] == pytest.approx(0.1)
+    # Gymnasium: the same keys at reset and step, the learner's values
+    g = gym.make("auv_formation_env/FormationSingle-v1", **SHORT)
+    _, gi = g.reset(seed=0)
+    _, _, _, _, gs = g.step(np.zeros(3, dtype=np.float32))
+    for info, want in ((gi, first), (gs, step_infos["auv_4"])):
+        assert list(info) == list(INFO_KEYS)
+        _same(info, want)
+        assert all(type(info[k]) is t for k, t in INFO_TYPES.items())
+    # centralised: every AUV's values
+    c = gym.make("auv_formation_env/Formation-v1", **SHORT)
+    _, ci = c.reset(seed=0)
+    assert list(ci) == list(INFO_KEYS)
+    assert ci["true_error"].shape == (4, 3) and ci["cost"].shape == (4,)
+    np.testing.assert_array_equal(ci["true_error"][3], first["true_error"])
+    assert type(ci["time"]) is float and type(ci["diverged"]) is bool
+
+
+def test_reset_infos_count_the_faults_active_at_the_start():
+    fault = dict(kind="actuator_gain", auv=2, channel="T1", start=0.0, duration=5.0, value=0.5)
+    env = afe.parallel_env(faults=[fault], **SHORT)
+    _, infos = env.reset(seed=0)
+    assert infos["auv_1"]["faults_active"] == 1
+    assert afe.parallel_env(**SHORT).reset(seed=0)[1]["auv_1"]["faults_active"] == 0
+
+
+def test_variable_n_reset_reports_every_possible_agent_and_steps_only_present_ones():
+    spec = RandomizeSpec(n_auv=(2, 4))
+    env = afe.parallel_env(randomize=spec, horizon=1.0)
+    seed = next(s for s in range(50) if (env.reset(seed=s), len(env.agents))[1] == 2)
+    obs, infos = env.reset(seed=seed)
+    assert env.agents == ["auv_1", "auv_2"]
+    assert set(obs) == set(infos) == set(env.possible_agents)
+    for a in ("auv_3", "auv_4"):  # absent: zero observation, every key zero
+        assert obs[a].shape == (40,) and obs[a].dtype == np.float32 and not obs[a].any()
+        assert list(infos[a]) == list(infos["auv_1"])
+        assert all(not np.any(v) for v in infos[a].values())
+        assert all(type(infos[a][k]) is type(infos["auv_1"][k]) for k in infos[a])
+    assert obs["auv_1"].any()
+    # actions of absent agents are ignored; unknown names are refused
+    act = {a: np.zeros(3, dtype=np.float32) for a in env.possible_agents}
+    o, r, te, tr, inf = env.step(act)
+    for d in (o, r, te, tr, inf):
+        assert set(d) == {"auv_1", "auv_2"}
+    with pytest.raises(ValueError, match="unknown agents \\['auv_5'\\]"):
+        env.step({**act, "auv_5": np.zeros(3)})
+    # the AEC view's reset infos hold the present agents only (no conversion warning)
+    import warnings
+
+    aec = afe.env(randomize=spec, horizon=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        aec.reset(seed=seed)
+    assert set(aec.infos) == set(aec.agents) == {"auv_1", "auv_2"}
+    assert list(aec.infos["auv_1"]) == list(infos["auv_1"])
+
+
+# ------------------------------------------------------------------ episode length
+
+
+def _steps_to_end(env, action, limit=100):
+    env.reset(seed=0)
+    for k in range(1, limit + 1):
+        _, _, te, tr, _ = env.step(action)
+        if te or tr:
+            assert tr and not te
+            return k
+    return None
+
+
+def test_horizon_and_control_period_decide_the_truncation_step_everywhere():
+    from auv_formation_env.gym_env import FormationEnv
+
+    single = np.zeros(3, dtype=np.float32)
+    central = np.zeros(12, dtype=np.float32)
+    for env_id, a in (("auv_formation_env/FormationSingle-v1", single),
+                      ("auv_formation_env/Formation-v1", central)):  # fmt: skip
+        assert _steps_to_end(gym.make(env_id, horizon=1.0), a) == 10
+        assert _steps_to_end(gym.make(env_id, horizon=1.0, control_period=0.2), a) == 5
+        # the paper's 300 s at 0.2 s: 1500 steps (stepping 5 of them checks the count is used)
+        long = gym.make(env_id, control_period=0.2)
+        assert long.spec.max_episode_steps is None
+        assert long.unwrapped.max_episode_steps == long.unwrapped.core.max_steps == 1500
+        assert gym.make(env_id).unwrapped.max_episode_steps == 3000  # default unchanged
+        assert gym.make(env_id, horizon=600.0).unwrapped.max_episode_steps == 6000
+        # Gymnasium's own max_episode_steps (TimeLimit) still ends episodes at N
+        tl = gym.make(env_id, horizon=1.0, max_episode_steps=4)
+        assert tl.spec.max_episode_steps == 4 and _steps_to_end(tl, a) == 4
+    # direct construction truncates too
+    assert _steps_to_end(FormationSingleEnv(horizon=1.0), single) == 10
+    assert _steps_to_end(FormationEnv(horizon=1.0), central) == 10
+    assert _steps_to_end(FormationSingleEnv(horizon=1.0, max_episode_steps=3), single) == 3
+    with pytest.warns(UserWarning, match="longer than the horizon.*horizon=2"):
+        e = FormationSingleEnv(horizon=1.0, max_episode_steps=20)
+    assert e.max_episode_steps == 10
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
+            FormationSingleEnv(horizon=1.0, max_episode_steps=bad)
+
+
+def _vec_steps_to_end(vec, limit=100):
+    vec.reset(seed=0)
+    a = np.zeros(vec.action_space.shape, dtype=np.float32)
+    for k in range(1, limit + 1):
+        _, _, te, tr, _ = vec.step(a)
+        if (te | tr).any():
+            assert tr.all() and not te.any()
+            return k
+    return None
+
+
+@pytest.mark.parametrize("mode", ["sync", "vector_entry_point"])
+def test_make_vec_truncates_at_the_horizon_in_every_mode(mode):
+    env_id = "auv_formation_env/FormationSingle-v1"
+    kw = dict(num_envs=2, vectorization_mode=mode)
+    assert _vec_steps_to_end(gym.make_vec(env_id, horizon=1.0, **kw)) == 10
+    assert _vec_steps_to_end(gym.make_vec(env_id, horizon=1.0, control_period=0.2, **kw)) == 5
+    assert _vec_steps_to_end(gym.make_vec(env_id, horizon=1.0, max_episode_steps=3, **kw)) == 3
+    if mode == "vector_entry_point":
+        v = gym.make_vec(env_id, control_period=0.2, **kw)
+        assert v.unwrapped.max_episode_steps == 1500
+
+
+def test_pettingzoo_max_cycles():
+    from pettingzoo.test import max_cycles_test
+
+    max_cycles_test(afe)  # PettingZoo's own test: parallel_env/env(max_cycles=4)
+    env = afe.parallel_env(max_cycles=7)
+    assert env.max_cycles == 7 and env.core.horizon == pytest.approx(0.7)
+    assert len(_episode(env, seed=0)) == 8  # reset + 7 steps
+    assert afe.parallel_env(max_cycles=1500, control_period=0.2).core.max_steps == 1500
+    assert afe.parallel_env(control_period=0.2).max_cycles == 1500
+    assert afe.parallel_env(horizon=2.0, max_cycles=20).max_cycles == 20  # they agree
+    with pytest.raises(ValueError, match="horizon=3.0 s and max_cycles=20 .* contradict"):
+        afe.parallel_env(horizon=3.0, max_cycles=20)
+    with pytest.raises(ValueError, match="contradict"):
+        afe.env(horizon=3.0, max_cycles=20)
+    for bad in (0, 1.5, "5", True):
+        with pytest.raises(ValueError, match="max_cycles must be an integer >= 1"):
+            afe.parallel_env(max_cycles=bad)
+    # set after construction (as PettingZoo's API test does): from the next reset on
+    env.max_cycles = 3
+    assert env.max_cycles == 3 and len(_episode(env, seed=0)) == 4
+    with pytest.raises(ValueError, match="max_cycles must be an integer >= 1"):
+        env.max_cycles = 0
+    var = afe.parallel_env(randomize=RandomizeSpec(n_auv=(2, 4)), max_cycles=5)
+    for s in range(4):
+        assert len(_episode(var, seed=s)) == 6
+
+
+# ------------------------------------------------------------------ lifetime
+
+
+def test_spaces_do_not_keep_envs_alive():
+    import gc
+    import weakref
+
+    from auv_formation_env.gym_env import FormationSingleVectorEnv
+
+    makers = [
+        lambda: afe.parallel_env(**SHORT),
+        lambda: afe.env(**SHORT),
+        lambda: FormationSingleEnv(**SHORT),
+        lambda: FormationSingleVectorEnv(num_envs=2, **SHORT),
+    ]
+    for make in makers:
+        refs = []
+        for _ in range(5):
+            e = make()
+            target = e.unwrapped if hasattr(e, "unwrapped") else e
+            if hasattr(target, "possible_agents"):
+                target.reset(seed=0)
+                for a in target.possible_agents:  # what API tests and wrappers call
+                    assert target.observation_space(a) is target.observation_space(a)
+                    assert target.action_space(a) is target.action_space(a)
+            refs.append(weakref.ref(target))
+            del e, target
+        gc.collect()
+        assert [r() for r in refs] == [None] * 5
+
+
+def test_spaces_of_unknown_agents_are_refused():
+    env = afe.parallel_env(**SHORT)
+    for space in (env.observation_space, env.action_space):
+        with pytest.raises(ValueError, match="unknown agent 'auv_9'; the agents are"):
+            space("auv_9")
+
+
+# ------------------------------------------------------------------ vector == sync
+
+
+def _compare_vec(a, b, steps, seed=5, act_seed=0):
+    oa, ia = a.reset(seed=seed)
+    ob, ib = b.reset(seed=seed)
+    np.testing.assert_array_equal(oa, ob)
+    _same_infos(ia, ib)
+    rng = np.random.default_rng(act_seed)
+    ends = 0
+    for _ in range(steps):
+        act = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        for x, y in zip(ra[:4], rb[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+            assert np.asarray(x).dtype == np.asarray(y).dtype
+        _same_infos(ra[4], rb[4])
+        ends += int(ra[3].sum())
+    return ends
+
+
+def _same_infos(a, b):
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+
+
+@pytest.mark.parametrize("env_id", list(afe.registration.IDS))
+def test_vector_env_equals_sync_across_autoresets_with_randomize(env_id):
+    kw = dict(num_envs=3, randomize=True, horizon=0.5)
+    vec = gym.make_vec(env_id, vectorization_mode="vector_entry_point", **kw)
+    sync = gym.make_vec(env_id, vectorization_mode="sync", **kw)
+    # 5-step episodes, each followed by its reset step: 18 steps end three episodes per env
+    # and restart them with seeds drawn from the formations' streams
+    assert _compare_vec(vec, sync, 18) == 3 * 3
+    # the info masks are SyncVectorEnv's
+    _, info = vec.reset(seed=0)
+    assert {k for k in info if not k.startswith("_")} == set(afe.env_core.INFO_KEYS)
+    assert all(info[f"_{k}"].dtype == np.bool_ and info[f"_{k}"].all() for k in INFO_TYPES)
+    # unseeded resets continue the streams of the last seeds in both
+    vec.reset(seed=[7, 8, 9])
+    sync.reset(seed=[7, 8, 9])
+    np.testing.assert_array_equal(vec.reset()[0], sync.reset()[0])
+
+
+# ------------------------------------------------------------- AEC actions, bounded seeds
+
+AEC_BAD = [
+    (np.array([np.nan, 0.0, 0.0], dtype=np.float32), "auv_.* contains NaN or inf"),
+    (np.array([0.0, np.inf, 0.0]), "auv_.* contains NaN or inf"),
+    (np.zeros(4, dtype=np.float32), "auv_.* must have shape \\(3,\\), got \\(4,\\)"),
+    (np.array(["a", "b", "c"]), "auv_.* must be numeric"),
+    ([0.0, [1.0, 2.0], 0.0], "auv_.* must be a finite numeric array of shape \\(3,\\)"),
+    (None, "auv_.* must have shape \\(3,\\)"),
+]
+
+
+def _aec_cycle(aec, action):
+    """One full cycle of the AEC env (every live agent steps ``action``); the last() of each."""
+    out = []
+    for _ in range(len(aec.agents)):
+        aec.step(action)
+        out.append(aec.last())
+    return out
+
+
+@pytest.mark.parametrize("bad_agent", ["auv_1", "auv_3", "auv_4"])
+@pytest.mark.parametrize(("bad", "match"), AEC_BAD, ids=lambda v: str(v)[:12])
+def test_aec_refuses_a_bad_action_at_the_step_of_its_agent_and_stays_usable(bad_agent, bad, match):
+    aec = afe.env(**SHORT)
+    ref = afe.env(**SHORT)
+    aec.reset(seed=1)
+    ref.reset(seed=1)
+    half = np.full(3, 0.5, dtype=np.float32)
+    for _ in range(2):
+        while aec.agent_selection != bad_agent:
+            aec.step(half)
+            ref.step(half)
+        # refused at this agent's own step, naming it; the agent is still to act
+        with pytest.raises(ValueError, match=match.replace("auv_.*", bad_agent)):
+            aec.step(bad)
+        assert aec.agent_selection == bad_agent
+        # it steps again with a valid action and the cycle is a clean env's
+        aec.step(half)
+        ref.step(half)
+        _same(aec.last(), ref.last())
+        # the next cycles run (the buffer holds no stale bad action)
+        _same(_aec_cycle(aec, half), _aec_cycle(ref, half))
+
+
+def test_aec_buffers_copies_of_the_actions():
+    aec = afe.env(**SHORT)
+    ref = afe.env(**SHORT)
+    aec.reset(seed=0)
+    ref.reset(seed=0)
+    a = np.full(3, 0.25, dtype=np.float32)
+    aec.step(a)
+    ref.step(a.copy())
+    a[:] = np.nan  # the caller reuses its array: the buffered action keeps its value
+    for _ in range(3):
+        aec.step(np.zeros(3, dtype=np.float32))
+        ref.step(np.zeros(3, dtype=np.float32))
+    _same(aec.last(), ref.last())
+
+
+def test_parallel_env_bad_action_errors_name_the_agent():
+    env = afe.parallel_env(**SHORT)
+    env.reset(seed=0)
+    good = {a: np.zeros(3, dtype=np.float32) for a in env.agents}
+    for bad, match in AEC_BAD:
+        with pytest.raises(ValueError, match=match.replace("auv_.*", "auv_3")):
+            env.step({**good, "auv_3": bad})
+    env.step(good)  # still usable
+
+
+def _seed_adapter(kind):
+    """(env, reset(seed), step()) for one adapter, randomised so that seeds matter."""
+    from auv_formation_env.gym_env import FormationEnv, FormationVectorEnv
+
+    kw = dict(randomize=True, **SHORT)
+    rng = np.random.default_rng(0)
+    if kind in ("parallel", "aec"):
+        env = afe.parallel_env(**kw) if kind == "parallel" else afe.env(**kw)
+        if kind == "parallel":
+
+            def step():
+                return env.step({a: rng.uniform(-1, 1, 3) for a in env.agents})
+
+            return env, lambda s: env.reset(seed=s), step
+        return env, lambda s: env.reset(seed=s), lambda: _aec_cycle(env, rng.uniform(-1, 1, 3))
+    if kind == "core":
+        env = FormationCore(num_envs=2, **kw)
+        big = [3, 2**63]  # one good seed and one out of range: refused as a whole
+        return (
+            env,
+            lambda s: env.reset(seeds=None if s is None else (big if s == 2**63 else [s, s + 1])),
+            lambda: vars(env.step(rng.uniform(-1, 1, (2, env.n_auv, 3)))),
+        )
+    env = {
+        "single": lambda: FormationSingleEnv(**kw),
+        "central": lambda: FormationEnv(**kw),
+        "vector": lambda: FormationVectorEnv(num_envs=2, **kw),
+    }[kind]()
+    shape = env.action_space.shape
+    return env, lambda s: env.reset(seed=s), lambda: env.step(rng.uniform(-1, 1, shape))
+
+
+@pytest.mark.parametrize("kind", ["parallel", "aec", "single", "central", "vector", "core"])
+def test_a_refused_seed_leaves_the_env_as_a_fresh_one(kind):
+    # the same history with and without refused resets (2**63 used to wrap to a negative int64
+    # deep in the simulation, after the env's seed streams and scenario had been replaced)
+    ops = [("reset", 0), ("steps", 3), ("steps", 3), ("reset", None), ("steps", 3)]
+    dirty = [("bad", 2**63)] + ops[:2] + [("bad", 2**63)] + ops[2:4] + [("bad", 2**62)] + ops[4:]
+    outs = []
+    for plan in (ops, dirty):
+        env, reset, step = _seed_adapter(kind)
+        out = []
+        for op, arg in plan:
+            if op == "bad":
+                with pytest.raises(ValueError, match="2\\*\\*62"):
+                    reset(arg)
+            elif op == "reset":
+                out.append(reset(arg))
+            else:
+                out.extend(step() for _ in range(arg))
+        outs.append(out)
+    _same(*outs)
+
+
+def test_seeds_up_to_the_bound_are_accepted_everywhere():
+    from auv_formation_env.gym_env import FormationVectorEnv
+
+    top = 2**62 - 1
+    afe.parallel_env(**SHORT).reset(seed=top)
+    afe.env(**SHORT).reset(seed=np.int64(top))
+    FormationSingleEnv(**SHORT).reset(seed=np.int64(top))  # numpy integers too
+    FormationCore(**SHORT).reset(seeds=[top])
+    vec = FormationVectorEnv(num_envs=3, **SHORT)
+    vec.reset(seed=2**62 - 3)  # formations get s, s + 1, s + 2 < 2**62
+    vec.reset(seed=[top, 0, top])
+    with pytest.raises(ValueError, match="<= 2\\*\\*62 - 3 \\(formation b gets seed \\+ b"):
+        vec.reset(seed=2**62 - 2)
+    with pytest.raises(ValueError, match="3 integer seeds >= 0 and < 2\\*\\*62"):
+        vec.reset(seed=[0, 1, 2**62])
+
+
+def test_aec_refused_first_reset_does_not_count_as_a_reset():
+    aec = afe.env(**SHORT)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0 and < 2\\*\\*62"):
+        aec.reset(seed=2**63)
+    # PettingZoo's order check still applies (the env has no episode to step)
+    with pytest.raises(AssertionError, match="reset\\(\\) needs to be called before step"):
+        aec.step(np.zeros(3, dtype=np.float32))
+    aec.reset(seed=0)
+    aec.step(np.zeros(3, dtype=np.float32))
+
+
+@pytest.mark.parametrize("version,guarded", [("v1", True), ("v0", False)])
+def test_versions_pick_their_reference(version, guarded):
+    """-v1 rides on the guarded reference, -v0 keeps the paper's controller."""
+    env = gym.make(f"auv_formation_env/Formation-{version}", horizon=1.0)
+    assert (env.unwrapped.core.controller.guards is not None) is guarded
     env.close()

@@ -10,7 +10,7 @@ import pytest
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.core import Simulation
-from auv_formation_env.dynamics import kinematics_matrix
+from auv_formation_env.dynamics import IX_U, kinematics_matrix
 from auv_formation_env.estimators import EstimatorConfig, aic_order, rsiop_forecast
 
 PAPER = scn.paper()
@@ -353,11 +353,11 @@ def test_dead_reckoning_is_eta_plus_j_nu_age_of_the_newest_sample():
     for _ in range(6):
         sim.advance(157)
         age = sim.o_age[..., None]
-        eta, nu = sim.n_state[..., :5], sim.n_state[..., 5:]
+        eta, nu = sim.n_state[..., :IX_U], sim.n_state[..., IX_U:]
         want = eta + age * np.einsum("...ij,...j->...i", kinematics_matrix(eta), nu)
         assert np.all(sim.o_age > 0.0)
-        np.testing.assert_allclose(sim.o_est[..., :5], want, rtol=1e-13, atol=1e-12)
-        np.testing.assert_array_equal(sim.o_est[..., 5:], nu)
+        np.testing.assert_allclose(sim.o_est[..., :IX_U], want, rtol=1e-13, atol=1e-12)
+        np.testing.assert_array_equal(sim.o_est[..., IX_U:], nu)
 
 
 def test_kernel_codes_are_the_tables():

@@ -7,7 +7,6 @@ Property-based (hypothesis): nothing may raise anything but a clear ``ValueError
 from __future__ import annotations
 
 import copy
-import os
 import subprocess
 import sys
 
@@ -77,6 +76,62 @@ def test_mutated_scenario_dicts_give_a_scenario_or_a_clear_error(path, value):
     assert np.all(np.isfinite(sim.state)) or (sim.status >= 0).any()
 
 
+MEANINGFUL_DICT = copy.deepcopy(PAPER_DICT)
+MEANINGFUL_DICT["horizon"] = 20.0
+MEANINGFUL_DICT["links"][1]["period"] = 0.5
+MEANINGFUL_DICT["links"][2]["delay"]["max_delay"] = 3.0
+MEANINGFUL_DICT["faults"] = [
+    {"kind": "actuator_stuck", "start": 5.0, "duration": 2.0, "auv": 2, "channel": "T4"},
+    {"kind": "actuator_limit", "start": 5.0, "duration": 2.0, "auv": 3, "channel": "T1",
+     "value": 10.0},
+]  # fmt: skip
+MEANINGFUL_PATHS = (
+    [("horizon",), ("dt",)]
+    + [("links", k, "delay", "max_delay") for k in (1, 2, 3, 4)]
+    + [("links", k, "period") for k in (1, 2, 3, 4)]
+    + [("faults", f, key) for f in (0, 1) for key in ("start", "value", "duration")]
+    + [("auv", i, key, c) for i in range(4) for key in ("eta0", "nu0") for c in (0, 1, 2, 4)]
+)
+HUGE = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.floats(-1e4, 1e4),
+    st.integers(-(10**400), 10**400),
+    st.sampled_from([0.0, 1e-9, 1e6, 1e300, -1e300, 10**400]),
+)
+
+
+@settings(max_examples=300, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+@given(path=st.sampled_from(MEANINGFUL_PATHS), value=HUGE)
+def test_meaningless_values_of_item_7_keys_are_refused(path, value):
+    """The keys where a valid-looking value used to be meaningless (issue 19, item 7): any value
+    gives a ScenarioError or a scenario in which every one of them means something."""
+    import warnings
+
+    d = copy.deepcopy(MEANINGFUL_DICT)
+    _set(d, path, value)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", scn.ScenarioWarning)
+            sc = scn.from_dict(d)
+    except scn.ScenarioError as exc:
+        assert str(exc)
+        return
+    for link in sc.links:
+        if link is None:
+            continue
+        amp = sum(abs(a) for a, _, _ in link.delay.signal.terms)
+        if link.delay.max_delay is not None:
+            assert link.delay.max_delay >= link.delay.signal.bias + amp - 1e-12
+        assert link.period is None or link.period >= sc.dt * (1 - 1e-9)
+    for f in sc.faults:
+        assert f.start < sc.horizon
+        lim = sc.actuators[f.auv - 1].u_max[("T1", "T4", "T5").index(f.channel)]
+        assert abs(f.value) <= lim
+    eta0, nu0 = np.asarray(sc.eta0), np.asarray(sc.nu0)
+    assert np.abs(eta0[:, :3]).max() <= scn.MAX_POSITION and np.abs(eta0[:, 4]).max() <= 1e3
+    assert np.abs(nu0[:, :3]).max() <= scn.MAX_SPEED and np.abs(nu0[:, 3:]).max() <= 10.0
+
+
 @settings(max_examples=200, deadline=None, database=None)
 @given(
     shape=st.sampled_from([(3,), (4,), (1, 3), (), (3, 1)]),
@@ -101,6 +156,110 @@ def test_hostile_actions_are_rejected_or_clipped_never_nan(shape, fill, dtype):
 
 
 _ENV = afe.parallel_env(horizon=5.0)
+_AEC = afe.env(horizon=5.0)
+
+
+@settings(max_examples=100, deadline=None, database=None)
+@given(
+    turn=st.integers(0, 3),
+    shape=st.sampled_from([(3,), (4,), (1, 3), (), (3, 1)]),
+    fill=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)),
+    dtype=st.sampled_from(["float32", "float64", "int64", "bool", "complex128", "object"]),
+)
+def test_hostile_aec_actions_are_refused_at_their_agent_and_the_env_goes_on(
+    turn, shape, fill, dtype
+):
+    aec = _AEC
+    aec.reset(seed=0)
+    zero = np.zeros(3, dtype=np.float32)
+    for _ in range(turn):
+        aec.step(zero)
+    agent = aec.agent_selection
+    try:
+        with np.errstate(all="ignore"):
+            bad = np.full(shape, fill).astype(dtype)
+    except (TypeError, ValueError, OverflowError):
+        return
+    try:
+        aec.step(bad)
+    except ValueError as exc:
+        # refused at the agent's own step, naming it; it is still to act
+        assert agent in str(exc) and aec.agent_selection == agent
+        aec.step(zero)
+    for _ in range(3 - turn + 4):  # the rest of this cycle and a whole next one
+        aec.step(zero)
+    assert aec.agent_selection == "auv_1"
+    assert np.all(np.isfinite(aec.unwrapped.core.sim.x))
+
+
+def _seed_envs():
+    from auv_formation_env.env_core import FormationCore
+    from auv_formation_env.gym_env import FormationSingleEnv, FormationVectorEnv
+
+    kw = dict(randomize=True, horizon=5.0)
+    return {
+        "parallel": afe.parallel_env(**kw),
+        "aec": afe.env(**kw),
+        "single": FormationSingleEnv(**kw),
+        "vector": FormationVectorEnv(num_envs=2, **kw),
+        "core": FormationCore(**kw),
+    }
+
+
+def _reset(env, seed):
+    """Reset with ``seed`` (the core takes a list); the observations as one array."""
+    if isinstance(env, afe.env_core.FormationCore):
+        return env.reset(seeds=None if seed is None else [seed])
+    if env is _SEED_ENVS["aec"]:
+        env.reset(seed=seed)
+        return np.stack([env.observe(a) for a in env.agents])
+    obs = env.reset(seed=seed)[0]
+    return np.stack(list(obs.values())) if isinstance(obs, dict) else obs
+
+
+def _after_seed_5(env):
+    """The observations of ``reset()`` that follows ``reset(seed=5)``."""
+    _reset(env, 5)
+    return _reset(env, None)
+
+
+_SEED_ENVS = _seed_envs()
+_SEED_WANT = {k: _after_seed_5(e) for k, e in _SEED_ENVS.items()}  # on fresh envs
+
+SEEDS = st.one_of(
+    st.integers(-(2**70), 2**70),
+    st.integers(2**62 - 4, 2**62 + 4),
+    st.integers(2**63 - 2, 2**64 + 2),
+    st.sampled_from([np.int64(-1), np.uint64(2**63), np.int64(2**62), np.int32(3)]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
+    st.text(max_size=3),
+    st.lists(st.integers(0, 3), max_size=3),
+)
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(seed=SEEDS)
+def test_hostile_seeds_are_refused_before_anything_changes_in_every_adapter(seed):
+    for name, env in _SEED_ENVS.items():
+        _reset(env, 5)
+        try:
+            _reset(env, seed)
+        except ValueError as exc:
+            assert "seed" in str(exc)
+            _reset(env, 5)
+        else:
+            # accepted: an integer in [0, 2**62) (a vector env's s + b too), or a list that
+            # holds one per formation
+            if isinstance(seed, list):
+                assert name == "vector" and len(seed) == 2
+            else:
+                top = 2**62 - (2 if name == "vector" else 1)
+                assert isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
+                assert 0 <= seed <= top
+            _reset(env, 5)
+        # a refused (or any) seed leaves no trace: reset() continues the stream of seed 5
+        np.testing.assert_array_equal(_reset(env, None), _SEED_WANT[name], err_msg=name)
 
 
 @pytest.mark.parametrize(
@@ -158,25 +317,29 @@ def test_single_auv_scenario_runs():
 
 
 def test_cli_bad_paths_exit_nonzero_without_traceback(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    os.chmod(ro, 0o500)
+    # an --out under a regular file cannot be created whoever runs the test (chmod does not
+    # stop root, and CI runs as root: the read-only cases were skipped there)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
     for args in (
         ["simulate", "--scenario", str(tmp_path / "missing.toml"), "--out", str(tmp_path)],
-        ["simulate", "--scenario", "paper", "--out", str(ro / "x"), "--horizon", "1", "--quiet"],
-        ["reproduce", "--out", str(ro / "y"), "--horizon", "1", "--quiet", "--no-figures"],
-    ):
+        ["simulate", "--scenario", "paper", "--out", str(blocker / "x"), "--horizon", "1",
+         "--quiet"],
+        ["reproduce", "--out", str(blocker / "y"), "--horizon", "1", "--quiet", "--no-figures"],
+        ["faults", "--out", str(blocker / "z"), "--horizon", "1"],
+        ["evaluate", "--policy", "reference", "--episodes", "1", "--horizon", "1", "--out",
+         str(blocker / "w")],
+    ):  # fmt: skip
         p = subprocess.run(
             [sys.executable, "-m", "auv_formation_env.cli", *args],
             capture_output=True,
             text=True,
             timeout=600,
         )
-        if os.geteuid() == 0 and "ro" in " ".join(args):
-            continue  # root may write anywhere; the missing-file case still runs
-        assert p.returncode != 0, args
+        assert p.returncode == 2, (args, p.stderr)
         assert "Traceback" not in p.stderr, p.stderr
         assert "error" in p.stderr
+        assert not (blocker / "x").exists()
 
 
 def test_cli_out_that_is_a_file_is_refused_before_any_run(tmp_path, capsys):

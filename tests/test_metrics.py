@@ -9,6 +9,7 @@ from auv_formation_env import metrics as mt
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.core import Simulation
+from auv_formation_env.dynamics import IX_U, IX_W, IX_X, IX_Z
 from auv_formation_env.metrics import MetricsConfig, summarize
 
 
@@ -50,8 +51,8 @@ def test_accumulators_equal_numpy_on_the_records():
     np.testing.assert_array_equal(lacc[:, a.LK_AGEMAX], rec.age[0].max(axis=0))
     pe = rec.pred_error[0]
     for col, band, sl in (
-        (a.LK_SETP, cfg.pred_band_pos, slice(0, 3)),
-        (a.LK_SETV, cfg.pred_band_vel, slice(5, 8)),
+        (a.LK_SETP, cfg.pred_band_pos, slice(IX_X, IX_Z + 1)),  # position
+        (a.LK_SETV, cfg.pred_band_vel, slice(IX_U, IX_W + 1)),  # velocity u, v, w
     ):
         out = np.linalg.norm(pe[..., sl], axis=-1) > band
         want = np.where(out, rec.t[:, None], -dt).max(axis=0)
