@@ -10,10 +10,11 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from . import scenario, threads  # noqa: F401 - threads picks numba's threading layer
-from .registration import register_envs
+from .registration import register_when_imported
 from .scenario import Scenario, ScenarioError, load
 
-register_envs()
+# the Gymnasium ids, without importing gymnasium here (registered once it is imported)
+register_when_imported()
 
 
 def parallel_env(**kwargs):

@@ -44,6 +44,7 @@ __all__ = [
     "send",
     "deliver",
     "prestart",
+    "acoustic_arrival",
     "acoustic_delay",
     "delay_at_rest",
     "prestart_delays",
@@ -339,12 +340,29 @@ def distance(x: np.ndarray, b: int, i: int, j: int) -> float:
 
 
 @nb.njit(cache=True, inline="always")
+def acoustic_arrival(
+    t_send: float, dist: float, lrow: np.ndarray, b: int, lk: int, jitter_u: float
+) -> float:
+    """The ``acoustic`` model of link ``lk`` of formation ``b``: the arrival time [s] of a packet
+    sent at ``t_send`` [s] over ``dist`` [m], ``t_send + dist / sound_speed + processing +
+    jitter * jitter_u`` (summed in that order), ``jitter_u`` uniform in [0, 1). The one
+    implementation: packets in flight (:func:`send`), and through :func:`acoustic_delay` the
+    pre-start packets (:func:`delay_at_rest`, no jitter) and the pre-start history
+    (:func:`prestart_delays`)."""
+    return (
+        t_send
+        + dist / lrow[b, lk, L_SOUND]
+        + lrow[b, lk, L_PROC]
+        + lrow[b, lk, L_JITTER] * jitter_u
+    )
+
+
+@nb.njit(cache=True, inline="always")
 def acoustic_delay(dist: float, lrow: np.ndarray, b: int, lk: int, jitter_u: float) -> float:
     """The ``acoustic`` model's delay [s] of link ``lk`` of formation ``b`` over ``dist`` [m]:
-    ``dist / sound_speed + processing + jitter * jitter_u``, ``jitter_u`` uniform in [0, 1).
-    The one implementation: packets in flight (:func:`send`), the pre-start packets
-    (:func:`delay_at_rest`, no jitter) and the pre-start history (:func:`prestart_delays`)."""
-    return dist / lrow[b, lk, L_SOUND] + lrow[b, lk, L_PROC] + lrow[b, lk, L_JITTER] * jitter_u
+    :func:`acoustic_arrival` of a packet sent at 0, ``dist / sound_speed + processing + jitter
+    * jitter_u`` (exactly: ``0 + x`` is ``x``)."""
+    return acoustic_arrival(0.0, dist, lrow, b, lk, jitter_u)
 
 
 @nb.njit(cache=True, inline="always")
@@ -448,7 +466,7 @@ def send(
     if lrow[b, lk, L_DELAY_MODEL] == DM_RECEIVE_TIME:
         arr = arrival_time(lsig[b, lk], t)
     else:
-        arr = t + acoustic_delay(distance(x, b, i, j), lrow, b, lk, uniform(key, cnt + U_JITTER))
+        arr = acoustic_arrival(t, distance(x, b, i, j), lrow, b, lk, uniform(key, cnt + U_JITTER))
     arr += extra
     if arr < last_arr[b, lk]:
         arr = last_arr[b, lk]

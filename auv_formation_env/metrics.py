@@ -50,7 +50,7 @@ import numba as nb
 import numpy as np
 
 from .actuators import ACT_UMAX
-from .controllers import LO, UP
+from .controllers import C_DECAY, C_GINF, C_START, FS_ZERO, LO, UP, funnel
 from .dynamics import IX_U, IX_W, IX_Z, N_STATE
 
 if TYPE_CHECKING:
@@ -66,6 +66,8 @@ __all__ = [
     "accumulate",
     "accumulate_inputs",
     "accumulate_link",
+    "held_exit_steps",
+    "held_metrics",
 ]
 
 #: Least fraction of the time from ``steady_from`` on that every AUV's true error must spend
@@ -229,6 +231,48 @@ def accumulate_link(
         lacc[b, lk, LK_SETP] = t
     if math.sqrt(pe_v) > band_v:
         lacc[b, lk, LK_SETV] = t
+
+
+def held_exit_steps(sim: Simulation, b: int, err: np.ndarray, horizon: float) -> int:
+    """AUV-steps (of ``sim.dt``) from formation ``b``'s freeze to ``horizon`` [s] in which the
+    true errors ``err (N, 3)`` [m], held, are outside each AUV's funnel (21) as the kernel counts
+    them (``e >= upper`` or ``e <= -lower``), with the funnel's own clock (from ``t = 0``, or from
+    the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
+    funnel had not started by the freeze keeps its initial width)."""
+    dt = sim.dt
+    k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
+    if k1 <= k0:
+        return 0
+    t = np.arange(k0, k1) * dt  # (K,)
+    ctl = sim.ctl
+    fresh = sim.fresh[b]  # (N,) the funnel's start per AUV, < 0 if not started
+    if ctl[C_START] == FS_ZERO:
+        tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
+    else:
+        tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
+    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0m (N, 3, 2)
+    width, _ = funnel(tf[:, :, None, None], sim.g0m[b][None], ctl[C_GINF], ctl[C_DECAY])
+    e = err[None]
+    return int(np.count_nonzero((e >= width[..., UP]) | (e <= -width[..., LO])))
+
+
+def held_metrics(
+    sim: Simulation, b: int, m: dict[str, Any], last_err: np.ndarray, horizon: float
+) -> dict[str, Any]:
+    """The held metrics of formation ``b`` to ``horizon`` [s], from its :func:`summarize` dict
+    ``m`` and the last finite true errors ``last_err (N, 3)`` [m] before it froze:
+    ``iae_held`` (per axis, the IAE with that error held from the divergence to the horizon;
+    ``iae`` when nothing diverged) and ``funnel_exit_steps_held`` (the funnel exit steps plus
+    the remaining AUV-steps in which the held error is outside the still-shrinking funnel,
+    :func:`held_exit_steps`). Diverging episodes so rank below bad but finished ones."""
+    iae = dict(m["iae"])
+    exits = m["funnel_exit_steps_total"]
+    if m["diverged"]:
+        rest = max(0.0, horizon - m["duration"])
+        for c, ax in enumerate(AXES):
+            iae[ax] += rest * float(np.abs(last_err[:, c]).sum())
+        exits += held_exit_steps(sim, b, last_err, horizon)
+    return {"iae_held": iae, "funnel_exit_steps_held": exits}
 
 
 def link_names(sim: Simulation) -> list[str]:

@@ -26,9 +26,11 @@ Version history:
 
 from __future__ import annotations
 
-import gymnasium as gym
+import importlib.abc
+import importlib.util
+import sys
 
-__all__ = ["register_envs", "IDS"]
+__all__ = ["register_envs", "register_when_imported", "IDS"]
 
 #: The registered ids, newest first (version history in the module docstring).
 IDS = (
@@ -47,7 +49,9 @@ def _version_kwargs(version: str) -> dict:
 
 
 def register_envs() -> None:
-    """Register the ids (idempotent)."""
+    """Register the ids (idempotent); imports gymnasium."""
+    import gymnasium as gym
+
     for env_id in IDS:
         name, version = env_id.split("/")[1].split("-")
         if env_id not in gym.registry:
@@ -57,3 +61,33 @@ def register_envs() -> None:
                 vector_entry_point=f"auv_formation_env.gym_env:{name}VectorEnv",
                 kwargs=_version_kwargs(version),
             )
+
+
+class _RegisterOnImport(importlib.abc.MetaPathFinder):
+    """Registers the ids as soon as gymnasium has been imported (its module executed), so that
+    importing the package (or ``auv_formation_env.dynamics``) does not import gymnasium."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "gymnasium":
+            return None
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)  # once: the other finders find the real gymnasium
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        run = spec.loader.exec_module
+
+        def exec_module(module, run=run):
+            run(module)
+            register_envs()
+
+        spec.loader.exec_module = exec_module  # this spec's loader only
+        return spec
+
+
+def register_when_imported() -> None:
+    """Register the ids now if gymnasium is imported, else right after its import."""
+    if "gymnasium" in sys.modules:
+        register_envs()
+    elif not any(isinstance(f, _RegisterOnImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _RegisterOnImport())

@@ -25,7 +25,7 @@ from auv_formation_env.cli import nonnegative_int
 from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import OWN, SLOT, FormationCore, RandomizeSpec, obs_slots
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.metrics import summarize
+from auv_formation_env.metrics import held_exit_steps, held_metrics, summarize
 
 from .config import TrainConfig
 
@@ -163,31 +163,6 @@ def _env_settings(cfg: Any) -> dict[str, Any]:
     }
 
 
-def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
-    """AUV-steps (of ``sim.dt``) from formation ``b``'s freeze to ``horizon`` [s] in which the
-    true errors ``err (N, 3)`` [m], held, are outside each AUV's funnel (21) as the kernel counts
-    them (``e >= upper`` or ``e <= -lower``), with the funnel's own clock (from ``t = 0``, or from
-    the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
-    funnel had not started by the freeze keeps its initial width)."""
-    from auv_formation_env.controllers import C_DECAY, C_GINF, C_START, funnel
-
-    dt = sim.dt
-    k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
-    if k1 <= k0:
-        return 0
-    t = np.arange(k0, k1) * dt  # (K,)
-    ctl = sim.ctl
-    fresh = sim.fresh[b]  # (N,) the funnel's start per AUV, < 0 if not started
-    if ctl[C_START] == 0.0:
-        tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
-    else:
-        tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
-    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0m (N, 3, 2)
-    width, _ = funnel(tf[:, :, None, None], sim.g0m[b][None], ctl[C_GINF], ctl[C_DECAY])
-    e = err[None]
-    return int(np.count_nonzero((e >= width[..., 0]) | (e <= -width[..., 1])))
-
-
 def _ci95(values: np.ndarray) -> float:
     """Half-width of the 95 % confidence interval of the mean (Student t)."""
     n = values.size
@@ -228,7 +203,7 @@ def evaluate(
     held from the divergence on (equal to ``iae`` when nothing diverged), so that diverging
     early does not score better than staying in formation badly; likewise
     ``funnel_exit_steps_held`` adds the remaining AUV-steps in which that held error is outside
-    the still-shrinking funnel (:func:`held_exit_steps`).
+    the still-shrinking funnel (:func:`auv_formation_env.metrics.held_exit_steps`).
 
     Returns:
         ``{"policy", "episodes": [metrics + iae_held + mean_return + cost + diverged],
@@ -313,13 +288,7 @@ def evaluate(
         m["mean_return"] = float(returns[k])
         m["cost"] = float(cost[k])
         m["diverged"] = bool(core.sim.status[k] >= 0)
-        m["iae_held"] = dict(m["iae"])
-        m["funnel_exit_steps_held"] = m["funnel_exit_steps_total"]
-        if m["diverged"]:
-            rest = max(0.0, horizon_s - m["duration"])
-            for c, ax in enumerate("xyz"):
-                m["iae_held"][ax] += rest * float(np.abs(last_err[k, :, c]).sum())
-            m["funnel_exit_steps_held"] += held_exit_steps(core.sim, k, last_err[k], horizon_s)
+        m.update(held_metrics(core.sim, k, m, last_err[k], horizon_s))
         m["seed"] = seed + k
         rows.append(m)
     out = {

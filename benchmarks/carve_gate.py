@@ -190,16 +190,16 @@ def digests() -> dict[str, str]:
         sim.advance(50)
         _hash_arrays(h, sim)
         out[name] = h.hexdigest()[:20]
-    out["rl core (test_determinism)"] = _rl_digest(False)
-    out["rl core guarded v1"] = _rl_digest(True)
+    out["rl core default (test_determinism)"] = _rl_digest(False)
+    out["rl core paper controller (v0)"] = _rl_digest(True)
     return out
 
 
-def _rl_digest(guarded: bool) -> str:
+def _rl_digest(paper_controller: bool) -> str:
     from auv_formation_env.controllers import ControllerConfig
     from auv_formation_env.env_core import FormationCore, RandomizeSpec
 
-    ctl = ControllerConfig.guarded() if guarded else None
+    ctl = ControllerConfig() if paper_controller else None
     core = FormationCore(
         num_envs=3, randomize=RandomizeSpec(loss=(0.2, 0.4)), horizon=20.0, controller=ctl
     )

@@ -287,6 +287,10 @@ def test_the_acoustic_delay_has_one_implementation_and_the_prestart_uses_it():
     assert out[0, 1] == pytest.approx(0.3 + dist / 1400.0, rel=1e-15)
     assert cm.acoustic_delay(dist, rows[None], 0, 1, 0.0) == out[0, 1]
     assert cm.acoustic_delay(dist, rows[None], 0, 1, 0.5) == pytest.approx(out[0, 1] + 0.1)
+    # packets in flight arrive at t + dist / c + processing + jitter u, summed in that order
+    for t, u in ((0.0, 0.0), (1.37, 0.25), (123.456, 0.999)):
+        want = t + dist / 1400.0 + 0.3 + 0.2 * u
+        assert cm.acoustic_arrival(t, dist, rows[None], 0, 1, u) == want
 
 
 def test_receivers_start_with_the_acoustic_delay_at_rest():

@@ -875,3 +875,22 @@ def test_versions_pick_their_reference(version, guarded):
     env = gym.make(f"auv_formation_env/Formation-{version}", horizon=1.0)
     assert (env.unwrapped.core.controller.guards is not None) is guarded
     env.close()
+
+
+def test_one_action_mode_table_and_the_observation_layout():
+    """env_core's action modes are the core's table (issue 17); the observation's length gives
+    back its number of neighbour slots."""
+    from auv_formation_env import core as core_mod
+    from auv_formation_env import env_core as ec
+
+    assert ec.ACTION_MODES is core_mod.MODES
+    for mode in ("residual", "direct", "reference"):
+        c = FormationCore(num_envs=1, action_mode=mode, **SHORT)
+        assert c.sim.mode == mode
+    assert ec.OWN == ec.OB_UREF + 3 and ec.SLOT == ec.SL_USED + 1
+    for k in (1, 2, 5):
+        assert ec.obs_slots(ec.OWN + ec.SLOT * k) == k
+    assert ec.obs_slots(ec.OWN) is None and ec.obs_slots(ec.OWN + ec.SLOT + 1) is None
+    c = FormationCore(num_envs=2, **SHORT)
+    c.reset(seeds=[1, 2])
+    assert c.state().shape == (2, c.state_dim) and c.state_dim == c.n_auv * ec.STATE_PER_AUV + 1

@@ -69,3 +69,18 @@ def test_metrics_config_packs_by_name():
     assert row.shape == (mt.N_MPAR,)
     assert row[mt.M_SETTLE_BAND] == 0.2 and row[mt.M_STEADY_FROM] == 75.0
     assert row[mt.M_BAND_POS] == 0.3 and row[mt.M_BAND_VEL] == 0.4
+
+
+def test_held_metrics_equal_the_plain_ones_without_a_divergence_and_charge_one_otherwise():
+    sim = Simulation(scn.paper())
+    sim.advance(200)
+    m = summarize(sim)
+    held = mt.held_metrics(sim, 0, m, sim.o_err[0], 10.0)
+    assert held == {"iae_held": m["iae"], "funnel_exit_steps_held": m["funnel_exit_steps_total"]}
+    # as if it had frozen at 2 s with a 1 m error on x: charged to the 10 s horizon
+    err = np.zeros((sim.n_auv, 3))
+    err[:, 0] = 1.0
+    held = mt.held_metrics(sim, 0, {**m, "diverged": True}, err, 10.0)
+    assert held["iae_held"]["x"] == pytest.approx(m["iae"]["x"] + 8.0 * sim.n_auv)
+    assert held["iae_held"]["y"] == m["iae"]["y"]
+    assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"]  # 1 m is inside

@@ -38,3 +38,33 @@ def test_every_builtin_scenario_is_package_data():
     files = [p.relative_to(pkg).as_posix() for p in (pkg / "scenarios").glob("*") if p.is_file()]
     assert "scenarios/paper.toml" in files
     assert all(any(fnmatch.fnmatch(f, pat) for pat in patterns) for f in files)
+
+
+def _fresh(code: str) -> str:
+    import subprocess
+
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    return out.stdout.strip()
+
+
+def test_the_simulation_modules_do_not_import_gymnasium():
+    """The physics and the core (issue 17): no gymnasium, pettingzoo or matplotlib on import;
+    the Gymnasium ids are still registered once gymnasium is imported, in either order."""
+    got = _fresh(
+        "import sys\n"
+        "import auv_formation_env.dynamics, auv_formation_env.core, auv_formation_env.env_core\n"
+        "print(sorted(m for m in ('gymnasium', 'pettingzoo', 'matplotlib') if m in sys.modules))"
+    )
+    assert got == "[]"
+    for code in (
+        "import auv_formation_env\nimport gymnasium as gym\n",
+        "import gymnasium as gym\nimport auv_formation_env\n",
+        "import auv_formation_env\nimport gymnasium.spaces\nimport gymnasium as gym\n",
+    ):
+        got = _fresh(
+            code + "from auv_formation_env.registration import IDS\n"
+            "print(all(i in gym.registry for i in IDS))"
+        )
+        assert got == "True", code
