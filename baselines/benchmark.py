@@ -29,12 +29,28 @@ from auv_formation_env.scenario import Scenario, builtin, generate
 from .config import TEST_SEED_BASE
 from .evaluate import evaluate
 
-__all__ = ["Tier", "SUITES", "SHIPPED_POLICY", "SHIPPED_POLICY_A03", "run_benchmark", "main"]
+__all__ = [
+    "Tier",
+    "SUITES",
+    "SHIPPED_POLICY",
+    "SHIPPED_POLICY_A03",
+    "SHIPPED_GROUP",
+    "expand_policies",
+    "gap_closed",
+    "run_benchmark",
+    "main",
+]
 
 SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zip"
 #: The second shipped policy: the same command with ``--residual-authority 0.3`` (more authority,
 #: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
 SHIPPED_POLICY_A03 = Path(__file__).parent / "policies" / "ppo_residual_a03" / "model.zip"
+#: The shipped residual policy of v1: PPO with parameter sharing trained on the guarded
+#: reference, one directory ``seed_K/`` per training seed (each with ``model.zip`` and the
+#: ``config.json`` of its documented command). The benchmark scores each seed and their
+#: aggregate. (The two policies above were trained on the paper's controller, before v1; they
+#: are scored only when named with ``--policy``.)
+SHIPPED_GROUP = Path(__file__).parent / "policies" / "ppo_guarded"
 #: The reference rows of every suite: the paper's controller, the guarded reference RL rides
 #: on, and the guarded controller with true neighbour states (the bound of what better
 #: information can give).
@@ -130,7 +146,9 @@ def run_benchmark(
     hor = hor if horizon is None else float(horizon)
     if policies is None:
         policies = list(CONTROLLER_POLICIES)
-        policies += [str(p) for p in (SHIPPED_POLICY, SHIPPED_POLICY_A03) if p.exists()]
+        if _seed_models(SHIPPED_GROUP):
+            policies.append(str(SHIPPED_GROUP))
+    expand_policies(policies)  # refuses what is neither a controller, a .zip nor a seed group
     out = Path(out)
     t_start = time.perf_counter()
     with atomic.OutputSet(out, "benchmark", LEGACY_FILES) as oset:  # --out writable: now
@@ -159,8 +177,8 @@ def _run_cells(
     rows = []
     for tname in tiers:
         tier = TIERS[tname]
-        for pol in policies:
-            label = LABELS.get(pol, "residual RL: " + Path(pol).parent.name)
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for pol, label, group in expand_policies(policies):
             key = _cell_key(suite, tier, pol, n_ep, hor)
             key["accept_default_settings"] = bool(accept_default_settings)
             cell = out / "cells" / f"{tname}__{key['id']}.json"
@@ -189,19 +207,163 @@ def _run_cells(
                     "summary": _with_aggregates(res),
                     "episodes": n_ep,
                     "training_seeds": 0 if pol in LABELS else 1,
-                    "per_episode": {k: _per_episode(res, k) for k in AGGREGATED},
+                    "per_episode": {k: _per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
+            row = dict(row, policy=label)  # the label of this run (a cell may be reused)
             rows.append(row)
-            s = row["summary"]
-            h = s["iae_held_total"]
-            print(
-                f"{tname:12s} {label:34s} IQM held IAE {h['iqm']:9.1f} "
-                f"[{h['iqm_ci95'][0]:.1f}, {h['iqm_ci95'][1]:.1f}]  success "
-                f"{s['success']['mean']:.2f}  diverged {s['diverged']['mean']:.2f}"
-            )
+            _print_row(row)
+            if group is not None:
+                groups.setdefault(group, []).append(row)
+        for group, members in groups.items():
+            if len(members) > 1:
+                rows.append(aggregate_seeds(members, group))
+                _print_row(rows[-1])
     return rows
+
+
+def _print_row(row: dict[str, Any]) -> None:
+    s = row["summary"]
+    h = s["iae_held_total"]
+    print(
+        f"{row['tier']:12s} {row['policy']:40s} IQM held IAE {h['iqm']:9.1f} "
+        f"[{h['iqm_ci95'][0]:.1f}, {h['iqm_ci95'][1]:.1f}]  success "
+        f"{s['success']['mean']:.2f}  diverged {s['diverged']['mean']:.2f}",
+        flush=True,
+    )
+
+
+def _seed_models(path: Path) -> list[Path]:
+    """The ``seed_*/model.zip`` files of a seed group directory, in seed order (empty if none)."""
+    if not path.is_dir():
+        return []
+
+    def order(p: Path) -> tuple[int, str]:
+        tail = p.parent.name.removeprefix("seed_")
+        return (int(tail), "") if tail.isdigit() else (1 << 62, tail)
+
+    return sorted(path.glob("seed_*/model.zip"), key=order)
+
+
+def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
+    """``(policy, row label, seed group or None)`` for each benchmark row that is run.
+
+    A policy is a reference controller's name (:data:`LABELS`), a learned policy's ``.zip``, or
+    a *seed group*: a directory of ``seed_K/model.zip`` (one training seed each), which gives
+    one row per seed ("residual RL: NAME seed_K") and, for two or more seeds, an aggregate row
+    over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
+    """
+    from .evaluate import CONTROLLERS
+
+    out: list[tuple[str, str, str | None]] = []
+    for pol in policies:
+        path = Path(pol)
+        if pol in LABELS or pol in CONTROLLERS:
+            out.append((pol, LABELS.get(pol, pol), None))
+        elif path.is_dir():
+            models = _seed_models(path)
+            if not models:
+                raise ValueError(
+                    f"policy directory {pol} holds no seed_*/model.zip; a policy is a "
+                    f"controller ({', '.join(sorted(LABELS))}), a .zip file, or a directory "
+                    "of seed_K/model.zip"
+                )
+            for m in models:
+                label = f"residual RL: {path.name} {m.parent.name}"
+                out.append((str(m), label, path.name))
+        elif path.suffix == ".zip" and path.is_file():
+            name = path.parent.name if path.stem == "model" else path.stem
+            out.append((pol, "residual RL: " + name, None))
+        else:
+            raise ValueError(
+                f"policy {pol!r} is not a controller ({', '.join(sorted(LABELS))}), an "
+                "existing .zip file, or a directory of seed_K/model.zip"
+            )
+    labels = [label for _, label, _ in out]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise ValueError(f"two policies give the same row label {dup}; name them apart")
+    return out
+
+
+def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]:
+    """The aggregate row of a seed group's rows on one tier: every metric's mean over all
+    seeds' test episodes (equal episodes per seed, so also the mean of the seeds' means) with
+    the pooled 95 % half-width, and for :data:`AGGREGATED` the median, IQM and their
+    stratified-bootstrap intervals of the ``(episodes, seeds)`` matrix (strata = seeds,
+    :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
+    highest per-seed mean and IQM."""
+    from .evaluate import _ci95
+    from .stats import aggregate, iqm
+
+    n_ep = {m["episodes"] for m in members}
+    if len(n_ep) != 1:
+        raise ValueError(f"the seeds of {group} ran different episode counts {sorted(n_ep)}")
+    keys = [k for k in members[0]["per_episode"] if all(k in m["per_episode"] for m in members)]
+    summary: dict[str, dict[str, Any]] = {}
+    spread: dict[str, dict[str, list[float]]] = {}
+    for k in keys:
+        mat = np.array([m["per_episode"][k] for m in members], dtype=float).T  # (episodes, seeds)
+        summary[k] = {"mean": float(mat.mean()), "ci95": _ci95(mat.ravel())}
+        if k in AGGREGATED:
+            agg = aggregate(mat)
+            summary[k].update(
+                median=agg["median"]["value"],
+                iqm=agg["iqm"]["value"],
+                mean_ci95=agg["mean"]["ci95"],
+                median_ci95=agg["median"]["ci95"],
+                iqm_ci95=agg["iqm"]["ci95"],
+            )
+            means = mat.mean(axis=0)
+            iqms = [iqm(col) for col in mat.T]
+            spread[k] = {
+                "mean": [float(means.min()), float(means.max())],
+                "iqm": [float(min(iqms)), float(max(iqms))],
+            }
+    return {
+        "tier": members[0]["tier"],
+        "policy": f"residual RL: {group} ({len(members)} seeds)",
+        "summary": summary,
+        "episodes": members[0]["episodes"],
+        "training_seeds": len(members),
+        "seeds": [m["policy"] for m in members],
+        "seed_spread": spread,
+        "per_episode": {k: [m["per_episode"][k] for m in members] for k in AGGREGATED},
+        "wall_s": float(sum(m["wall_s"] for m in members)),
+    }
+
+
+def gap_closed(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> list[dict]:
+    """Per tier and learned row: the fraction of the gap between the guarded reference and the
+    bound that the row's IQM of ``metric`` closes, ``(guarded - rl) / (guarded - bound)``
+    (1: reaches the bound, 0: no better than the reference, < 0: worse), and its funnel exits
+    against the reference's. Rows of tiers without both reference rows are skipped."""
+    out = []
+    for tier in dict.fromkeys(r["tier"] for r in rows):
+        here = {r["policy"]: r for r in rows if r["tier"] == tier}
+        ref, bound = here.get(LABELS["ppc-guarded"]), here.get(LABELS["ppc-guarded-oracle"])
+        if ref is None or bound is None:
+            continue
+        g, o = ref["summary"][metric]["iqm"], bound["summary"][metric]["iqm"]
+        for label, r in here.items():
+            if r.get("training_seeds", 0) == 0:
+                continue
+            v = r["summary"][metric]["iqm"]
+            out.append(
+                {
+                    "tier": tier,
+                    "policy": label,
+                    "training_seeds": r["training_seeds"],
+                    "gap_closed": (g - v) / (g - o) if g != o else float("nan"),
+                    "iqm": v,
+                    "reference_iqm": g,
+                    "bound_iqm": o,
+                    "exits_held": r["summary"]["funnel_exit_steps_held"]["mean"],
+                    "reference_exits_held": ref["summary"]["funnel_exit_steps_held"]["mean"],
+                }
+            )
+    return out
 
 
 def _per_episode(res: dict[str, Any], key: str) -> list[float]:
@@ -230,9 +392,9 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
 
 
 #: Revision of what a cell stores (3: ``iae_held_total``, ``funnel_exit_steps_held``; 4: the
-#: guarded reference, success, funnel fractions, recoveries, bootstrap aggregates); older cells
-#: are recomputed.
-CELL_METRICS = 4
+#: guarded reference, success, funnel fractions, recoveries, bootstrap aggregates; 5: every
+#: metric per episode, for the aggregates over training seeds); older cells are recomputed.
+CELL_METRICS = 5
 
 
 def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
@@ -282,6 +444,15 @@ def _load_cell(path: Path, key: dict) -> dict | None:
 
 
 def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> None:
+    gaps = gap_closed(rows)
+    by_row = {(g["tier"], g["policy"]): g for g in gaps}
+    rows = [
+        dict(r, gap_closed=by_row[(r["tier"], r["policy"])]["gap_closed"])
+        if (r["tier"], r["policy"]) in by_row
+        and np.isfinite(by_row[(r["tier"], r["policy"])]["gap_closed"])
+        else r
+        for r in rows
+    ]
     atomic.write_text(out / "results.json", json.dumps(rows, indent=1, allow_nan=False))
     keys = [
         "iae_x",
@@ -336,8 +507,25 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
             f"{s['funnel_exit_steps_held']['mean']:.0f} | {s['recoveries']['mean']:.1f} | "
             f"{s['diverged']['mean']:.2f} |"
         )
+    if gaps:
+        lines += [
+            "",
+            "Gap closed: the fraction of the gap between PPC + RSIOP (guarded) and PPC + oracle "
+            "(bound) that a learned row's IQM held IAE closes, (guarded - RL) / (guarded - bound); "
+            "1 reaches the bound, 0 is no better than the reference, negative is worse. Exits: "
+            "the row's mean held funnel-exit steps against the guarded reference's.",
+            "",
+            "| tier | policy | training seeds | gap closed | exits held (RL / guarded) |",
+            "|---|---|---|---|---|",
+        ]
+        for g in gaps:
+            lines.append(
+                f"| {g['tier']} | {g['policy']} | {g['training_seeds']} | "
+                f"{g['gap_closed']:.2f} | {g['exits_held']:.0f} / {g['reference_exits_held']:.0f} |"
+            )
     atomic.write_text(out / "table.md", "\n".join(lines) + "\n")
-    _figure(rows, out / "iae.png")
+    grouped = {s for r in rows for s in r.get("seeds", ())}
+    _figure([r for r in rows if r["policy"] not in grouped], out / "iae.png")
 
 
 def _figure(rows: list[dict[str, Any]], path: Path) -> None:
@@ -387,7 +575,14 @@ def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
     )
     p.add_argument("--suite", default="standard", choices=sorted(SUITES))
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--policy", action="append", default=None, help="extra policy .zip (repeatable)")
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=None,
+        help="a learned policy to score beside the reference rows: a .zip, or a directory of "
+        "seed_K/model.zip (one row per seed and one over the seeds); repeatable; default: the "
+        "shipped seed group baselines/policies/ppo_guarded",
+    )
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--horizon", type=float, default=None)
     p.add_argument("--backend", choices=("local", "ray"), default="local")
