@@ -60,69 +60,194 @@ def nonnegative_int(v: str) -> int:
     return _int_at_least(v, 0)
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """The help layout of every ``auv-formation`` command: option help as written (each says its
+    unit and default); in the description and the epilog (which ends with an example) each line
+    is a paragraph, wrapped, except lines indented by two spaces (commands), kept as they are."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        import textwrap
+
+        out = []
+        for line in text.splitlines():
+            if line.startswith("  ") or not line.strip():
+                out.append(indent + line if line.strip() else "")
+            else:
+                out.append(
+                    textwrap.fill(line, width, initial_indent=indent, subsequent_indent=indent)
+                )
+        return "\n".join(out)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``auv-formation``."""
+    """The argument parser of ``auv-formation`` (``train``, ``evaluate`` and ``benchmark`` are
+    placeholders here: their own parsers are :func:`baselines.train.build_parser`,
+    :func:`baselines.evaluate.build_parser` and :func:`baselines.benchmark.build_parser`)."""
     p = argparse.ArgumentParser(
         prog="auv-formation",
         description="Formation control of underactuated AUVs under acoustic delays.",
+        epilog="example: auv-formation reproduce --out results/paper\n"
+        "Each command has its own --help (auv-formation train --help, ...).",
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}", help="print the version"
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("reproduce", help="reproduce the paper's figures and Table 5")
-    r.add_argument("--out", type=Path, required=True, help="output directory")
-    r.add_argument("--horizon", type=_positive, default=None, help="horizon [s] (default 300)")
-    r.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
-    r.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
-    r.add_argument("--no-figures", action="store_true", help="skip the figures")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    def command(name: str, helptext: str, example: str) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name,
+            help=helptext,
+            description=helptext[0].upper() + helptext[1:] + ".",
+            epilog="example:\n  " + example,
+            formatter_class=HelpFormatter,
+        )
 
-    s = sub.add_parser("simulate", help="run any scenario file in closed loop")
-    s.add_argument("--scenario", required=True, help="a scenario TOML file or a built-in name")
+    r = command(
+        "reproduce",
+        "reproduce the paper's figures and Table 5 (four runs of the paper's scenario)",
+        "auv-formation reproduce --out results/paper --horizon 300",
+    )
+    r.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output directory (metrics.json, report.md, figures)",
+    )
+    r.add_argument(
+        "--horizon", type=_positive, default=None, help="horizon [s] (default: the paper's 300 s)"
+    )
+    r.add_argument(
+        "--decay",
+        type=_positive,
+        default=None,
+        help="funnel decay rate s [1/s] (default: ControllerConfig's, 0.05)",
+    )
+    r.add_argument(
+        "--record-every",
+        type=_positive_int,
+        default=1,
+        help="record every k-th step of dt [steps] (default: %(default)s)",
+    )
+    r.add_argument("--no-figures", action="store_true", help="skip the figures (default: drawn)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
+
+    s = command(
+        "simulate",
+        "run any scenario file in closed loop with a reference controller and an estimator",
+        "auv-formation simulate --scenario paper --controller ppc-guarded --estimator rsiop "
+        "--horizon 60 --out runs/sim",
+    )
+    s.add_argument(
+        "--scenario",
+        required=True,
+        help="a scenario TOML file or a built-in name (paper, fault_link_outage, ...)",
+    )
     s.add_argument(
         "--controller",
         choices=("ppc", "ppc-guarded", "backstepping", "none"),
         default="ppc",
-        help="reference controller: the paper's PPC (default), PPC with the guards "
-        "(pitch envelope, funnel recovery, anti-windup), backstepping, or none",
+        help="reference controller: the paper's PPC, PPC with the guards "
+        "(pitch envelope, funnel recovery, anti-windup), backstepping, or none (zero command) "
+        "(default: %(default)s)",
     )
     s.add_argument(
-        "--estimator", choices=("rsiop", "delayed", "dead-reckoning", "oracle"), default="rsiop"
+        "--estimator",
+        choices=("rsiop", "delayed", "dead-reckoning", "oracle"),
+        default="rsiop",
+        help="how each AUV estimates its neighbours: the paper's RSIOP predictor, the newest "
+        "delayed sample, constant-velocity extrapolation, or the true states (an upper bound) "
+        "(default: %(default)s)",
     )
-    s.add_argument("--order", type=_positive_int, default=2, help="RSIOP AR order p (max with aic)")
     s.add_argument(
-        "--order-selection", choices=("fixed", "aic"), default="fixed", help="RSIOP order choice"
+        "--order",
+        type=_positive_int,
+        default=2,
+        help="RSIOP AR order p, 1..8 (the largest order with --order-selection aic) "
+        "(default: %(default)s)",
     )
-    s.add_argument("--out", type=Path, required=True, help="output directory")
-    s.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
-    s.add_argument("--decay", type=_positive, default=None, help="funnel decay rate [1/s]")
-    s.add_argument("--seed", type=nonnegative_int, default=None, help="seed of the random parts")
-    s.add_argument("--record-every", type=_positive_int, default=1, help="record stride [steps]")
-    s.add_argument("--no-figures", action="store_true", help="skip the figures")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument(
+        "--order-selection",
+        choices=("fixed", "aic"),
+        default="fixed",
+        help="RSIOP order choice: fixed p, or the paper's Akaike selection every 1 s "
+        "(default: %(default)s)",
+    )
+    s.add_argument(
+        "--out", type=Path, required=True, help="output directory (metrics.json and the figures)"
+    )
+    s.add_argument(
+        "--horizon", type=_positive, default=None, help="horizon [s] (default: the scenario's)"
+    )
+    s.add_argument(
+        "--decay",
+        type=_positive,
+        default=None,
+        help="funnel decay rate s [1/s] (default: ControllerConfig's, 0.05)",
+    )
+    s.add_argument(
+        "--seed",
+        type=nonnegative_int,
+        default=None,
+        help="seed of the random parts (losses, jitter, Gauss-Markov currents), an integer >= 0 "
+        "(default: the scenario's seed)",
+    )
+    s.add_argument(
+        "--record-every",
+        type=_positive_int,
+        default=1,
+        help="record every k-th step of dt [steps] (default: %(default)s)",
+    )
+    s.add_argument("--no-figures", action="store_true", help="skip the figures (default: drawn)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
 
-    f = sub.add_parser("faults", help="every shipped fault scenario under every controller")
-    f.add_argument("--out", type=Path, required=True, help="output directory")
-    f.add_argument("--horizon", type=_positive, default=None, help="horizon [s]")
+    f = command(
+        "faults",
+        "every shipped fault scenario under every reference controller (faults.md: IAE, exits, "
+        "recovery time)",
+        "auv-formation faults --out runs/faults",
+    )
+    f.add_argument(
+        "--out", type=Path, required=True, help="output directory (faults.md, faults.json)"
+    )
+    f.add_argument(
+        "--horizon",
+        type=_positive,
+        default=None,
+        help="horizon [s] (default: the scenarios' 300 s)",
+    )
 
     for name, helptext in (
         ("train", "train a residual RL policy (baselines.train; needs the rl extra)"),
         ("evaluate", "evaluate a policy through the env and metrics (baselines.evaluate)"),
         ("benchmark", "RL versus the reference controllers on the tiers (baselines.benchmark)"),
     ):
+        # placeholders: _main hands these commands to the baselines' own parsers
         sub.add_parser(name, help=helptext + "; see auv-formation " + name + " --help")
 
-    c = sub.add_parser(
+    c = command(
         "compile",
-        help="compile every kernel once (a fresh install's first run otherwise waits minutes)",
-        epilog="example: auv-formation compile",
+        "compile every kernel once (a fresh install's first run otherwise waits minutes)",
+        "auv-formation compile",
     )
-    c.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    c.add_argument("--quiet", action="store_true", help="print nothing but errors (default: off)")
 
-    b = sub.add_parser("bench", help="time the closed-loop core (prints its figures)")
-    b.add_argument("--quick", action="store_true", help="shorter runs")
-    b.add_argument("--repeat", type=_positive_int, default=3, help="best of this many")
-    b.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
+    b = command(
+        "bench",
+        "time the closed-loop core and print its figures",
+        "auv-formation bench --quick --repeat 3",
+    )
+    b.add_argument("--quick", action="store_true", help="shorter runs (default: the full timings)")
+    b.add_argument(
+        "--repeat",
+        type=_positive_int,
+        default=3,
+        help="timed runs per figure, the best is kept (default: %(default)s)",
+    )
+    b.add_argument(
+        "--out", type=Path, default=None, help="also write the figures as JSON to this file"
+    )
     return p
 
 

@@ -379,19 +379,57 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
 
 
 def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
+    from auv_formation_env.cli import HelpFormatter
+
     from .evaluate import add_policy_flags
     from .policy_io import PICKLE_WARNING
 
     p = argparse.ArgumentParser(
-        prog=prog, description="RL versus the reference controllers.", epilog=PICKLE_WARNING
+        prog=prog,
+        description="RL versus the reference controllers: every tier of a suite, test "
+        "episodes from seeds training never draws (table.md, results.csv, results.json, "
+        "iae.png).",
+        epilog=PICKLE_WARNING + "\n\nexample:\n  " + prog + " --suite quick --out runs/bench-quick",
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--suite", default="standard", choices=sorted(SUITES))
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--policy", action="append", default=None, help="extra policy .zip (repeatable)")
-    p.add_argument("--episodes", type=int, default=None)
-    p.add_argument("--horizon", type=float, default=None)
-    p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p.add_argument(
+        "--suite",
+        default="standard",
+        choices=sorted(SUITES),
+        help="standard: 8 tiers, 50 episodes of 300 s each; quick: 2 tiers, 2 episodes of 10 s "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output directory (table.md, results.csv, results.json, iae.png, cells/)",
+    )
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=None,
+        help="a policy .zip to score beside the reference controllers (repeatable; default: "
+        "the shipped policies)",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=None, help="test episodes per tier (default: the suite's)"
+    )
+    p.add_argument(
+        "--horizon", type=float, default=None, help="episode length [s] (default: the suite's)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: one batched core per cell; ray: Ray tasks (the distributed extra) "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address, e.g. ray://HEAD:10001 (backend ray; default: start Ray locally)",
+    )
     add_policy_flags(p)
     return p
 

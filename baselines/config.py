@@ -14,6 +14,7 @@ __all__ = [
     "TEST_SEED_BASE",
     "REFERENCES",
     "reference_controller",
+    "HELP",
 ]
 
 #: The reference controllers a residual policy can ride on.
@@ -154,3 +155,48 @@ class TrainConfig:
             return cls(**doc)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{str(path)!r} is not a valid training config: {exc}") from exc
+
+
+#: One command-line help line per :class:`TrainConfig` field (``train --help``; the docstring
+#: above says more). argparse fills in ``%(default)s``.
+HELP = {
+    "algo": "stable-baselines3 algorithm: ppo or sac (default: %(default)s)",
+    "scenario": "training scenarios: randomized (the paper's formation with delays 0.5-5 s, "
+    "0-50 %% bursty loss, currents 0-3x, +-1 m initial offsets), paper, or a scenario TOML path "
+    "(default: %(default)s)",
+    "steps": "total training timesteps [AUV-steps: one slot advanced one control period] "
+    "(default: %(default)s)",
+    "out": "output directory: model.zip, config.json, checkpoints/, tb/ (default: %(default)s)",
+    "seed": "seed of the policy's initialisation, the sampling and the episodes, an integer "
+    ">= 0 (default: %(default)s)",
+    "num_formations": "formations simulated in parallel; SB3 slots = formations x AUVs "
+    "(default: %(default)s)",
+    "horizon": "training episode length [s] (default: %(default)s)",
+    "control_period": "agent control period [s], a multiple of the scenario's dt "
+    "(default: %(default)s)",
+    "residual_authority": "residual scale, a fraction of each channel's limit, in (0, 1] "
+    "(default: %(default)s)",
+    "checkpoint_every": "save a checkpoint every this many timesteps [AUV-steps] "
+    "(default: %(default)s)",
+    "resume": "continue from a checkpoint .zip (the step count goes on), or auto: the newest "
+    "intact checkpoint of the run in --out, if any (default: a fresh run)",
+    "tensorboard": "write TensorBoard logs under OUT/tb (default: %(default)s)",
+    "threads": "torch threads, set once at start (default: %(default)s)",
+    "learning_rate": "optimiser step size (default: %(default)s)",
+    "n_steps": "PPO rollout length per slot [control periods] (default: %(default)s)",
+    "batch_size": "minibatch size [transitions] (default: %(default)s)",
+    "n_epochs": "PPO epochs per rollout (default: %(default)s)",
+    "gamma": "discount factor per control period (default: %(default)s)",
+    "net_arch": "hidden layer sizes of the policy and value networks (default: 64 64)",
+    "log_std_init": "initial log standard deviation of PPO's Gaussian policy; -2 gives a "
+    "residual of ~3 %% of the limits at first (default: %(default)s)",
+    "normalize_reward": "scale rewards by a running estimate of the return's spread "
+    "(VecNormalize, rewards only) (default: %(default)s)",
+    "buffer_size": "SAC replay buffer size [transitions] (default: %(default)s)",
+    "learning_starts": "SAC steps before learning starts [AUV-steps] (default: %(default)s)",
+    "train_freq": "SAC environment steps (of all slots) between gradient steps "
+    "(default: %(default)s)",
+    "reference": "the reference controller the residual rides on: guarded (PPC + RSIOP with "
+    "the guards, the v1 envs' reference) or paper (the paper's PPC + RSIOP) "
+    "(default: %(default)s)",
+}

@@ -428,29 +428,77 @@ def add_policy_flags(p: argparse.ArgumentParser) -> None:
         "--allow-pickle",
         action="store_true",
         help="also load policies that are pickles (RLlib checkpoints, old files): they can run "
-        "code; only for files you trust",
+        "code; only for files you trust (default: refused)",
     )
     p.add_argument(
         "--accept-default-settings",
         action="store_true",
         help="let a learned policy without its training config.json act at the default "
-        "residual authority and control period",
+        "residual authority and control period (default: such a policy is refused)",
     )
 
 
 def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
+    from auv_formation_env.cli import HelpFormatter
+
     from .policy_io import PICKLE_WARNING
 
-    p = argparse.ArgumentParser(prog=prog, description="Evaluate a policy.", epilog=PICKLE_WARNING)
-    p.add_argument("--policy", required=True, help=f"{sorted(CONTROLLERS)} or a model .zip")
-    p.add_argument("--scenario", default="paper", help="'paper', 'randomized' or a TOML file")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--horizon", type=float, default=None)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Evaluate a policy: K episodes in one batched core, scored by the "
+        "closed-loop runner's metrics (results.json, results.csv, one plot per episode).",
+        epilog=PICKLE_WARNING
+        + "\n\nexample:\n  "
+        + prog
+        + " --policy ppc-guarded --scenario paper --episodes 10 "
+        "--seed 0 --out runs/eval",
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument(
+        "--policy",
+        required=True,
+        help=f"a reference controller ({', '.join(sorted(CONTROLLERS))}), an SB3 model .zip "
+        "or an RLlib checkpoint directory",
+    )
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        help="paper, randomized (the training distribution) or a scenario TOML file "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=10, help="number of episodes (default: %(default)s)"
+    )
+    p.add_argument(
+        "--seed",
+        type=nonnegative_int,
+        default=0,
+        help="seed of the first episode; episode k gets seed + k (default: %(default)s)",
+    )
+    p.add_argument(
+        "--horizon", type=float, default=None, help="episode length [s] (default: the scenario's)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output directory (results.json, results.csv, episode_*.png)",
+    )
+    p.add_argument(
+        "--no-plots", action="store_true", help="skip the per-episode plots (default: drawn)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: one batched core; ray: one Ray task per episode (the distributed extra) "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address, e.g. ray://HEAD:10001 (backend ray; default: start Ray locally)",
+    )
     add_policy_flags(p)
     return p
 

@@ -533,14 +533,23 @@ def _bool(v: str) -> bool:
 
 
 def build_parser(prog: str = "train") -> argparse.ArgumentParser:
-    """Arguments: one per :class:`TrainConfig` field (but ``run_id``), and ``--overwrite``."""
+    """Arguments: one per :class:`TrainConfig` field (but ``run_id``; help lines in
+    :data:`baselines.config.HELP`), and ``--overwrite``."""
+    from auv_formation_env.cli import HelpFormatter
+
+    from .config import HELP
     from .policy_io import PICKLE_WARNING
 
     p = argparse.ArgumentParser(
         prog=prog,
         description="Train a residual policy (SB3). The run owns --out: a fresh run needs a new "
         "or empty directory (or --overwrite); --resume auto continues the run there.",
-        epilog=PICKLE_WARNING,
+        epilog=PICKLE_WARNING
+        + "\n\nexample:\n  "
+        + prog
+        + " --algo ppo --scenario randomized --steps 200000 "
+        "--num-formations 16 --out runs/ppo",
+        formatter_class=HelpFormatter,
     )
     defaults = TrainConfig()
     for f in fields(TrainConfig):
@@ -548,25 +557,27 @@ def build_parser(prog: str = "train") -> argparse.ArgumentParser:
             continue
         name = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
+        text = HELP[f.name]
         if isinstance(default, bool):
-            p.add_argument(name, type=_bool, default=default, metavar="{true,false}")
+            p.add_argument(name, type=_bool, default=default, metavar="{true,false}", help=text)
         elif isinstance(default, list):
-            p.add_argument(name, type=int, nargs="+", default=default)
+            p.add_argument(name, type=int, nargs="+", default=default, help=text)
         elif f.name == "resume":
-            p.add_argument(name, type=str, default=None)
+            p.add_argument(name, type=str, default=None, help=text)
         else:
-            p.add_argument(name, type=type(default), default=default)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+            p.add_argument(name, type=type(default), default=default, help=text)
+    p.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="replace the run already in --out (deletes its model, checkpoints and logs)",
+        help="replace the run already in --out (deletes its model, checkpoints and logs) "
+        "(default: refuse a directory holding another run)",
     )
     p.add_argument(
         "--allow-pickle",
         action="store_true",
         help="--resume: also load the .pkl statistics and replay buffers of older runs (pickles "
-        "can run code; only for files you trust)",
+        "can run code; only for files you trust) (default: refused)",
     )
     return p
 
