@@ -6,36 +6,13 @@ formations and turns it into agent observations, rewards, terminations and infos
 and spaces, so "vector equals single" and "zero residual equals the reference controller" hold
 by construction.
 
-Observation of AUV ``i`` (float32, every entry clipped to ``[-OBS_BOUND, OBS_BOUND]``), only what
-the AUV knows on board (its own state, its estimates of its neighbours, their messages' ages):
-
-====================  ==========================================================  ==========
-index                 meaning                                                     unit/scale
-====================  ==========================================================  ==========
-0-1                   sin, cos of pitch theta                                     -
-2-3                   sin, cos of yaw psi                                         -
-4-8                   u, v, w, q, r                                               m/s, rad/s
-9-11                  perceived formation error e / funnel half-width on its side  -
-12-14                 funnel upper half-widths / g0_large                         -
-15-17                 funnel lower half-widths / g0_large                         -
-18-20                 W1 / (1 + abs(W1)) (eq. 22)                                 -
-21-23                 reference command / u_max (T1, T4, T5)                      -
-24 + 8k ...           neighbour slot k (k < K): y_i - y_hat_j - d_ij (3)          / 10 m
-                      y_hat_j_dot + d_ij_dot - y_i_dot (3)                        / 2 m/s
-                      age of the newest message (0 for the leader)                / 5 s
-                      1 if the slot is used, else 0 (and zeros)                   -
-====================  ==========================================================  ==========
-
-``K`` is the largest number of neighbours of an AUV (2 in the paper's graph).
-
-Reward of AUV ``i`` per control period, on its TRUE formation error ``e`` at the end of the
-period, the funnel ``(-lower, upper)``, and its action ``a`` in ``[-1, 1]^3``:
-
-.. math::
-
-    r_i = -w_e \\frac{1}{3}\\sum_c \\min\\big((e_c / \\rho_c)^2, 4\\big)
-          - w_a \\frac{1}{3}\\sum_c a_c^2 - w_x\\, 1[e \\notin \\text{funnel}],
-    \\qquad \\rho_c = \\text{upper}_c \\text{ if } e_c \\ge 0 \\text{ else lower}_c.
+Observation of AUV ``i`` (float32, every entry clipped to ``[-OBS_BOUND, OBS_BOUND]``): only
+what the AUV knows on board (its own state, its estimates of its neighbours, their messages'
+ages), ``OWN + SLOT * K`` entries. The table of its entries and the reward formula are in the env
+classes' docstrings (:class:`~auv_formation_env.pettingzoo_env.FormationParallelEnv`,
+:class:`~auv_formation_env.gym_env.FormationSingleEnv`,
+:class:`~auv_formation_env.gym_env.FormationEnv`), the docs site's env pages; ``tests/test_docs.py``
+holds :func:`_observe` and :func:`_rewards` to them.
 """
 
 from __future__ import annotations
@@ -72,7 +49,7 @@ OBS_BOUND = 10.0
 OWN = 24
 SLOT = 8
 
-#: Infos of one AUV: true error (19) and the funnel's half-widths (3,) [m] at the end of the
+#: Infos of one AUV: true error (19) and the funnel's half-widths, each (3,) [m], at the end of the
 #: period; ``cost`` 1.0 when the true error is on or outside the funnel then, else 0.0;
 #: ``saturation``, the fraction of saturated channel-steps in the period; ``prediction_error``,
 #: the mean distance [m] between the AUV's estimates of its neighbours and their true positions.
@@ -701,8 +678,9 @@ class FormationCore:
         return out
 
     def state(self) -> np.ndarray:
-        """Global state ``(B, N * 16 + 1)`` float32 for centralised critics: true poses and
-        velocities (positions relative to the leader / 100 m), true errors / funnel, time /
+        """Global state ``(B, N * 19 + 1)`` float32 for centralised critics: true poses and
+        velocities (positions relative to the leader / 100 m; 10 per AUV), true errors over the
+        funnel half-width on their side (3), the funnel's half-widths / ``g0_large`` (6), time /
         horizon."""
         s = self.sim
         lead = np.array([sc.leader(t)[0] for sc, t in zip(s.scenarios, s.times, strict=True)])

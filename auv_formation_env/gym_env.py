@@ -225,18 +225,162 @@ class _GymBase(gym.Env):
 
 
 class FormationEnv(_GymBase):
-    """Centralised view: one agent controls every AUV.
+    """Centralised view: one agent controls every AUV of the formation (Gymnasium).
 
-    Args:
-        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
-        max_episode_steps: end episodes after this many steps if that comes before the horizon
-            (module docstring); default the horizon's.
-        **kwargs: those of :class:`~auv_formation_env.env_core.FormationCore` (``horizon`` [s]
-            and ``control_period`` [s] set the episode length).
+    Id `auv_formation_env/Formation-v1` (v0: `Formation-v0`); `gymnasium.make_vec` with
+    `vectorization_mode="vector_entry_point"` gives `FormationVectorEnv`, `num_envs` formations
+    in one batched kernel. Use the module-qualified id
+    `"auv_formation_env:auv_formation_env/Formation-v1"` wherever the env is made in a fresh
+    interpreter (spawn or forkserver workers).
 
-    Example (the module-qualified id also works in spawned or forkserver workers)::
+    ## Description
 
-        env = gymnasium.make("auv_formation_env:auv_formation_env/Formation-v1", horizon=60.0)
+    A formation of N underactuated 5-DOF AUVs follows a leader's virtual point at prescribed
+    offsets over delayed, lossy acoustic links. One agent gives every AUV a *residual* added to its
+    reference command (PPC + RSIOP, guarded in v1); a zero action is the reference controller
+    exactly.
+
+    ## Action Space
+
+    `Box(-1, 1, (N * 3,), float32)`: for AUV `i` (0-based) entries `3 i ... 3 i + 2` are its
+    surge force T1, pitch moment T4 and yaw moment T5, each normalised to its limit `u_max`
+    (100 N, 50 N m, 25 N m).
+
+    | `action_mode` | command sent to the actuator |
+    |---|---|
+    | `residual` (default) | `u_ref + a * residual_authority * u_max` (authority 0.2) |
+    | `direct` | `a * u_max` |
+    | `reference` | `u_ref` (actions ignored: the reference controller through the same interface) |
+
+    Out-of-range actions are clipped to `[-1, 1]`; wrong shapes, non-numeric dtypes, NaN or inf
+    raise `ValueError` and never reach the state. A zero residual is the reference controller
+    exactly (tested to 1e-9 against the closed-loop runner).
+
+    ## Observation Space
+
+    `Box(-10, 10, (N * D,), float32)` with `D = 24 + 8K`: the AUVs' on-board observations
+    concatenated, AUV `i`'s (0-based) at entries `i D ... i D + D - 1` (160 entries in the
+    paper's formation: N = 4, K = 2, D = 40). Each block:
+
+    | index | quantity | meaning |
+    |---|---|---|
+    | 0 | `sin(theta)` | sine of the pitch theta |
+    | 1 | `cos(theta)` | cosine of the pitch |
+    | 2 | `sin(psi)` | sine of the yaw psi |
+    | 3 | `cos(psi)` | cosine of the yaw |
+    | 4 | `u / 2` | surge velocity u [m/s] (body frame) over 2 m/s |
+    | 5-8 | `v, w, q, r` | sway, heave [m/s], pitch and yaw rates [rad/s] (body frame), unscaled |
+    | 9-11 | `e / rho` | perceived formation error (19) over the funnel half-width on its side |
+    | 12-14 | `upper / g0_large` | funnel upper half-widths (x, y, z) over `g0_large` (5.1 m) |
+    | 15-17 | `lower / g0_large` | funnel lower half-widths (x, y, z) over `g0_large` |
+    | 18-20 | `W1 / (1 + abs(W1))` | PPC's transformed error `W1` (22), squashed into (-1, 1) |
+    | 21-23 | `u_ref / u_max` | the reference controller's command (T1, T4, T5) over the limits |
+    | 24-26 + 8k | `p_rel / 10` | slot k: `y_i - y_hat_j - d_ij` (x, y, z) [m] over 10 m |
+    | 27-29 + 8k | `v_rel / 2` | slot k: `y_hat_j_dot + d_ij_dot - y_i_dot` [m/s] over 2 m/s |
+    | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
+    | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
+
+    `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
+    neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).
+    `y_i` is the AUV's virtual point (3), `y_hat_j` its estimate of neighbour `j`'s (the leader's
+    own for a leader slot, whose message age is 0), `d_ij` the desired offset. An unused slot is
+    all zeros. Every entry is clipped to `[-10, 10]`. `K` (the number of neighbour slots,
+    `k = 0 ... K-1`) is the largest number of neighbours of an AUV in the graph (2 in the paper's:
+    AUV4 hears AUV2 and AUV3), or `max_neighbours`; an AUV's slots follow the order of the
+    scenario's `[[links]]` into it. The slots hold the kernel's own per-edge errors
+    (`Simulation.o_rel`), the values the reference controller used at the same instant, the end of
+    the control period.
+
+    ## Rewards
+
+    The mean of the AUVs' rewards.
+
+    Per AUV and control period, on its TRUE formation error `e` at the end of the period (not the
+    perceived one), the funnel `(-lower, upper)`, `rho_c = upper_c if e_c >= 0 else lower_c`, and
+    its clipped action `a` (zero in `reference` mode):
+
+    ```
+    r = - w_error * mean_c min((e_c / rho_c)^2, 4)
+        - w_effort * mean_c a_c^2
+        - exit_penalty * [e on or outside the funnel on any axis]
+    ```
+
+    and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
+    (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
+    exit_penalty=10)`.
+
+    ## Infos
+
+    Every AUV's values (`(N, 3)` and `(N,)` arrays), and `time`, `diverged`, `faults_active`.
+    Keys `INFO_KEYS` at reset and at every step: `true_error`, `funnel_upper`, `funnel_lower`
+    (`(3,)` [m]), `cost` (1.0 when the true error is on or outside the funnel, for safe RL),
+    `saturation` (fraction of the period's steps and channels whose command exceeded a limit),
+    `prediction_error` (mean distance [m] between the AUV's estimates of its neighbours and their
+    true positions), and for the formation `time` [s], `diverged` (bool) and `faults_active`
+    (int). At reset `cost` and `saturation` are 0, the rest describe the initial state.
+    The vector env batches them as `SyncVectorEnv` does, with the `"_key"` masks.
+
+    ## Starting State
+
+    The scenario's initial states (the paper's: Table 3, at rest). With `randomize`, each reset
+    draws a variant of the scenario from its seed (`RandomizeSpec`: delays 0.5-3 s, 0-30 % bursty
+    loss, currents 0-3x, a formation shape): the
+    AUVs start at rest at the slots of the drawn shape plus a uniform +-1 m offset
+    (`initial_spread`, inside the funnel's 5.1 m side).
+
+    ## Episode End
+
+    - Truncation after `horizon / control_period` steps (300 s = 3000 steps of 0.1 s by default,
+      1500 at `control_period=0.2`).
+    - Termination when the formation diverges (non-finite state or a pitch of 90 deg), and, with
+      `terminate_on_exit=True`, when any AUV's true error leaves its funnel.
+
+    `max_episode_steps=N` (Gymnasium's `TimeLimit`, or this class's argument) can only end
+    episodes earlier; pass `horizon` for longer ones. The vector env autoresets on the next step,
+    as `SyncVectorEnv` does.
+
+    ## Arguments
+
+    - `scenario`: a `Scenario`, a built-in name (`"paper"`, `"fault_link_outage"`, ...) or a TOML
+      path (default `"paper"`).
+    - `control_period`: the agent's period [s], a multiple of the scenario's `dt` (default 0.1).
+      Physics and the reference controller run at `dt` (0.01 s) inside it.
+    - `action_mode`: `"residual"` (default), `"direct"` or `"reference"` (Action Space).
+    - `residual_authority`: residual scale, a fraction of each channel's limit, in (0, 1]
+      (default 0.2).
+    - `controller`: the reference `ControllerConfig` (default `ControllerConfig.guarded()`;
+      `ControllerConfig()` is the paper's, v0's).
+    - `estimator`: the `EstimatorConfig` (default RSIOP).
+    - `reward`: the `RewardConfig` (Rewards).
+    - `terminate_on_exit`: end the episode when a true error leaves its funnel (default False).
+    - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
+      `RandomizeSpec`.
+    - `horizon`: episode length [s] (default the scenario's, 300 s).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
+      `[[faults]]`), added to the scenario's.
+    - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
+    - `max_episode_steps`: end episodes after this many steps if that comes before the horizon.
+    - `num_envs`: formations (vector env only).
+
+    ## Seeding
+
+    `reset(seed=s)` makes `s` (an integer in `[0, 2**62)`) the formation's seed: the same seed
+    gives the same episode bit for bit (observations, rewards, infos). A refused seed raises
+    `ValueError` before the env changes.
+    A vector env's `reset(seed=s)` gives formation `b` the seed `s + b`, or takes a list of
+    `num_envs` seeds; it equals single envs reset with those seeds, step by step.
+
+    ## Version History
+
+    - v1: the residual rides on the guarded reference `ControllerConfig.guarded()` (PPC + RSIOP
+      with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
+      benchmark page), which keeps formations from pitching over where the paper's controller
+      does.
+    - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
+      0.1.0 the registered ids carry no `max_episode_steps` (the env truncates itself at its
+      horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry
+      the step infos' keys.
     """
 
     def __init__(
@@ -248,19 +392,164 @@ class FormationEnv(_GymBase):
 
 
 class FormationSingleEnv(_GymBase):
-    """One learning AUV, the others on the reference controller.
+    """One learning AUV (default AUV4), the others on the reference controller (Gymnasium).
 
-    Args:
-        learner: the learning AUV, 1-based (default 4).
-        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
-        max_episode_steps: end episodes after this many steps if that comes before the horizon
-            (module docstring); default the horizon's.
-        **kwargs: those of :class:`~auv_formation_env.env_core.FormationCore` (``horizon`` [s]
-            and ``control_period`` [s] set the episode length).
+    Id `auv_formation_env/FormationSingle-v1` (v0: `FormationSingle-v0`); `gymnasium.make_vec`
+    with `vectorization_mode="vector_entry_point"` gives `FormationSingleVectorEnv`, `num_envs`
+    formations in one batched kernel. Use the module-qualified id
+    `"auv_formation_env:auv_formation_env/FormationSingle-v1"` wherever the env is made in a
+    fresh interpreter (spawn or forkserver workers): it imports the package, which registers the
+    ids.
 
-    Example (the module-qualified id also works in spawned or forkserver workers)::
+    ## Description
 
-        env = gymnasium.make("auv_formation_env:auv_formation_env/FormationSingle-v1")
+    A formation of underactuated 5-DOF AUVs follows a leader's virtual point at prescribed offsets
+    over delayed, lossy acoustic links. One AUV, `learner` (default 4: the one with two delayed
+    neighbours), learns a *residual* added to its reference command (PPC + RSIOP, guarded in v1);
+    the other AUVs run the reference controller (zero residual). A zero action is the reference
+    controller exactly.
+
+    ## Action Space
+
+    `Box(-1, 1, (3,), float32)`: the learner's surge force T1, pitch moment T4 and yaw
+    moment T5, each normalised to its limit `u_max` (100 N, 50 N m, 25 N m).
+
+    | `action_mode` | command sent to the actuator |
+    |---|---|
+    | `residual` (default) | `u_ref + a * residual_authority * u_max` (authority 0.2) |
+    | `direct` | `a * u_max` |
+    | `reference` | `u_ref` (actions ignored: the reference controller through the same interface) |
+
+    Out-of-range actions are clipped to `[-1, 1]`; wrong shapes, non-numeric dtypes, NaN or inf
+    raise `ValueError` and never reach the state. A zero residual is the reference controller
+    exactly (tested to 1e-9 against the closed-loop runner).
+
+    ## Observation Space
+
+    `Box(-10, 10, (24 + 8K,), float32)`: the learner's on-board observation (40 entries in the
+    paper's graph, K = 2):
+
+    | index | quantity | meaning |
+    |---|---|---|
+    | 0 | `sin(theta)` | sine of the pitch theta |
+    | 1 | `cos(theta)` | cosine of the pitch |
+    | 2 | `sin(psi)` | sine of the yaw psi |
+    | 3 | `cos(psi)` | cosine of the yaw |
+    | 4 | `u / 2` | surge velocity u [m/s] (body frame) over 2 m/s |
+    | 5-8 | `v, w, q, r` | sway, heave [m/s], pitch and yaw rates [rad/s] (body frame), unscaled |
+    | 9-11 | `e / rho` | perceived formation error (19) over the funnel half-width on its side |
+    | 12-14 | `upper / g0_large` | funnel upper half-widths (x, y, z) over `g0_large` (5.1 m) |
+    | 15-17 | `lower / g0_large` | funnel lower half-widths (x, y, z) over `g0_large` |
+    | 18-20 | `W1 / (1 + abs(W1))` | PPC's transformed error `W1` (22), squashed into (-1, 1) |
+    | 21-23 | `u_ref / u_max` | the reference controller's command (T1, T4, T5) over the limits |
+    | 24-26 + 8k | `p_rel / 10` | slot k: `y_i - y_hat_j - d_ij` (x, y, z) [m] over 10 m |
+    | 27-29 + 8k | `v_rel / 2` | slot k: `y_hat_j_dot + d_ij_dot - y_i_dot` [m/s] over 2 m/s |
+    | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
+    | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
+
+    `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
+    neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).
+    `y_i` is the AUV's virtual point (3), `y_hat_j` its estimate of neighbour `j`'s (the leader's
+    own for a leader slot, whose message age is 0), `d_ij` the desired offset. An unused slot is
+    all zeros. Every entry is clipped to `[-10, 10]`. `K` (the number of neighbour slots,
+    `k = 0 ... K-1`) is the largest number of neighbours of an AUV in the graph (2 in the paper's:
+    AUV4 hears AUV2 and AUV3), or `max_neighbours`; an AUV's slots follow the order of the
+    scenario's `[[links]]` into it. The slots hold the kernel's own per-edge errors
+    (`Simulation.o_rel`), the values the reference controller used at the same instant, the end of
+    the control period.
+
+    ## Rewards
+
+    The learner's reward.
+
+    Per AUV and control period, on its TRUE formation error `e` at the end of the period (not the
+    perceived one), the funnel `(-lower, upper)`, `rho_c = upper_c if e_c >= 0 else lower_c`, and
+    its clipped action `a` (zero in `reference` mode):
+
+    ```
+    r = - w_error * mean_c min((e_c / rho_c)^2, 4)
+        - w_effort * mean_c a_c^2
+        - exit_penalty * [e on or outside the funnel on any axis]
+    ```
+
+    and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
+    (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
+    exit_penalty=10)`.
+
+    ## Infos
+
+    The learner's values (`true_error` and the funnel as `(3,)` arrays, `cost`,
+    `saturation`, `prediction_error` floats), and `time`, `diverged`, `faults_active`.
+    Keys `INFO_KEYS` at reset and at every step: `true_error`, `funnel_upper`, `funnel_lower`
+    (`(3,)` [m]), `cost` (1.0 when the true error is on or outside the funnel, for safe RL),
+    `saturation` (fraction of the period's steps and channels whose command exceeded a limit),
+    `prediction_error` (mean distance [m] between the AUV's estimates of its neighbours and their
+    true positions), and for the formation `time` [s], `diverged` (bool) and `faults_active`
+    (int). At reset `cost` and `saturation` are 0, the rest describe the initial state.
+    The vector env batches them as `SyncVectorEnv` does, with the `"_key"` masks.
+
+    ## Starting State
+
+    The scenario's initial states (the paper's: Table 3, at rest). With `randomize`, each reset
+    draws a variant of the scenario from its seed (`RandomizeSpec`: delays 0.5-3 s, 0-30 % bursty
+    loss, currents 0-3x, a formation shape): the
+    AUVs start at rest at the slots of the drawn shape plus a uniform +-1 m offset
+    (`initial_spread`, inside the funnel's 5.1 m side).
+
+    ## Episode End
+
+    - Truncation after `horizon / control_period` steps (300 s = 3000 steps of 0.1 s by default,
+      1500 at `control_period=0.2`).
+    - Termination when the formation diverges (non-finite state or a pitch of 90 deg), and, with
+      `terminate_on_exit=True`, when any AUV's true error leaves its funnel.
+
+    `max_episode_steps=N` (Gymnasium's `TimeLimit`, or this class's argument) can only end
+    episodes earlier; pass `horizon` for longer ones. The vector env autoresets on the next step,
+    as `SyncVectorEnv` does.
+
+    ## Arguments
+
+    - `learner`: the learning AUV, 1-based (default 4).
+    - `scenario`: a `Scenario`, a built-in name (`"paper"`, `"fault_link_outage"`, ...) or a TOML
+      path (default `"paper"`).
+    - `control_period`: the agent's period [s], a multiple of the scenario's `dt` (default 0.1).
+      Physics and the reference controller run at `dt` (0.01 s) inside it.
+    - `action_mode`: `"residual"` (default), `"direct"` or `"reference"` (Action Space).
+    - `residual_authority`: residual scale, a fraction of each channel's limit, in (0, 1]
+      (default 0.2).
+    - `controller`: the reference `ControllerConfig` (default `ControllerConfig.guarded()`;
+      `ControllerConfig()` is the paper's, v0's).
+    - `estimator`: the `EstimatorConfig` (default RSIOP).
+    - `reward`: the `RewardConfig` (Rewards).
+    - `terminate_on_exit`: end the episode when a true error leaves its funnel (default False).
+    - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
+      `RandomizeSpec`.
+    - `horizon`: episode length [s] (default the scenario's, 300 s).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
+      `[[faults]]`), added to the scenario's.
+    - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
+    - `max_episode_steps`: end episodes after this many steps if that comes before the horizon.
+    - `num_envs`: formations (vector env only).
+
+    ## Seeding
+
+    `reset(seed=s)` makes `s` (an integer in `[0, 2**62)`) the formation's seed: the same seed
+    gives the same episode bit for bit (observations, rewards, infos). A refused seed raises
+    `ValueError` before the env changes.
+    A vector env's `reset(seed=s)` gives formation `b` the seed `s + b`, or takes a list of
+    `num_envs` seeds; it equals single envs reset with those seeds, step by step.
+
+    ## Version History
+
+    - v1: the residual rides on the guarded reference `ControllerConfig.guarded()` (PPC + RSIOP
+      with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
+      benchmark page), which keeps formations from pitching over where the paper's controller
+      does.
+    - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
+      0.1.0 the registered ids carry no `max_episode_steps` (the env truncates itself at its
+      horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry
+      the step infos' keys.
     """
 
     def __init__(

@@ -1,7 +1,7 @@
 """PettingZoo ParallelEnv (and AEC view) of one formation: agents ``auv_1 ... auv_N``.
 
-See :mod:`auv_formation_env.env_core` for the observation table and the reward formula, and the
-README's environment page for the arguments.
+:class:`FormationParallelEnv`'s docstring is the env's manual (action and observation spaces,
+rewards, starting state, episode end, arguments, version history: the docs site's page).
 
 **Episode length.** ``horizon`` [s] and ``control_period`` [s] decide it (``horizon /
 control_period`` steps, every agent truncated at the last), or ``max_cycles``, PettingZoo's
@@ -112,18 +112,161 @@ def _episode_kwargs(kwargs: dict[str, Any], max_cycles: int | None) -> dict[str,
 
 
 class FormationParallelEnv(ParallelEnv):
-    """One AUV formation with the Parallel API; every AUV is an agent.
+    """One AUV formation with PettingZoo's Parallel API; every AUV is an agent (`auv_1 ... auv_N`).
 
-    Args:
-        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
-        max_cycles: episode length in control periods (PettingZoo's convention; default
-            ``horizon / control_period``); with ``horizon`` too, the two must agree.
-        **kwargs: those of :class:`~auv_formation_env.env_core.FormationCore` (``scenario``,
-            ``control_period``, ``action_mode``, ``residual_authority``, ``controller``,
-            ``estimator``, ``reward``, ``terminate_on_exit``, ``randomize``, ``horizon``,
-            ``max_neighbours``, ``faults``). With ``randomize`` holding ``n_auv`` choices, each
-            reset draws N and a layered graph (``possible_agents`` is the largest N; module
-            docstring for the absent agents).
+    Made by `auv_formation_env.parallel_env(**kwargs)` (PettingZoo name `auv_formation_v1`);
+    `auv_formation_env.env(**kwargs)` is the AEC view of the same env.
+
+    ## Description
+
+    Each AUV of a formation of underactuated 5-DOF AUVs follows a leader's virtual point at a
+    prescribed offset, hearing its neighbours over delayed, lossy acoustic links. Its action is a
+    *residual* added to the reference command (PPC + RSIOP, guarded in v1) before the actuator, so
+    a zero policy is the reference controller exactly. The observation holds only what the AUV
+    knows on board: its own state, its estimates of its neighbours and their messages' ages.
+    `env.state()` gives the global true state (poses relative to the leader / 100 m, velocities,
+    true errors over the funnel, funnel / g0_large, time / horizon) for centralised critics.
+
+    ## Action Space
+
+    `Box(-1, 1, (3,), float32)` per agent: surge force T1, pitch moment T4 and yaw
+    moment T5, each normalised to its limit `u_max` (100 N, 50 N m, 25 N m).
+
+    | `action_mode` | command sent to the actuator |
+    |---|---|
+    | `residual` (default) | `u_ref + a * residual_authority * u_max` (authority 0.2) |
+    | `direct` | `a * u_max` |
+    | `reference` | `u_ref` (actions ignored: the reference controller through the same interface) |
+
+    Out-of-range actions are clipped to `[-1, 1]`; wrong shapes, non-numeric dtypes, NaN or inf
+    raise `ValueError` and never reach the state. A zero residual is the reference controller
+    exactly (tested to 1e-9 against the closed-loop runner).
+
+    ## Observation Space
+
+    `Box(-10, 10, (24 + 8K,), float32)` per agent (40 entries in the
+    paper's graph: K = 2):
+
+    | index | quantity | meaning |
+    |---|---|---|
+    | 0 | `sin(theta)` | sine of the pitch theta |
+    | 1 | `cos(theta)` | cosine of the pitch |
+    | 2 | `sin(psi)` | sine of the yaw psi |
+    | 3 | `cos(psi)` | cosine of the yaw |
+    | 4 | `u / 2` | surge velocity u [m/s] (body frame) over 2 m/s |
+    | 5-8 | `v, w, q, r` | sway, heave [m/s], pitch and yaw rates [rad/s] (body frame), unscaled |
+    | 9-11 | `e / rho` | perceived formation error (19) over the funnel half-width on its side |
+    | 12-14 | `upper / g0_large` | funnel upper half-widths (x, y, z) over `g0_large` (5.1 m) |
+    | 15-17 | `lower / g0_large` | funnel lower half-widths (x, y, z) over `g0_large` |
+    | 18-20 | `W1 / (1 + abs(W1))` | PPC's transformed error `W1` (22), squashed into (-1, 1) |
+    | 21-23 | `u_ref / u_max` | the reference controller's command (T1, T4, T5) over the limits |
+    | 24-26 + 8k | `p_rel / 10` | slot k: `y_i - y_hat_j - d_ij` (x, y, z) [m] over 10 m |
+    | 27-29 + 8k | `v_rel / 2` | slot k: `y_hat_j_dot + d_ij_dot - y_i_dot` [m/s] over 2 m/s |
+    | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
+    | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
+
+    `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
+    neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).
+    `y_i` is the AUV's virtual point (3), `y_hat_j` its estimate of neighbour `j`'s (the leader's
+    own for a leader slot, whose message age is 0), `d_ij` the desired offset. An unused slot is
+    all zeros. Every entry is clipped to `[-10, 10]`. `K` (the number of neighbour slots,
+    `k = 0 ... K-1`) is the largest number of neighbours of an AUV in the graph (2 in the paper's:
+    AUV4 hears AUV2 and AUV3), or `max_neighbours`; an AUV's slots follow the order of the
+    scenario's `[[links]]` into it. The slots hold the kernel's own per-edge errors
+    (`Simulation.o_rel`), the values the reference controller used at the same instant, the end of
+    the control period.
+
+    ## Rewards
+
+    Per AUV and control period, on its TRUE formation error `e` at the end of the period (not the
+    perceived one), the funnel `(-lower, upper)`, `rho_c = upper_c if e_c >= 0 else lower_c`, and
+    its clipped action `a` (zero in `reference` mode):
+
+    ```
+    r = - w_error * mean_c min((e_c / rho_c)^2, 4)
+        - w_effort * mean_c a_c^2
+        - exit_penalty * [e on or outside the funnel on any axis]
+    ```
+
+    and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
+    (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
+    exit_penalty=10)`.
+
+    ## Infos
+
+    Keys `INFO_KEYS` at reset and at every step: `true_error`, `funnel_upper`, `funnel_lower`
+    (`(3,)` [m]), `cost` (1.0 when the true error is on or outside the funnel, for safe RL),
+    `saturation` (fraction of the period's steps and channels whose command exceeded a limit),
+    `prediction_error` (mean distance [m] between the AUV's estimates of its neighbours and their
+    true positions), and for the formation `time` [s], `diverged` (bool) and `faults_active`
+    (int). At reset `cost` and `saturation` are 0, the rest describe the initial state.
+
+    With `randomize` holding `n_auv` choices, `possible_agents` is the largest N and the AUVs above
+    the episode's N are absent: not in `env.agents` nor in a step's dicts; the reset still gives
+    them a zero observation and a zero-filled info (for TorchRL's `PettingZooWrapper`: use
+    `use_mask=True, done_on_any=False`), and their actions are ignored.
+
+    ## Starting State
+
+    The scenario's initial states (the paper's: Table 3, at rest). With `randomize`, each reset
+    draws a variant of the scenario from its seed (`RandomizeSpec`: delays 0.5-3 s, 0-30 % bursty
+    loss, currents 0-3x, a formation shape, and for the PettingZoo env the number of AUVs): the
+    AUVs start at rest at the slots of the drawn shape plus a uniform +-1 m offset
+    (`initial_spread`, inside the funnel's 5.1 m side).
+
+    ## Episode End
+
+    - Truncation after `horizon / control_period` steps (300 s = 3000 steps of 0.1 s by default,
+      1500 at `control_period=0.2`).
+    - Termination when the formation diverges (non-finite state or a pitch of 90 deg), and, with
+      `terminate_on_exit=True`, when any AUV's true error leaves its funnel.
+
+    All AUVs end together (termination and truncation are formation wide); after the final
+    step `agents` is empty. `max_cycles=N` ends episodes after N control periods (with a
+    disagreeing `horizon` it is an error).
+
+    ## Arguments
+
+    - `scenario`: a `Scenario`, a built-in name (`"paper"`, `"fault_link_outage"`, ...) or a TOML
+      path (default `"paper"`).
+    - `control_period`: the agent's period [s], a multiple of the scenario's `dt` (default 0.1).
+      Physics and the reference controller run at `dt` (0.01 s) inside it.
+    - `action_mode`: `"residual"` (default), `"direct"` or `"reference"` (Action Space).
+    - `residual_authority`: residual scale, a fraction of each channel's limit, in (0, 1]
+      (default 0.2).
+    - `controller`: the reference `ControllerConfig` (default `ControllerConfig.guarded()`;
+      `ControllerConfig()` is the paper's, v0's).
+    - `estimator`: the `EstimatorConfig` (default RSIOP).
+    - `reward`: the `RewardConfig` (Rewards).
+    - `terminate_on_exit`: end the episode when a true error leaves its funnel (default False).
+    - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
+      `RandomizeSpec`.
+    - `horizon`: episode length [s] (default the scenario's, 300 s).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
+      `[[faults]]`), added to the scenario's.
+    - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
+    - `max_cycles`: episode length in control periods (PettingZoo's name; default
+      `horizon / control_period`).
+
+    ## Seeding
+
+    `reset(seed=s)` makes `s` (an integer in `[0, 2**62)`) the formation's seed: the same seed
+    gives the same episode bit for bit (observations, rewards, infos). A refused seed raises
+    `ValueError` before the env changes.
+
+    ## Version History
+
+    - v1: the residual rides on the guarded reference `ControllerConfig.guarded()` (PPC + RSIOP
+      with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
+      benchmark page), which keeps formations from pitching over where the paper's controller
+      does.
+    - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
+      0.1.0 the Gymnasium ids carry no `max_episode_steps` (the env truncates itself at its
+      horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry
+      the step infos' keys.
+
+    The PettingZoo env has no separate v0: `controller=ControllerConfig()` gives v0's reference.
     """
 
     metadata = {

@@ -1,0 +1,297 @@
+"""The documentation holds: the docs site builds with warnings as errors, each env's documented
+observation layout is the code's, every command-line option says what it is, and every Python
+code block of the README and the getting-started page runs.
+
+The observation tables live in the env classes' docstrings (the docs site's env pages are those
+docstrings, rendered): these tests read the indices and the quantity of each row from there and
+check the observation of a real env at those indices.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import inspect
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from auv_formation_env.gym_env import FormationEnv, FormationSingleEnv
+from auv_formation_env.pettingzoo_env import FormationParallelEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENV_CLASSES = (FormationParallelEnv, FormationSingleEnv, FormationEnv)
+
+
+# ------------------------------------------------------------------ the observation layout
+
+
+def observation_table(cls: type) -> list[tuple[list[int], bool, str]]:
+    """The rows of ``cls``'s documented observation table: ``(indices, per_slot, quantity)``;
+    ``per_slot`` rows (``"24-26 + 8k"``) repeat for every neighbour slot ``k``."""
+    doc = inspect.getdoc(cls) or ""
+    part = doc.split("## Observation Space", 1)[1].split("\n## ", 1)[0]
+    rows = []
+    for line in part.splitlines():
+        m = re.match(r"\|\s*(\d+)(?:-(\d+))?(\s*\+\s*8k)?\s*\|\s*`([^`]+)`\s*\|", line)
+        if m:
+            lo = int(m.group(1))
+            hi = int(m.group(2) or lo)
+            rows.append((list(range(lo, hi + 1)), m.group(3) is not None, m.group(4)))
+    return rows
+
+
+def test_the_documented_tables_are_one_layout():
+    tables = [observation_table(c) for c in ENV_CLASSES]
+    assert tables[0], "no observation table found in FormationParallelEnv's docstring"
+    for cls, t in zip(ENV_CLASSES, tables, strict=True):
+        assert t == tables[0], f"{cls.__name__}'s observation table differs"
+    # the rows cover the 24 own entries and one 8-entry slot exactly once each
+    own = sorted(i for idx, slot, _ in tables[0] if not slot for i in idx)
+    slot = sorted(i for idx, s, _ in tables[0] if s for i in idx)
+    assert own == list(range(24))
+    assert slot == list(range(24, 32))
+
+
+def _expected(core, b: int, i: int, quantity: str, slot: int | None, n: int) -> np.ndarray:
+    """The documented ``quantity`` of AUV ``i`` (formation ``b``), computed independently of
+    the env's observation code from the simulation's state (and, for the neighbour slots, from
+    the true states: the env under test runs the oracle estimator, whose estimate is the truth);
+    ``n`` entries."""
+    from auv_formation_env.virtual_point import point, point_rate
+
+    s = core.sim
+    x = s.x[b, i]
+    ns = {
+        "sin": np.sin,
+        "cos": np.cos,
+        "abs": np.abs,
+        "theta": x[3],
+        "psi": x[4],
+        "u": x[5],
+        "v": x[6],
+        "w": x[7],
+        "q": x[8],
+        "r": x[9],
+        "e": s.o_seen[b, i],
+        "upper": s.o_fun[b, i, :, 0],
+        "lower": s.o_fun[b, i, :, 1],
+        "g0_large": core.controller.g0_large,
+        "W1": s.o_w1[b, i],
+        "u_ref": s.u_ref[b, i],
+        "u_max": core.u_max[b, i],
+    }
+    ns["rho"] = np.where(ns["e"] >= 0, ns["upper"], ns["lower"])
+    if slot is not None:
+        sc = s.scenarios[b]
+        edges = [(k, e) for k, e in enumerate(sc.graph.edges) if e[0] == i + 1]
+        if slot >= len(edges):
+            return np.zeros(n)  # an unused slot: all zeros
+        k, (_, j) = edges[slot]
+        t = float(s.times[b])
+        ell = s.prm[b, :, 16]
+        d, d_dot = sc.offsets[k](t)
+        y_i, y_i_dot = point(x[:5], ell[i]), point_rate(x, ell[i])
+        if j == 0:
+            y_j, y_j_dot = sc.leader(t)
+            age = 0.0
+        else:
+            y_j, y_j_dot = (
+                point(s.x[b, j - 1, :5], ell[j - 1]),
+                point_rate(s.x[b, j - 1], ell[j - 1]),
+            )
+            link = [lk for lk in range(s.link_send.shape[0])
+                    if s.link_send[lk] == j - 1 and s.link_recv[lk] == i]  # fmt: skip
+            age = float(s.o_age[b, link[0]])
+        ns.update(p_rel=y_i - y_j - d, v_rel=y_j_dot + d_dot - y_i_dot, age=age, used=1.0)
+    value = eval(quantity, {"__builtins__": {}}, ns)  # the docstring's expression
+    return np.clip(np.atleast_1d(np.asarray(value, dtype=float)).ravel(), -10.0, 10.0)
+
+
+def _check_agent_obs(core, b: int, i: int, obs: np.ndarray, rows) -> None:
+    for idx, per_slot, quantity in rows:
+        slots = range(core.n_slots) if per_slot else [None]
+        for k in slots:
+            at = [n + 8 * k for n in idx] if per_slot else idx
+            want = _expected(core, b, i, quantity, k, len(at))
+            np.testing.assert_allclose(
+                obs[at], want, rtol=2e-6, atol=2e-6,
+                err_msg=f"AUV {i + 1}, entries {at} (`{quantity}`, slot {k})",
+            )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def oracle_kwargs():
+    from auv_formation_env.controllers import ControllerConfig
+    from auv_formation_env.estimators import EstimatorConfig
+
+    return dict(
+        controller=ControllerConfig.guarded(),
+        estimator=EstimatorConfig(kind="oracle"),
+        horizon=3.0,
+        max_neighbours=3,  # one slot more than the paper's graph needs: an unused slot too
+    )
+
+
+def _run(env_step, env_reset, n_steps: int, act_shape, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = env_reset()
+    yield obs
+    for _ in range(n_steps):
+        obs = env_step(rng.uniform(-1.5, 1.5, act_shape))
+        yield obs
+
+
+def test_parallel_env_observation_is_the_documented_one(oracle_kwargs):
+    rows = observation_table(FormationParallelEnv)
+    env = FormationParallelEnv(**oracle_kwargs)
+    core = env.core
+    assert env.observation_space("auv_1").shape == (24 + 8 * 3,)
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for step in range(6):
+        for i, a in enumerate(env.possible_agents):
+            _check_agent_obs(core, 0, i, obs[a], rows)
+        if step < 5:
+            acts = {a: rng.uniform(-1.5, 1.5, 3).astype(np.float32) for a in env.agents}
+            obs, *_ = env.step(acts)
+
+
+def test_gymnasium_env_observations_are_the_documented_ones(oracle_kwargs):
+    rows = observation_table(FormationEnv)
+    central = FormationEnv(**oracle_kwargs)
+    single = FormationSingleEnv(learner=4, **oracle_kwargs)
+    d = central.core.obs_dim
+    oc, _ = central.reset(seed=5)
+    os_, _ = single.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for step in range(4):
+        for i in range(central.core.n_auv):
+            _check_agent_obs(central.core, 0, i, oc[i * d : (i + 1) * d], rows)
+        _check_agent_obs(single.core, 0, 3, os_, observation_table(FormationSingleEnv))
+        if step < 3:
+            oc, *_ = central.step(rng.uniform(-1, 1, central.action_space.shape))
+            os_, *_ = single.step(rng.uniform(-1, 1, 3))
+
+
+def test_documented_reward_formula(oracle_kwargs):
+    """The Rewards section's formula, recomputed from the info of a step."""
+    from auv_formation_env.env_core import RewardConfig
+
+    env = FormationParallelEnv(**oracle_kwargs, action_mode="direct")
+    env.reset(seed=2)
+    rc = RewardConfig()
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        acts = {a: rng.uniform(-1.2, 1.2, 3) for a in env.agents}
+        _, rewards, _, _, infos = env.step(acts)
+        for a in env.possible_agents:
+            inf, act = infos[a], np.clip(acts[a], -1, 1)
+            e = inf["true_error"]
+            rho = np.where(e >= 0, inf["funnel_upper"], inf["funnel_lower"])
+            outside = bool(np.any((e >= inf["funnel_upper"]) | (e <= -inf["funnel_lower"])))
+            r = (
+                -rc.w_error * np.mean(np.minimum((e / rho) ** 2, 4.0))
+                - rc.w_effort * np.mean(act**2)
+                - rc.exit_penalty * outside
+            )
+            if inf["diverged"]:
+                r = -10 * rc.exit_penalty
+            assert rewards[a] == pytest.approx(r, rel=1e-9, abs=1e-12)
+            assert inf["cost"] == float(outside)
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def _subcommand_parsers() -> dict[str, argparse.ArgumentParser]:
+    """Every ``auv-formation`` command's parser (train, evaluate and benchmark have their own)."""
+    from auv_formation_env.cli import build_parser
+    from baselines import benchmark, evaluate, train
+
+    top = build_parser()
+    sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
+    out = {"auv-formation": top, **dict(sub.choices)}
+    out["train"] = train.build_parser("auv-formation train")
+    out["evaluate"] = evaluate.build_parser("auv-formation evaluate")
+    out["benchmark"] = benchmark.build_parser("auv-formation benchmark")
+    return out
+
+
+def test_every_option_of_every_command_has_help():
+    bare = []
+    for name, parser in _subcommand_parsers().items():
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for choice in action._choices_actions:
+                    if not (choice.help or "").strip():
+                        bare.append(f"{name} {choice.dest}")
+                continue
+            if not (action.help or "").strip() or action.help == argparse.SUPPRESS:
+                bare.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
+        parser.format_help()  # every %(default)s etc. expands
+    assert not bare, f"options without help: {bare}"
+
+
+def test_every_command_help_ends_with_an_example():
+    for name, parser in _subcommand_parsers().items():
+        if name in ("auv-formation",):
+            continue
+        text = parser.format_help().rstrip()
+        if not parser._actions[1:]:
+            continue  # the train/evaluate/benchmark placeholders of the top-level parser
+        last = text.splitlines()[-1].strip()
+        assert "example:" in text and last.startswith("auv-formation " + name), (name, last)
+
+
+# ------------------------------------------------------------------ the docs site
+
+
+def test_mkdocs_build_strict(tmp_path):
+    if importlib.util.find_spec("mkdocs") is None:
+        pytest.skip("mkdocs is not installed (pip install -e '.[dev]' brings it)")
+    r = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
+    for page in ("index.html", "cli/index.html", "envs/pettingzoo/index.html", "model/index.html"):
+        assert (tmp_path / "site" / page).is_file(), page
+    cli = (tmp_path / "site" / "cli" / "index.html").read_text()
+    assert "--num-formations" in cli and "--record-every" in cli
+
+
+# ------------------------------------------------------------------ the code blocks
+
+CODE_PAGES = ("README.md", "docs/getting-started.md")
+
+
+def python_blocks(path: Path) -> list[str]:
+    """The ```python blocks of a Markdown file (```bash and other blocks are not run)."""
+    return re.findall(r"^```python\n(.*?)^```", path.read_text(), flags=re.S | re.M)
+
+
+@pytest.mark.parametrize("page", CODE_PAGES)
+def test_python_code_blocks_run(page, tmp_path):
+    blocks = python_blocks(ROOT / page)
+    assert blocks, f"{page} has no python code block"
+    for k, code in enumerate(blocks):
+        r = subprocess.run(
+            [sys.executable, "-c", code],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env={**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"},
+        )
+        assert r.returncode == 0, f"{page}, python block {k + 1}:\n{code}\n{r.stderr[-4000:]}"
