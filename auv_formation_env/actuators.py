@@ -2,7 +2,7 @@
 
 Channels, in this order everywhere: surge force ``T1`` [N], pitch moment ``T4`` [N m], yaw moment
 ``T5`` [N m]. The paper's limits are 100 N, 50 N m and 25 N m (Figure 2; Table 1's "25/50" label
-is swapped, MODEL-NOTES).
+is swapped; docs/model.md, actuators).
 
 Dead-zone model (eqs. 7-8) with the density ``l(eps) = mu`` on ``[0, E)`` of Figure 2:
 

@@ -1,7 +1,8 @@
 """Formation controllers: prescribed performance control (PPC, eqs. 19-28) and backstepping.
 
-Both follow MODEL-NOTES' sign-consistent reading. For AUV ``i`` with neighbours ``j`` (``b_i`` of
-them, ``a_ij = 1``), virtual point ``y_i = H(eta_i)`` and estimates ``y_hat_j``:
+Both follow the sign-consistent reading of docs/model.md (prescribed performance control). For
+AUV ``i`` with neighbours ``j`` (``b_i`` of them, ``a_ij = 1``), virtual point ``y_i = H(eta_i)``
+and estimates ``y_hat_j``:
 
 .. math::
 
@@ -168,7 +169,7 @@ class ControllerConfig:
             holds its initial width until the AUV has heard from every neighbour since the start
             (a message sent at ``t >= 0``), then shrinks: before that, the AUV's picture of its
             neighbours is the pre-start history, and prescribing a shrinking error on it forces
-            the AUV to act on stale information (MODEL-NOTES, start-up pitfall).
+            the AUV to act on stale information (docs/model.md, pitfalls of an independent model).
         startup: ``"hold"``: until the AUV has heard from every neighbour since the start, its
             error feedback (the ``K1 W1`` and ``b J1*^T P W1`` terms) is off, so it holds its
             pose against the pre-start picture instead of chasing it; ``"act"``: feedback from

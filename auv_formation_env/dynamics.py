@@ -1,4 +1,4 @@
-"""5-DOF underactuated AUV dynamics, eqs. (1)-(2) of the paper, with MODEL-NOTES corrections.
+"""5-DOF underactuated AUV dynamics, eqs. (1)-(2) of the paper, corrected as in docs/model.md.
 
 State per AUV, ``(..., 10)``:
 
@@ -26,9 +26,9 @@ channels [N, N, N, N m, N m].
     \\dot\\eta = J(\\eta)\\,\\nu, \\qquad
     M \\dot\\nu + C(\\nu)\\nu + D(\\nu)\\nu + g(\\theta) = [T_1, 0, 0, T_4, T_5]^T + \\Delta
 
-``C`` is the skew-symmetric form of MODEL-NOTES (the paper's row 4 is misprinted), ``D`` is
-``diag(X_u, Y_v, Z_w, M_q, N_r) |u| + diag(linear_damping)`` (dissipative; the paper's minus sign
-in ``D*`` is a typo), ``g = [0, 0, 0, m g GM_L sin(theta), 0]``.
+``C`` is the skew-symmetric form of docs/model.md (vehicle dynamics; the paper's row 4 is
+misprinted), ``D`` is ``diag(X_u, Y_v, Z_w, M_q, N_r) |u| + diag(linear_damping)`` (dissipative;
+the paper's minus sign in ``D*`` is a typo), ``g = [0, 0, 0, m g GM_L sin(theta), 0]``.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ N_PARAM = 17
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Physical and hydrodynamic parameters of one AUV (Tables 1-2, MODEL-NOTES).
+    """Physical and hydrodynamic parameters of one AUV (Tables 1-2, read as in docs/model.md).
 
     Attributes:
         mass: dry mass ``m`` [kg] (Table 1), used with ``nabla = m / rho`` for restoring.
@@ -86,10 +86,11 @@ class VehicleParams:
         m_qq: pitch damping coefficient, multiplied by ``|u|`` [kg m].
         n_r: yaw damping coefficient, multiplied by ``|u|`` [kg m].
         linear_damping: optional linear damping ``(surge, sway, heave, pitch, yaw)``
-            [kg/s, kg/s, kg/s, kg m^2/s, kg m^2/s]; zero in the paper (MODEL-NOTES: at ``u = 0``
-            nothing else damps sway, heave, pitch or yaw).
+            [kg/s, kg/s, kg/s, kg m^2/s, kg m^2/s]; zero in the paper (docs/model.md, vehicle
+            dynamics: at ``u = 0`` nothing else damps sway, heave, pitch or yaw).
         ell: distance of the virtual control point ahead of the centre of mass [m], eq. (3);
-            not given by the paper, 1.58 m reproduces Table 5's maxima (MODEL-NOTES).
+            not given by the paper, 1.58 m reproduces Table 5's maxima (docs/model.md, virtual
+            control point).
     """
 
     mass: float = 183.0
@@ -134,7 +135,7 @@ class VehicleParams:
 
     @classmethod
     def paper(cls) -> VehicleParams:
-        """The paper's vehicle (Tables 1-2 with the MODEL-NOTES reading)."""
+        """The paper's vehicle (Tables 1-2 with the reading of docs/model.md)."""
         return cls()
 
     @classmethod
@@ -254,7 +255,7 @@ def _deriv(u, v, w, q, r, cth, sth, cps, sps, f0, f1, f2, f3, f4, p):  # pragma:
         zd,
         q,
         r / cth,
-        # Eq. (2) with the skew-symmetric C of MODEL-NOTES and dissipative D.
+        # Eq. (2) with the skew-symmetric C of docs/model.md and dissipative D.
         (f0 - (m33 * w * q - m22 * v * r) - (p[5] * au + p[10]) * u) / m11,
         (f1 - m11 * u * r - (p[6] * au + p[11]) * v) / m22,
         (f2 + m11 * u * q - (p[7] * au + p[12]) * w) / m33,
@@ -430,7 +431,7 @@ def step(
 
 
 def coriolis_matrix(nu: np.ndarray, params: VehicleParams | None = None) -> np.ndarray:
-    """Skew-symmetric Coriolis-centripetal matrix ``C(nu)`` ``(..., 5, 5)`` (MODEL-NOTES form)."""
+    """Skew-symmetric Coriolis-centripetal matrix ``C(nu)`` ``(..., 5, 5)`` (docs/model.md form)."""
     p = VehicleParams.paper() if params is None else params
     nu = np.asarray(nu, dtype=float)
     u, v, w = nu[..., 0], nu[..., 1], nu[..., 2]

@@ -17,9 +17,9 @@ behind one interface, for ablations:
 ``oracle``
     The true current state: an upper bound that no real vehicle has.
 
-Conditioning (MODEL-NOTES): raw positions reach 100 m, so the AR model is fitted on the
-*increments* ``D_m = Phi(s - (m-1) sigma) - Phi(s - m sigma)`` of the resampled window and the
-gradient law is normalised by the regressor energy,
+Conditioning (docs/model.md, RSIOP predictor): raw positions reach 100 m, so the AR model is
+fitted on the *increments* ``D_m = Phi(s - (m-1) sigma) - Phi(s - m sigma)`` of the resampled
+window and the gradient law is normalised by the regressor energy,
 
 .. math::
 

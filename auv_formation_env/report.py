@@ -246,7 +246,7 @@ def render_report(
         "## Table 5",
         "",
         "IAE [m s] and max of the sum of |e| over AUVs [m] per axis. The paper does not state its "
-        "horizon or sampling, so compare the ratios and the maxima (MODEL-NOTES).",
+        "horizon or sampling, so compare the ratios and the maxima (docs/model.md, Section 5).",
         "",
         "| run | IAE x | IAE y | IAE z | max x | max y | max z |",
         "|---|---|---|---|---|---|---|",

@@ -7,7 +7,8 @@
     \\qquad \\dot y = J_1^*(\\eta)\\,\\nu^* + J_2^*(\\eta, \\nu), \\quad \\nu^* = [u, q, r]^T
 
 ``det J1* = ell^2``, so the map from the actuated velocities to ``y_dot`` is always invertible.
-``J2*``'s third entry is ``w cos(theta)`` (the paper prints ``w cos(psi)``, MODEL-NOTES).
+``J2*``'s third entry is ``w cos(theta)`` (the paper prints ``w cos(psi)``; docs/model.md,
+virtual control point).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tests of auv_formation_env.dynamics: eqs. (1)-(2) with the MODEL-NOTES corrections."""
+"""Tests of auv_formation_env.dynamics: eqs. (1)-(2) with the corrections of docs/model.md."""
 
 from __future__ import annotations
 

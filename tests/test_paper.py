@@ -79,9 +79,9 @@ def test_paper_ppc_rsiop_what_holds(rsiop_run):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="does not reproduce under MODEL-NOTES: PPC+RSIOP leaves the funnel at start-up "
-    "(AUV4, x) and near t = 215 s, and the steady-state error exceeds 0.1 m on y; see the "
-    "reproduction report",
+    reason="does not reproduce under the reading of docs/model.md: PPC+RSIOP leaves the funnel "
+    "at start-up (AUV4, x) and near t = 215 s, and the steady-state error exceeds 0.1 m on y; "
+    "see the reproduction report",
 )
 def test_paper_ppc_rsiop_claims_of_section_5(rsiop_run):
     m = rsiop_run.metrics

@@ -1,4 +1,4 @@
-"""Tests of auv_formation_env.virtual_point: eqs. (3)-(4) with the MODEL-NOTES J2* fix."""
+"""Tests of auv_formation_env.virtual_point: eqs. (3)-(4) with the J2* fix of docs/model.md."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def test_j1_star_columns_orthogonal_with_norms_1_ell_ell(theta, psi, ell):
 
 
 def test_j2_star_third_entry_is_w_cos_theta():
-    """MODEL-NOTES: the paper's w cos(psi) is a typo for w cos(theta)."""
+    """docs/model.md: the paper's w cos(psi) is a typo for w cos(theta)."""
     eta = np.array([0.0, 0.0, 0.0, 0.4, 1.2])
     nu = np.array([0.0, 0.0, 2.0, 0.0, 0.0])
     assert vp.j2_star(eta, nu)[2] == pytest.approx(2.0 * math.cos(0.4))

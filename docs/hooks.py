@@ -1,0 +1,57 @@
+"""MkDocs hook: the command-line page is generated from the argparse parsers themselves.
+
+``docs/cli.md`` holds the marker ``<!-- cli-help -->``; it is replaced by one section per
+``auv-formation`` command with that command's ``--help`` (``format_help()``), so the page and
+the command line cannot disagree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MARKER = "<!-- cli-help -->"
+
+
+def _parsers() -> list[tuple[str, argparse.ArgumentParser]]:
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from auv_formation_env.cli import build_parser
+    from baselines import benchmark, evaluate, train
+
+    top = build_parser()
+    sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
+    own = {
+        "train": train.build_parser("auv-formation train"),
+        "evaluate": evaluate.build_parser("auv-formation evaluate"),
+        "benchmark": benchmark.build_parser("auv-formation benchmark"),
+    }
+    out = [("auv-formation", top)]
+    for name, parser in sub.choices.items():
+        out.append((f"auv-formation {name}", own.get(name, parser)))
+    return out
+
+
+def cli_markdown() -> str:
+    """One section per command: its one-line summary and its ``--help``."""
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width
+    try:
+        parts = []
+        for name, parser in _parsers():
+            parts.append(f"## `{name}`\n\n```text\n{parser.format_help().rstrip()}\n```\n")
+        return "\n".join(parts)
+    finally:
+        if old is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = old
+
+
+def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 - hook signature
+    if MARKER in markdown:
+        return markdown.replace(MARKER, cli_markdown())
+    return markdown
