@@ -86,8 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="auv-formation",
         description="Formation control of underactuated AUVs under acoustic delays.",
-        epilog="example: auv-formation reproduce --out results/paper\n"
-        "Each command has its own --help (auv-formation train --help, ...).",
+        epilog="Each command has its own --help (auv-formation train --help, ...).\n\n"
+        "example:\n  auv-formation reproduce --out results/paper",
         formatter_class=HelpFormatter,
     )
     p.add_argument(

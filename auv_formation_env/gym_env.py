@@ -325,8 +325,10 @@ class FormationEnv(_GymBase):
     The scenario's initial states (the paper's: Table 3, at rest). With `randomize`, each reset
     draws a variant of the scenario from its seed (`RandomizeSpec`: delays 0.5-3 s, 0-30 % bursty
     loss, currents 0-3x, a formation shape): the
-    AUVs start at rest at the slots of the drawn shape plus a uniform +-1 m offset
-    (`initial_spread`, inside the funnel's 5.1 m side).
+    virtual points start at the slots of the drawn shape (pitch and yaw zero) plus a uniform
+    +-1 m offset per axis (`initial_spread`, inside the funnel's 5.1 m side), or, with
+    `shapes=()`, at the scenario's initial positions plus that offset; the velocities are the
+    scenario's.
 
     ## Episode End
 
@@ -493,8 +495,10 @@ class FormationSingleEnv(_GymBase):
     The scenario's initial states (the paper's: Table 3, at rest). With `randomize`, each reset
     draws a variant of the scenario from its seed (`RandomizeSpec`: delays 0.5-3 s, 0-30 % bursty
     loss, currents 0-3x, a formation shape): the
-    AUVs start at rest at the slots of the drawn shape plus a uniform +-1 m offset
-    (`initial_spread`, inside the funnel's 5.1 m side).
+    virtual points start at the slots of the drawn shape (pitch and yaw zero) plus a uniform
+    +-1 m offset per axis (`initial_spread`, inside the funnel's 5.1 m side), or, with
+    `shapes=()`, at the scenario's initial positions plus that offset; the velocities are the
+    scenario's.
 
     ## Episode End
 

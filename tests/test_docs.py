@@ -241,13 +241,10 @@ def test_every_option_of_every_command_has_help():
 
 def test_every_command_help_ends_with_an_example():
     for name, parser in _subcommand_parsers().items():
-        if name in ("auv-formation",):
-            continue
         text = parser.format_help().rstrip()
-        if not parser._actions[1:]:
-            continue  # the train/evaluate/benchmark placeholders of the top-level parser
         last = text.splitlines()[-1].strip()
-        assert "example:" in text and last.startswith("auv-formation " + name), (name, last)
+        want = "auv-formation" if name == "auv-formation" else "auv-formation " + name
+        assert "example:" in text and last.startswith(want), (name, last)
 
 
 # ------------------------------------------------------------------ the docs site
