@@ -3,8 +3,9 @@
 A :class:`Scenario` holds the fleet (vehicle and actuator parameters per AUV), the initial
 states, the leader trajectory, the graph with one offset ``d_ij(t)`` and one link model per edge,
 the disturbance, the horizon, the step and the seed. Files are its serialisation
-(:func:`load`, :func:`loads`, :meth:`Scenario.to_toml`); the README documents the format. Every
-malformed input raises :class:`ScenarioError`, whose message names the key and what is allowed.
+(:func:`load`, :func:`loads`, :meth:`Scenario.to_toml`); docs/scenarios.md documents the
+format. Every malformed input raises :class:`ScenarioError`, whose message names the key and what
+is allowed.
 """
 
 from __future__ import annotations
@@ -599,7 +600,7 @@ TOP_KEYS = (
 
 
 def from_dict(data: Mapping[str, Any]) -> Scenario:
-    """Build a :class:`Scenario` from the dict of a TOML file (see the README for the format)."""
+    """Build a :class:`Scenario` from the dict of a TOML file (format: docs/scenarios.md)."""
     try:
         sc = _from_dict(data)
     except OverflowError as exc:

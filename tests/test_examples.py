@@ -1,4 +1,4 @@
-"""Every example runs with a tiny budget (CleanRL-style), so the README's examples stay true."""
+"""Every example runs with a tiny budget (CleanRL-style), so the documented examples stay true."""
 
 from __future__ import annotations
 

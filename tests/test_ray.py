@@ -30,7 +30,7 @@ def test_ray_evaluate_matches_local_per_episode(local_ray):
     a = evaluate("reference", "paper", episodes=3, seed=5, horizon=2.0, record=False)
     b = evaluate_ray("reference", "paper", episodes=3, seed=5, horizon=2.0, record=False)
     assert a["episodes"] == b["episodes"]
-    # the same settings recorded (the README says results carry them)
+    # the same settings recorded (docs/baselines.md says results carry them)
     assert {k: v for k, v in a.items() if k != "summary"} == {
         k: v for k, v in b.items() if k != "summary"
     }
