@@ -32,6 +32,7 @@ nav:
   - Residual RL and the benchmark:
       - Baselines (train, evaluate, benchmark, Ray): baselines.md
       - "Benchmark v1: results": benchmark.md
+      - "Benchmark v0 (history)": benchmark-v0.md
   - Performance:
       - Threads, processes, compile, rendering: performance.md
       - The kernel's speed: kernel-performance.md
