@@ -55,8 +55,9 @@ __all__ = [
 #: Action modes: the core's one table (:data:`~auv_formation_env.core.MODES`, name -> code).
 ACTION_MODES = MODES
 OBS_BOUND = 10.0
-#: Layout of an observation (the env classes' tables, tests/test_docs.py): the AUV's own part, offsets of its blocks and
-#: its length ``OWN``; then ``K`` neighbour slots of ``SLOT`` numbers, offsets within a slot.
+#: Layout of an observation (the env classes' tables, held to the code by tests/test_docs.py):
+#: the AUV's own part, offsets of its blocks and its length ``OWN``; then ``K`` neighbour slots
+#: of ``SLOT`` numbers, offsets within a slot.
 OB_TRIG, OB_U, OB_NU, OB_ERR, OB_UP, OB_LO, OB_W1, OB_UREF = 0, 4, 5, 9, 12, 15, 18, 21
 OWN = 24
 SL_POS, SL_VEL, SL_AGE, SL_USED = 0, 3, 6, 7
