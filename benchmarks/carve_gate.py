@@ -231,13 +231,13 @@ def timing(repeat: int) -> dict:
     sim.advance(1)
     res["first_call_s"] = time.perf_counter() - t0
     cases = {
-        "paper B=64 ppc": (paper(), ControllerConfig(), 64, 300),
-        "paper B=64 guarded": (paper(), ControllerConfig.guarded(), 64, 300),
+        "paper B=64 ppc": (paper(), ControllerConfig(), 64, 1000),
+        "paper B=64 guarded": (paper(), ControllerConfig.guarded(), 64, 1000),
         "n16 tree B=64 ppc": (
             generate(16, shape="wedge", graph="tree", delay=0.5, delay_amplitude=0.1),
             ControllerConfig(),
             64,
-            100,
+            300,
         ),
     }
     for name, (sc, ctl, b, n) in cases.items():
@@ -261,7 +261,7 @@ def _sub(tree: str, what: str, env: dict | None = None, args: tuple = ()) -> dic
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def gate(a: str, b: str, rounds: int, repeat: int, skip_digests: bool) -> int:
+def gate(a: str, b: str, rounds: int, repeat: int, skip_digests: bool, threads: int) -> int:
     ok = True
     if not skip_digests:
         da, db = _sub(a, "digests"), _sub(b, "digests")
@@ -274,14 +274,19 @@ def gate(a: str, b: str, rounds: int, repeat: int, skip_digests: bool) -> int:
     for r in range(rounds):
         for tree in (a, b):
             with tempfile.TemporaryDirectory(prefix="carve-gate-cache-") as cache:
-                t = _sub(tree, "timing", {"NUMBA_CACHE_DIR": cache}, ("--repeat", str(repeat)))
+                env = {"NUMBA_CACHE_DIR": cache, "NUMBA_NUM_THREADS": str(threads)}
+                t = _sub(tree, "timing", env, ("--repeat", str(repeat)))
             runs[tree].append(t)
             print(
                 f"round {r + 1} {'A' if tree == a else 'B'}: "
                 + ", ".join(f"{k} {v:.1f}" for k, v in t.items()),
                 flush=True,
             )
-    print(f"\nA = {a}, B = {b}; {rounds} rounds interleaved A, B, A, B, ...")
+    print(
+        f"\nA = {a}, B = {b}; {rounds} rounds interleaved A, B, A, B, ...; each a fresh process "
+        f"with an empty numba cache, {threads} numba thread(s); ns per agent-step: best of "
+        f"{repeat}; the table gives the median over the rounds"
+    )
     print(f"{'':28s} {'A median':>10s} {'B median':>10s} {'B/A':>7s}  (A runs; B runs)")
     for k in runs[a][0]:
         va = [t[k] for t in runs[a]]
@@ -303,13 +308,14 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("digests")
     d.add_argument("--out", type=Path)
     t = sub.add_parser("timing")
-    t.add_argument("--repeat", type=int, default=5)
+    t.add_argument("--repeat", type=int, default=7)
     g = sub.add_parser("gate")
     g.add_argument("--a", required=True)
     g.add_argument("--b", required=True)
     g.add_argument("--rounds", type=int, default=2)
-    g.add_argument("--repeat", type=int, default=5)
+    g.add_argument("--repeat", type=int, default=7)
     g.add_argument("--skip-digests", action="store_true")
+    g.add_argument("--threads", type=int, default=1, help="numba threads of the timed runs")
     ns = ap.parse_args(argv)
     if ns.cmd == "digests":
         res = digests()
@@ -320,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     if ns.cmd == "timing":
         print(json.dumps(timing(ns.repeat)))
         return 0
-    return gate(ns.a, ns.b, ns.rounds, ns.repeat, ns.skip_digests)
+    return gate(ns.a, ns.b, ns.rounds, ns.repeat, ns.skip_digests, ns.threads)
 
 
 if __name__ == "__main__":

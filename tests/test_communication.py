@@ -310,3 +310,39 @@ def test_receivers_start_with_the_acoustic_delay_at_rest():
         tau0 = 0.25 + np.linalg.norm(x0[i, :3] - x0[j, :3]) / 300.0
         assert sim.o_age[0, lk] == pytest.approx(tau0, rel=1e-14)
         assert sim.r_send[0, lk, sim.r_newest[0, lk]] == -sim.o_age[0, lk]
+
+
+def test_prestart_packets_follow_the_delay_at_rest_until_the_first_real_packet():
+    """Before the first real packet arrives, the kernel's pre-start packets (sent on the send
+    grid at t - tau(t) < 0) set the newest sample's send time: max(-tau(0), floor((t - tau) /
+    period) period), tau the delay at rest of `delay_at_rest` (the pre-start history's)."""
+    from auv_formation_env import scenario as scn
+    from auv_formation_env.core import Simulation
+    from auv_formation_env.estimators import EstimatorConfig
+
+    base = scn.paper()
+    for delay in (
+        DelayModel(model="acoustic", sound_speed=60.0, processing=0.35, jitter=0.1),
+        DelayModel.harmonic(TAU_A),
+    ):
+        link = LinkConfig(delay, period=0.05)
+        sc = base.replace(links=tuple(None if j == 0 else link for _, j in base.graph.edges))
+        sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"))
+        per_t = link.period_steps(sim.dt) * sim.dt
+        expect = sim.n_send[0].copy()
+        checked = 0
+        for _ in range(60):
+            sim.advance(1)
+            t = sim.t
+            for lk in range(sim.n_links):
+                if sim.n_send[0, lk] >= 0.0:
+                    continue  # a real packet has arrived
+                i, j = int(sim.link_recv[lk]), int(sim.link_send[lk])
+                tau = cm.delay_at_rest(sim.lrow, sim.lsig, sim.x0, 0, lk, i, j, t)
+                sv = math.floor((t - tau) / per_t + 1e-9) * per_t
+                if expect[lk] < sv < 0.0:
+                    expect[lk] = sv
+                assert sim.n_send[0, lk] == pytest.approx(expect[lk], abs=1e-12)
+                assert sim.o_age[0, lk] == pytest.approx(t - expect[lk], abs=1e-12)
+                checked += 1
+        assert checked > 100 and np.all(expect > sim.n_send[0] - 1.0)

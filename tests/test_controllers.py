@@ -190,3 +190,42 @@ def test_kernel_codes_are_the_tables():
     )
     packed = ControllerConfig(startup="hold", funnel_start="first_message").to_array()
     assert packed[cn.C_HOLD] == cn.SU_HOLD and packed[cn.C_START] == cn.FS_FIRST_MESSAGE
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(
+    nu=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5),
+    theta=st.floats(-1.4, 1.4),
+    lin=st.lists(st.floats(0.0, 50.0), min_size=5, max_size=5),
+)
+def test_control_laws_c_d_g_are_the_plants(nu, theta, lin):
+    """The C* nu*, D* nu* and g* that control_finish writes out (eq. 27) are the plant's rows
+    u, q, r of eq. (2) (dynamics._deriv): with W1 = 0 (no feedback), W2 = 0 (zeta_0 = nu*), no
+    differentiator rate and alpha = 1, the command is -M* times the unforced acceleration."""
+    import math
+
+    import numba as nb
+
+    from auv_formation_env import controllers as cn
+    from auv_formation_env import dynamics as dyn
+
+    @nb.njit
+    def finish(ctl, x, prm, cs):
+        u = np.empty(3)
+        info = np.empty((1, cn.N_INFO))
+        th, ps = x[0, 0, dyn.IX_THETA], x[0, 0, dyn.IX_PSI]
+        cn.control_finish(
+            ctl, x, prm, 0, 0, math.cos(th), math.sin(th), math.cos(ps), math.sin(ps),
+            np.ones(3), 1.0, 0.0, u, info, cs,
+        )  # fmt: skip
+        return u
+
+    p = dyn.VehicleParams(linear_damping=tuple(lin), gm_l=0.3)
+    x = np.concatenate([[1.0, 2.0, 3.0, theta, 0.4], nu])
+    cs = np.zeros(cn.CS_SIZE)
+    cs[cn.CS_Z0 : cn.CS_Z0 + 3] = x[[dyn.IX_U, dyn.IX_Q, dyn.IX_R]]
+    u = finish(ControllerConfig().to_array(), x[None, None], p.to_array()[None, None], cs)
+    acc = dyn.rhs_batch(x, np.zeros(3), np.zeros(5), p)[[dyn.IX_U, dyn.IX_Q, dyn.IX_R]]
+    m_star = np.array([p.m11, p.m_q, p.m_r])
+    scale = 1.0 + np.abs(m_star * acc).max()
+    np.testing.assert_allclose(u, -m_star * acc, rtol=1e-12, atol=1e-12 * scale)

@@ -77,10 +77,13 @@ def test_held_metrics_equal_the_plain_ones_without_a_divergence_and_charge_one_o
     m = summarize(sim)
     held = mt.held_metrics(sim, 0, m, sim.o_err[0], 10.0)
     assert held == {"iae_held": m["iae"], "funnel_exit_steps_held": m["funnel_exit_steps_total"]}
-    # as if it had frozen at 2 s with a 1 m error on x: charged to the 10 s horizon
+    # as if it had frozen at 2 s with a 100 m error on x: charged to the 10 s horizon, outside
+    # the funnel at each of the 800 remaining steps of every AUV; a zero error never is
     err = np.zeros((sim.n_auv, 3))
-    err[:, 0] = 1.0
+    err[:, 0] = 100.0
     held = mt.held_metrics(sim, 0, {**m, "diverged": True}, err, 10.0)
-    assert held["iae_held"]["x"] == pytest.approx(m["iae"]["x"] + 8.0 * sim.n_auv)
+    assert held["iae_held"]["x"] == pytest.approx(m["iae"]["x"] + 800.0 * sim.n_auv)
     assert held["iae_held"]["y"] == m["iae"]["y"]
-    assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"]  # 1 m is inside
+    assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"] + 800 * sim.n_auv
+    held = mt.held_metrics(sim, 0, {**m, "diverged": True}, 0.0 * err, 10.0)
+    assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"]
