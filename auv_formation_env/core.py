@@ -92,6 +92,7 @@ from .estimators import (
 )
 from .faults import actuator_faults, pack_faults
 from .formation import error, references
+from .kernel_options import KERNEL_FP
 from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
     A_EXIT,
     A_IAE,
@@ -289,7 +290,7 @@ def _diverged(x, b, i):
 # the order of every sum (reassoc is off): fused multiply-adds, reciprocal multiplication, no
 # signed zeros. 14 % faster on one thread; results move in the last digits (paper run: IAE equal
 # to 7 digits, input total variation to 4-5), and stay bit for bit reproducible on one machine.
-@nb.njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+@nb.njit(cache=True, parallel=True, **KERNEL_FP)
 def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
     """Advance the active formations ``n_iter`` steps (phase B, then phase A at the new time;
     the module docstring), or with ``prepare`` run phase A once at the current step.

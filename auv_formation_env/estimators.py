@@ -65,6 +65,7 @@ from .dynamics import (
     position_rate,
     rotate_by,
 )
+from .kernel_options import KERNEL_FP
 
 __all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast", "estimate_link"]
 
@@ -606,7 +607,9 @@ def pose_forecast(
     etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
 
 
-@nb.njit(cache=True, inline="always")
+# not inlined into the kernel (its largest phase: inlined, it made the kernel's parallel passes
+# 25 % slower to compile), compiled under the kernel's floating-point options instead
+@nb.njit(cache=True, **KERNEL_FP)
 def estimate_link(
     est: np.ndarray,
     b: int,
@@ -679,7 +682,9 @@ def estimate_link(
         p_ord = beta.shape[3]
         use_aic = est[E_SEL] == OS_AIC
         s_new = r_send[b, lk, nw]
-        sigma = (t - s_new) / n_fc
+        # the reciprocal multiplication that the inlined division by the loop-invariant n_fc
+        # compiled to (fastmath arcp: LLVM hoists 1 / n_fc out of the kernel's loops)
+        sigma = (t - s_new) * (1.0 / n_fc)
         nv = r_n[b, lk]
         rsize = r_send.shape[2]
         kinematic = est[E_MODEL] == EM_KINEMATIC
