@@ -607,9 +607,48 @@ def pose_forecast(
     etrig[lk, 0], etrig[lk, 1], etrig[lk, 2], etrig[lk, 3] = ct, st, cp, sp
 
 
-# not inlined into the kernel (its largest phase: inlined, it made the kernel's parallel passes
-# 25 % slower to compile), compiled under the kernel's floating-point options instead
+# called, not inlined: it runs once a second per link and only with Akaike selection, and
+# inlined, its IR made the kernel's parallel passes slower to compile; compiled under the
+# kernel's floating-point options
 @nb.njit(cache=True, **KERNEL_FP)
+def aic_reselect(
+    est: np.ndarray,
+    r_state: np.ndarray,
+    r_send: np.ndarray,
+    b: int,
+    lk: int,
+    nw: int,
+    nv: int,
+    s_new: float,
+    sigma: float,
+    c_first: int,
+    beta: np.ndarray,
+    qbeta: np.ndarray,
+    p_sel: np.ndarray,
+    ga: np.ndarray,
+    gia: np.ndarray,
+    gfa: np.ndarray,
+) -> None:
+    """Akaike re-selection of each component's AR order ``p_sel[b, lk, c]`` (:func:`aic_order`)
+    of link ``lk`` of formation ``b`` on the RSIOP grid ``s_new - m sigma`` of its received
+    history ``r_state, r_send`` (newest ``nw``, ``nv`` valid): the coefficients above a
+    component's new order are zeroed. Scratch: ``ga (10, M)``, ``gia, gfa (M,)``."""
+    p_ord = beta.shape[3]
+    grid_weights(r_send, b, lk, nw, nv, r_send.shape[2], s_new, sigma, gia, gfa)
+    resample(r_state, b, lk, c_first, gia, gfa, ga)
+    aic_w = int(est[E_AICW])
+    n_aic = ga.shape[1]
+    for c in range(c_first, N_STATE):
+        for mm in range(n_aic - 1):
+            ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
+        pn = aic_order(ga[c], p_ord, aic_w)
+        for mm in range(pn, p_ord):
+            beta[b, lk, c, mm] = 0.0
+            qbeta[b, lk, c, mm] = 0.0
+        p_sel[b, lk, c] = pn
+
+
+@nb.njit(cache=True, inline="always")
 def estimate_link(
     est: np.ndarray,
     b: int,
@@ -682,27 +721,16 @@ def estimate_link(
         p_ord = beta.shape[3]
         use_aic = est[E_SEL] == OS_AIC
         s_new = r_send[b, lk, nw]
-        # the reciprocal multiplication that the inlined division by the loop-invariant n_fc
-        # compiled to (fastmath arcp: LLVM hoists 1 / n_fc out of the kernel's loops)
-        sigma = (t - s_new) * (1.0 / n_fc)
+        sigma = (t - s_new) / n_fc
         nv = r_n[b, lk]
         rsize = r_send.shape[2]
         kinematic = est[E_MODEL] == EM_KINEMATIC
         c_first = IX_U if kinematic else 0
         if use_aic and aic_now:
-            # Akaike re-selection of each component's order on the same grid
-            grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gia, gfa)
-            resample(r_state, b, lk, c_first, gia, gfa, ga)
-            aic_w = int(est[E_AICW])
-            n_aic = ga.shape[1]
-            for c in range(c_first, N_STATE):
-                for mm in range(n_aic - 1):
-                    ga[c, mm] = ga[c, mm] - ga[c, mm + 1]  # increments, newest first
-                pn = aic_order(ga[c], p_ord, aic_w)
-                for mm in range(pn, p_ord):
-                    beta[b, lk, c, mm] = 0.0
-                    qbeta[b, lk, c, mm] = 0.0
-                p_sel[b, lk, c] = pn
+            aic_reselect(
+                est, r_state, r_send, b, lk, nw, nv, s_new, sigma, c_first, beta, qbeta, p_sel,
+                ga, gia, gfa,
+            )  # fmt: skip
         grid_weights(r_send, b, lk, nw, nv, rsize, s_new, sigma, gi, gf)
         resample(r_state, b, lk, c_first, gi, gf, g)
         for c in range(c_first, N_STATE):
