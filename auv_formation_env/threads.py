@@ -15,6 +15,12 @@ when the other cores are busy) below :data:`PARALLEL_FROM` formations, otherwise
 numba allows, capped by :func:`set_num_threads`. numba's own limit (``NUMBA_NUM_THREADS``, the
 number of cores by default) is respected. torch's thread count is never touched.
 
+**torch's threads.** numba's GNU OpenMP layer sets the calling thread's OpenMP thread count
+(the ``omp_set_num_threads`` value, which torch's CPU kernels read as well) to numba's count at
+every parallel launch, so on ``omp`` a kernel call would leave torch on numba's thread count
+(checked: ``torch.set_num_threads(1)``, one kernel call, ``torch.get_num_threads()`` gave 2).
+:func:`call_kernel` restores the calling thread's OpenMP count after each call on ``omp``.
+
 **Thread safety.** numba's ``workqueue`` layer aborts the process when two Python threads launch
 parallel regions at once; :func:`kernel_lock` serialises the kernel calls of a process, so envs
 stepped from several Python threads are safe (they take turns).
@@ -22,6 +28,7 @@ stepped from several Python threads are safe (they take turns).
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 import threading
@@ -203,13 +210,63 @@ def announce_done(what: str) -> None:
         )
 
 
+def _omp_layer_expected() -> bool:
+    """Whether this process's parallel kernels run (or will run) on GNU OpenMP."""
+    from numba.np.ufunc import parallel
+
+    if getattr(parallel, "_is_initialized", False):
+        try:
+            return numba.threading_layer() == "omp"
+        except ValueError:  # numba's threads not launched after all
+            return False
+    return numba.config.THREADING_LAYER == "omp"
+
+
+_gomp_funcs: list = []
+
+
+def _gomp():
+    """``(omp_get_max_threads, omp_set_num_threads)`` of the GNU OpenMP that numba's ``omp``
+    layer's calls go to (the process's global scope first, as the dynamic linker binds them,
+    then the layer's own library), or ``None`` when the layer is not ``omp`` or the lookup
+    fails."""
+    if not _omp_layer_expected():
+        return None
+    if not _gomp_funcs:
+        try:
+            from numba.np.ufunc import omppool
+
+            # the dynamic linker binds the layer's OpenMP calls to the process's global scope
+            # first (where torch puts its own GNU OpenMP), then to the layer's own dependencies
+            try:
+                lib = ctypes.CDLL(None)
+                get, put = lib.omp_get_max_threads, lib.omp_set_num_threads
+            except AttributeError:
+                lib = ctypes.CDLL(omppool.__file__)
+                get, put = lib.omp_get_max_threads, lib.omp_set_num_threads
+            get.restype, get.argtypes = ctypes.c_int, []
+            put.restype, put.argtypes = None, [ctypes.c_int]
+            _gomp_funcs.append((get, put))
+        except (ImportError, OSError, AttributeError):  # no omp layer in this numba build
+            _gomp_funcs.append(None)
+    return _gomp_funcs[0]
+
+
 def call_kernel(dispatcher, args: tuple, batch: int, what: str) -> object:
     """Call ``dispatcher(*args)`` for ``batch`` formations under the thread policy, announcing a
-    compile. Returns the dispatcher's result."""
+    compile, and leave the calling thread's OpenMP thread count (torch's, module docstring) as
+    it was. Returns the dispatcher's result."""
     if not dispatcher.overloads:
         announce_compile(dispatcher, args, what)
-    with kernel_threads(batch):
-        out = dispatcher(*args)
+    gomp = _gomp()
+    with _lock:  # reentrant: kernel_threads takes it again
+        before = gomp[0]() if gomp else None
+        try:
+            with kernel_threads(batch):
+                out = dispatcher(*args)
+        finally:
+            if before is not None:
+                gomp[1](before)
     if _announced:
         announce_done(what)
     return out

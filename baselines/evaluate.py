@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -187,6 +189,26 @@ def held_exit_steps(sim: Any, b: int, err: np.ndarray, horizon: float) -> int:
     return int(np.count_nonzero((e >= width[..., 0]) | (e <= -width[..., 1])))
 
 
+@contextmanager
+def policy_threads(model: Any) -> Iterator[None]:
+    """Run the body with torch on one thread when ``model`` is a learned policy, restoring
+    torch's thread count afterwards. The policies are small MLPs evaluated on one batch per
+    control step: torch's parallel regions cost more than they give there, and when the other
+    core is busy they wait for a descheduled thread (measured on the ``n8`` tier, 50 episodes of
+    30 s beside a loaded machine: 34 s of torch time on 2 threads, 0.2 s on one)."""
+    if model is None:
+        yield
+        return
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
 def _ci95(values: np.ndarray) -> float:
     """Half-width of the 95 % confidence interval of the mean (Student t)."""
     n = values.size
@@ -288,23 +310,24 @@ def evaluate(
     last_err = np.zeros((b, n, 3))  # last finite true error of each formation [m]
     zero = np.zeros((b, n, 3))
     traces, funnel = [], []
-    for _ in range(core.max_steps):
-        if model is None:
-            act = zero
-        else:
-            act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
-            act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
-        r = core.step(act)
-        obs = r.obs
-        returns += np.where(alive, r.reward.mean(axis=1), 0.0)
-        cost += np.where(alive, r.info["cost"].sum(axis=1), 0.0)
-        err = r.info["true_error"]
-        fin = alive & np.isfinite(err).all(axis=(1, 2))
-        last_err[fin] = err[fin]
-        alive &= ~r.terminated
-        if record:
-            traces.append(err.copy())
-            funnel.append(np.stack([r.info["funnel_upper"], r.info["funnel_lower"]], axis=-1))
+    with policy_threads(model):
+        for _ in range(core.max_steps):
+            if model is None:
+                act = zero
+            else:
+                act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
+                act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
+            r = core.step(act)
+            obs = r.obs
+            returns += np.where(alive, r.reward.mean(axis=1), 0.0)
+            cost += np.where(alive, r.info["cost"].sum(axis=1), 0.0)
+            err = r.info["true_error"]
+            fin = alive & np.isfinite(err).all(axis=(1, 2))
+            last_err[fin] = err[fin]
+            alive &= ~r.terminated
+            if record:
+                traces.append(err.copy())
+                funnel.append(np.stack([r.info["funnel_upper"], r.info["funnel_lower"]], axis=-1))
     rows = []
     horizon_s = core.max_steps * core.control_period
     for k in range(b):

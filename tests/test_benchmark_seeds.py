@@ -120,3 +120,23 @@ def test_a_seed_group_gives_per_seed_rows_and_their_aggregate(tmp_path):
     saved = json.loads((tmp_path / "b" / "results.json").read_text())
     assert {r["policy"] for r in saved} >= {"residual RL: grp (2 seeds)"}
     assert all("gap_closed" in r for r in saved if r["training_seeds"] > 0)
+
+
+def test_policy_threads_runs_the_policy_on_one_torch_thread_and_restores():
+    import torch
+
+    from baselines.evaluate import policy_threads
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with policy_threads(object()):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with policy_threads(None):  # a reference controller: torch untouched
+            assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError), policy_threads(object()):
+            raise RuntimeError("a failing episode")
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(old)

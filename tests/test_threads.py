@@ -207,3 +207,30 @@ def test_console_script_uses_the_fast_layer_and_main_does_not():
     r = _run(code.format(fn="main"))
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "workqueue"
+
+
+@pytest.mark.parametrize("layer", ["omp", "workqueue"])
+def test_kernel_calls_leave_torchs_thread_count_alone(layer):
+    """numba's omp layer sets the calling thread's OpenMP count at each launch (torch reads the
+    same count); call_kernel restores it, for one-thread and all-thread batches."""
+    pytest.importorskip("torch")
+    # torch has run (and read its count) before numba's first contact, the kernel call (as in
+    # an env): that is when numba's start of its threads changed torch's count (checked)
+    code = (
+        "import torch\ntorch.set_num_threads(1)\ntorch.tanh(torch.ones(4))\n"
+        "assert torch.get_num_threads() == 1\nimport auv_formation_env\n"
+        "from auv_formation_env import threads\n"
+        + _PAR.replace("f(np.ones(1000))", "")
+        + "seen = []\n"
+        "for batch in (1, 1000, 1):\n"
+        "    threads.call_kernel(f, (np.ones(1000),), batch, 'test')\n"
+        "    seen.append(torch.get_num_threads())\n"
+        "torch.set_num_threads(2)\n"
+        "threads.call_kernel(f, (np.ones(1000),), 1, 'test')\n"
+        "seen.append(torch.get_num_threads())\n"
+        "print(numba.threading_layer(), seen)\n"
+    )
+    r = _run(code, NUMBA_THREADING_LAYER=layer)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[0] == layer
+    assert r.stdout.strip().endswith("[1, 1, 1, 2]"), r.stdout
