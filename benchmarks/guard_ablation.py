@@ -5,7 +5,9 @@ each guard alone, all guards), runs PPC + RSIOP with that variant and prints a m
 the diverged episodes, the mean and IQM held IAE [m s], the fraction of AUV-time inside the
 funnel, the success rate and the funnel recoveries per episode.
 
-Run: ``python benchmarks/guard_ablation.py [--episodes 20] [--horizon 300]``.
+Run: ``python benchmarks/guard_ablation.py [--episodes 20] [--horizon 300] [--variants NAME ...]``
+(``--variants``: a subset of the variants, e.g. ``"all guards (default)" "all guards + start-up
+hold"``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,10 @@ VARIANTS = {
     "funnel recovery only": dict(theta_max=None, antiwindup=False),
     "anti-windup only": dict(theta_max=None, recovery=False),
     "all guards (default)": {},
+}
+#: Variants of the whole controller beside the guards (``ControllerConfig.guarded(**kw)``).
+CONTROLLER_VARIANTS = {
+    "all guards + start-up hold": dict(startup="hold"),
 }
 
 
@@ -69,6 +75,12 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20, help="test episodes per tier")
     p.add_argument("--horizon", type=float, default=300.0, help="episode length [s]")
     p.add_argument("--tiers", default=None, help="comma-separated tiers (default: all)")
+    p.add_argument(
+        "--variants",
+        nargs="*",
+        default=None,
+        help=f"variants (default: all): {', '.join([*VARIANTS, *CONTROLLER_VARIANTS])}",
+    )
     args = p.parse_args()
     from auv_formation_env.controllers import ControllerConfig, Guards
     from baselines.benchmark import TIERS
@@ -81,11 +93,20 @@ def main() -> None:
         "| recoveries |"
     )
     print("|---|---|---|---|---|---|---|---|")
+    variants = {
+        label: ControllerConfig() if kw is None else ControllerConfig.guarded(guards=Guards(**kw))
+        for label, kw in VARIANTS.items()
+    }
+    variants.update(
+        {label: ControllerConfig.guarded(**kw) for label, kw in CONTROLLER_VARIANTS.items()}
+    )
+    if args.variants:
+        unknown = sorted(set(args.variants) - set(variants))
+        if unknown:
+            p.error(f"unknown variants {unknown}; choose from {list(variants)}")
+        variants = {k: v for k, v in variants.items() if k in args.variants}
     for name in names:
-        for label, kw in VARIANTS.items():
-            ctl = (
-                ControllerConfig() if kw is None else ControllerConfig.guarded(guards=Guards(**kw))
-            )
+        for label, ctl in variants.items():
             r = run_tier(TIERS[name], ctl, args.episodes, args.horizon)
             print(
                 f"| {name} | {label} | {r['diverged']}/{args.episodes} | {r['held_mean']:.1f} "
