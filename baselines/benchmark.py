@@ -626,8 +626,8 @@ def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
 def main(argv=None, prog: str = "benchmark") -> int:
     args = build_parser(prog).parse_args(argv)
     policies = None
-    if args.policy:
-        policies = list(CONTROLLER_POLICIES) + list(args.policy)
+    if args.policy:  # the reference rows, then the named policies (each once)
+        policies = list(dict.fromkeys([*CONTROLLER_POLICIES, *args.policy]))
     run_benchmark(
         args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address,
         allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings,

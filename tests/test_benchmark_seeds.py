@@ -140,3 +140,10 @@ def test_policy_threads_runs_the_policy_on_one_torch_thread_and_restores():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(old)
+
+
+def test_naming_a_reference_row_with_policy_does_not_duplicate_it(tmp_path, monkeypatch):
+    seen = []
+    monkeypatch.setattr(bm, "run_benchmark", lambda suite, policies, *a, **k: seen.append(policies))
+    assert bm.main(["--suite", "quick", "--out", str(tmp_path), "--policy", "ppc-guarded"]) == 0
+    assert seen == [list(bm.CONTROLLER_POLICIES)]
