@@ -181,8 +181,10 @@ def test_sigint_during_reproduce_exits_130_with_one_line(tmp_path):
     )  # fmt: skip
     deadline = time.time() + 120
     while not any(out.glob(".incomplete-*")) and time.time() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)
+        time.sleep(0.02)
+    # at once: with the kernels cached, the whole reproduction (runs and figures) can finish
+    # within a second of its output set appearing (it did in CI), and then there is nothing
+    # left to interrupt
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
