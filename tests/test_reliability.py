@@ -174,17 +174,18 @@ def test_sigint_during_reproduce_exits_130_with_one_line(tmp_path):
     import time
 
     out = tmp_path / "out"
+    # the child gets the default SIGINT disposition: a test suite started in the background of a
+    # non-interactive shell inherits SIGINT ignored, Python then installs no KeyboardInterrupt
+    # handler, and the reproduction runs to the end (exit 0: seen when CI ran that way)
     proc = subprocess.Popen(
         [sys.executable, "-m", "auv_formation_env.cli", "reproduce", "--out", str(out),
          "--horizon", "300", "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     deadline = time.time() + 120
     while not any(out.glob(".incomplete-*")) and time.time() < deadline:
         time.sleep(0.02)
-    # at once: with the kernels cached, the whole reproduction (runs and figures) can finish
-    # within a second of its output set appearing (it did in CI), and then there is nothing
-    # left to interrupt
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
