@@ -393,8 +393,9 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
 
 #: Revision of what a cell stores (3: ``iae_held_total``, ``funnel_exit_steps_held``; 4: the
 #: guarded reference, success, funnel fractions, recoveries, bootstrap aggregates; 5: every
-#: metric per episode, for the aggregates over training seeds); older cells are recomputed.
-CELL_METRICS = 5
+#: metric per episode, for the aggregates over training seeds; 6: a learned policy's key without
+#: its path); older cells are recomputed.
+CELL_METRICS = 6
 
 
 def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
@@ -408,6 +409,9 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
     pol = policy_digest(policy, config)
     ident = policy
     if "sha256" in pol:
+        # a learned policy is its content, not the path it was named by (an absolute and a
+        # relative path to one file share the cell file, so they must share the key)
+        pol = {k: v for k, v in pol.items() if k != "name"}
         both = (pol["sha256"] + str(pol["config_sha256"])).encode()
         ident = f"{Path(policy).parent.name}-{hashlib.sha256(both).hexdigest()[:16]}"
     return {

@@ -147,3 +147,22 @@ def test_naming_a_reference_row_with_policy_does_not_duplicate_it(tmp_path, monk
     monkeypatch.setattr(bm, "run_benchmark", lambda suite, policies, *a, **k: seen.append(policies))
     assert bm.main(["--suite", "quick", "--out", str(tmp_path), "--policy", "ppc-guarded"]) == 0
     assert seen == [list(bm.CONTROLLER_POLICIES)]
+
+
+def test_a_policy_named_by_another_path_reuses_its_cells(tmp_path, monkeypatch):
+    import os
+
+    pol = tmp_path / "pol"
+    pol.mkdir()
+    for name in ("model.zip", "config.json"):
+        shutil.copy(bm.SHIPPED_POLICY.parent / name, pol / name)
+    kw = dict(out=tmp_path / "b", episodes=1, horizon=1.0)
+    bm.run_benchmark("quick", policies=[str(pol / "model.zip")], **kw)
+
+    def fail(*a, **k):
+        raise AssertionError("recomputed")
+
+    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.chdir(tmp_path)
+    assert not os.path.isabs("pol/model.zip")
+    bm.run_benchmark("quick", policies=["pol/model.zip"], **kw)  # same file: cells reused
