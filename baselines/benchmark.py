@@ -295,7 +295,7 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
     :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
     highest per-seed mean and IQM."""
     from .evaluate import _ci95
-    from .stats import aggregate, iqm
+    from .stats import iqm
 
     n_ep = {m["episodes"] for m in members}
     if len(n_ep) != 1:
@@ -307,14 +307,7 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
         mat = np.array([m["per_episode"][k] for m in members], dtype=float).T  # (episodes, seeds)
         summary[k] = {"mean": float(mat.mean()), "ci95": _ci95(mat.ravel())}
         if k in AGGREGATED:
-            agg = aggregate(mat)
-            summary[k].update(
-                median=agg["median"]["value"],
-                iqm=agg["iqm"]["value"],
-                mean_ci95=agg["mean"]["ci95"],
-                median_ci95=agg["median"]["ci95"],
-                iqm_ci95=agg["iqm"]["ci95"],
-            )
+            summary[k].update(_aggregate_fields(mat))
             means = mat.mean(axis=0)
             iqms = [iqm(col) for col in mat.T]
             spread[k] = {
@@ -376,19 +369,26 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
     """The evaluation's summary (``mean``, ``ci95`` half-width per metric) plus, for
     :data:`AGGREGATED`, ``median``, ``iqm`` and their 95 % stratified-bootstrap intervals
     ``mean_ci95``, ``median_ci95``, ``iqm_ci95`` (:func:`baselines.stats.aggregate`)."""
-    from .stats import aggregate
 
     out = {k: dict(v) for k, v in res["summary"].items()}
     for key in AGGREGATED:
-        agg = aggregate(np.array(_per_episode(res, key)))
-        out[key].update(
-            median=agg["median"]["value"],
-            iqm=agg["iqm"]["value"],
-            mean_ci95=agg["mean"]["ci95"],
-            median_ci95=agg["median"]["ci95"],
-            iqm_ci95=agg["iqm"]["ci95"],
-        )
+        out[key].update(_aggregate_fields(np.array(_per_episode(res, key))))
     return out
+
+
+def _aggregate_fields(scores: np.ndarray) -> dict[str, Any]:
+    """``median``, ``iqm`` and the 95 % intervals ``mean_ci95``, ``median_ci95``, ``iqm_ci95``
+    of ``scores`` (``(runs,)`` or ``(runs, strata)``, :func:`baselines.stats.aggregate`)."""
+    from .stats import aggregate
+
+    agg = aggregate(scores)
+    return {
+        "median": agg["median"]["value"],
+        "iqm": agg["iqm"]["value"],
+        "mean_ci95": agg["mean"]["ci95"],
+        "median_ci95": agg["median"]["ci95"],
+        "iqm_ci95": agg["iqm"]["ci95"],
+    }
 
 
 #: Revision of what a cell stores (3: ``iae_held_total``, ``funnel_exit_steps_held``; 4: the
