@@ -100,14 +100,20 @@ class RewardConfig:
         w_error: weight of the funnel-normalised squared error, >= 0.
         w_effort: weight of the squared normalised action (residual effort), >= 0.
         exit_penalty: penalty when the true error is on or outside the funnel, >= 0.
+        w_abs: weight of the sum over the three axes of the absolute true error [1/m], >= 0:
+            the integrand of the benchmark's IAE, unnormalised and unclipped, so that it still
+            ranks errors far outside the funnel (where the first term is clipped) and during
+            the wide-funnel transient (where it is small). 0 by default (the v0 and v1 envs'
+            reward).
     """
 
     w_error: float = 1.0
     w_effort: float = 0.1
     exit_penalty: float = 10.0
+    w_abs: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("w_error", "w_effort", "exit_penalty"):
+        for name in ("w_error", "w_effort", "exit_penalty", "w_abs"):
             v = getattr(self, name)
             if not is_nonnegative(v):
                 raise ValueError(f"reward '{name}' must be a finite number >= 0, got {v!r}")
@@ -212,7 +218,9 @@ def _apply_action(a, mode, authority, u_max, last, u_ext, acc, sat0):
 
 
 @nb.njit(cache=True)
-def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w_x, rew, out, pred):
+def _rewards(
+    err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w_x, w_abs, rew, out, pred
+):
     """Reward (module docstring), funnel-exit flags and mean position-prediction error of each
     AUV's incoming links, in one pass: ``rew, pred (B, N)`` float, ``out (B, N)`` bool."""
     n_b, n_auv = err.shape[0], err.shape[1]
@@ -224,6 +232,7 @@ def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w
         for i in range(n_auv):
             ec = 0.0
             ea = 0.0
+            eabs = 0.0
             outside = False
             for c in range(3):
                 e = err[b, i, c]
@@ -232,9 +241,12 @@ def _rewards(err, fun, status, action, x, est, link_send, link_recv, w_e, w_a, w
                     outside = True
                 z = e / (up if e >= 0.0 else lo)
                 ec += min(z * z, 4.0)
+                eabs += abs(e)
                 ea += action[b, i, c] * action[b, i, c]
             out[b, i] = outside
             r = -w_e * (ec / 3.0) - w_a * (ea / 3.0) - w_x * (1.0 if outside else 0.0)
+            if w_abs != 0.0:  # (a zero weight leaves the v0/v1 reward's bits untouched)
+                r -= w_abs * eabs
             rew[b, i] = -w_x * 10.0 if status[b] >= 0 else r
             pred[b, i] = 0.0
         for lk in range(n_links):
@@ -511,7 +523,7 @@ class FormationCore:
         n_faults = np.empty(nb_, dtype=np.int64)
         _rewards(
             e, s.o_fun, s.status, self._last_action, s.x, s.o_est, s.link_send, s.link_recv,
-            rc.w_error, rc.w_effort, rc.exit_penalty, reward, outside, pred,
+            rc.w_error, rc.w_effort, rc.exit_penalty, rc.w_abs, reward, outside, pred,
         )  # fmt: skip
         _step_stats(s.acc, sat0, self.n_sub, s.faults, s.kb, s.dt, sat, n_faults)
         terminated = diverged.copy()
@@ -554,7 +566,7 @@ class FormationCore:
         pred = np.empty((nb_, n))
         _rewards(
             s.o_err, s.o_fun, s.status, np.zeros((nb_, n, 3)), s.x, s.o_est, s.link_send,
-            s.link_recv, rc.w_error, rc.w_effort, rc.exit_penalty, np.empty((nb_, n)),
+            s.link_recv, rc.w_error, rc.w_effort, rc.exit_penalty, rc.w_abs, np.empty((nb_, n)),
             np.empty((nb_, n), dtype=np.bool_), pred,
         )  # fmt: skip
         zero = np.zeros((nb_, n))

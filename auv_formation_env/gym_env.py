@@ -303,11 +303,12 @@ class FormationEnv(_GymBase):
     r = - w_error * mean_c min((e_c / rho_c)^2, 4)
         - w_effort * mean_c a_c^2
         - exit_penalty * [e on or outside the funnel on any axis]
+        - w_abs * sum_c |e_c|
     ```
 
     and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
     (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
-    exit_penalty=10)`.
+    exit_penalty=10, w_abs=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
 
     ## Infos
 
@@ -472,11 +473,12 @@ class FormationSingleEnv(_GymBase):
     r = - w_error * mean_c min((e_c / rho_c)^2, 4)
         - w_effort * mean_c a_c^2
         - exit_penalty * [e on or outside the funnel on any axis]
+        - w_abs * sum_c |e_c|
     ```
 
     and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
     (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
-    exit_penalty=10)`.
+    exit_penalty=10, w_abs=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
 
     ## Infos
 

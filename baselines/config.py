@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -76,6 +77,13 @@ class TrainConfig:
         reference: the reference controller the residual rides on: ``"guarded"`` (PPC +
             RSIOP with :class:`~auv_formation_env.controllers.Guards`, the v1 default) or
             ``"paper"`` (the paper's PPC + RSIOP; configs saved before it existed mean this).
+        reward_error: ``RewardConfig.w_error`` of the training env (funnel-normalised squared
+            error, clipped at 4).
+        reward_effort: ``RewardConfig.w_effort`` (squared normalised residual).
+        reward_exit: ``RewardConfig.exit_penalty`` (per AUV-period on or outside the funnel).
+        reward_abs: ``RewardConfig.w_abs`` [1/m] (sum of the absolute true error: the IAE's
+            integrand). The defaults of the four are the envs' reward; configs saved before
+            these fields existed mean them.
         run_id: the run's identity (set by :func:`baselines.train.train`: a fresh run draws
             one, a resumed run keeps its own); every checkpoint carries it, and ``--resume
             auto`` only resumes checkpoints of the run in ``out``.
@@ -106,6 +114,10 @@ class TrainConfig:
     learning_starts: int = 5_000
     train_freq: int = 1
     reference: str = "guarded"
+    reward_error: float = 1.0
+    reward_effort: float = 0.1
+    reward_exit: float = 10.0
+    reward_abs: float = 0.0
     run_id: str | None = None
 
     def __post_init__(self) -> None:
@@ -123,6 +135,22 @@ class TrainConfig:
             raise ValueError(
                 f"reference must be one of {sorted(REFERENCES)}, got {self.reference!r}"
             )
+
+        for name in ("reward_error", "reward_effort", "reward_exit", "reward_abs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+
+    def reward(self):
+        """The training env's :class:`~auv_formation_env.env_core.RewardConfig`."""
+        from auv_formation_env.env_core import RewardConfig
+
+        return RewardConfig(
+            w_error=self.reward_error,
+            w_effort=self.reward_effort,
+            exit_penalty=self.reward_exit,
+            w_abs=self.reward_abs,
+        )
 
     def controller(self):
         """The :class:`~auv_formation_env.controllers.ControllerConfig` of ``reference``."""
@@ -196,6 +224,13 @@ HELP = {
     "learning_starts": "SAC steps before learning starts [AUV-steps] (default: %(default)s)",
     "train_freq": "SAC environment steps (of all slots) between gradient steps "
     "(default: %(default)s)",
+    "reward_error": "reward weight of the funnel-normalised squared true error, clipped at 4 "
+    "(default: %(default)s)",
+    "reward_effort": "reward weight of the squared normalised residual (default: %(default)s)",
+    "reward_exit": "reward penalty per AUV and control period on or outside the funnel "
+    "(default: %(default)s)",
+    "reward_abs": "reward weight of the sum of the absolute true error [1/m], the IAE's "
+    "integrand (default: %(default)s, off)",
     "reference": "the reference controller the residual rides on: guarded (PPC + RSIOP with "
     "the guards, the v1 envs' reference) or paper (the paper's PPC + RSIOP) "
     "(default: %(default)s)",

@@ -70,6 +70,7 @@ def make_env(cfg: TrainConfig):
         residual_authority=cfg.residual_authority,
         action_mode="residual",
         controller=cfg.controller(),
+        reward=cfg.reward(),
     )
     if cfg.scenario == "randomized":
         kwargs["randomize"] = train_distribution()

@@ -184,9 +184,9 @@ def test_documented_reward_formula(oracle_kwargs):
     """The Rewards section's formula, recomputed from the info of a step."""
     from auv_formation_env.env_core import RewardConfig
 
-    env = FormationParallelEnv(**oracle_kwargs, action_mode="direct")
+    rc = RewardConfig(w_abs=0.3)  # every term non-zero
+    env = FormationParallelEnv(**oracle_kwargs, action_mode="direct", reward=rc)
     env.reset(seed=2)
-    rc = RewardConfig()
     rng = np.random.default_rng(4)
     for _ in range(3):
         acts = {a: rng.uniform(-1.2, 1.2, 3) for a in env.agents}
@@ -200,6 +200,7 @@ def test_documented_reward_formula(oracle_kwargs):
                 -rc.w_error * np.mean(np.minimum((e / rho) ** 2, 4.0))
                 - rc.w_effort * np.mean(act**2)
                 - rc.exit_penalty * outside
+                - rc.w_abs * np.sum(np.abs(e))
             )
             if inf["diverged"]:
                 r = -10 * rc.exit_penalty
