@@ -24,9 +24,9 @@ import numpy as np
 
 from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
-from auv_formation_env.scenario import Scenario, builtin, generate
+from auv_formation_env.scenario import Scenario
 
-from .config import TEST_SEED_BASE
+from .config import TEST_SEED_BASE, fleet_scenario
 from .evaluate import evaluate
 
 __all__ = [
@@ -79,9 +79,7 @@ class Tier:
     randomize: RandomizeSpec | None = None
 
     def scenario(self) -> Scenario:
-        if self.n_auv == 4:
-            return builtin("paper")
-        return generate(self.n_auv, shape="wedge", graph="layered", name=f"wedge{self.n_auv}")
+        return fleet_scenario(self.n_auv)
 
 
 def _spec(**kw: Any) -> RandomizeSpec:

@@ -33,6 +33,24 @@ def reference_controller(name: str):
     raise ValueError(f"reference must be one of {sorted(REFERENCES)}, got {name!r}")
 
 
+#: The paper's formation size; :func:`fleet_scenario` gives the other sizes' scenarios.
+PAPER_N = 4
+#: A size's vector env seeds its formations from ``seed + k * SIZE_SEED_STRIDE`` (``k``: its
+#: place in ``TrainConfig.sizes``), so that sizes never share a first-episode seed.
+SIZE_SEED_STRIDE = 100_000
+
+
+def fleet_scenario(n: int):
+    """The scenario of ``n`` AUVs: the paper's for :data:`PAPER_N`, else the wedge with the
+    layered graph (the benchmark's ``n8``/``n16`` tiers and the training sizes of
+    ``TrainConfig.sizes``)."""
+    from auv_formation_env.scenario import builtin, generate
+
+    if n == PAPER_N:
+        return builtin("paper")
+    return generate(n, shape="wedge", graph="layered", name=f"wedge{n}")
+
+
 #: Training episodes draw their seeds below this; the benchmark's test seeds start at
 #: TEST_SEED_BASE, so the split is fixed and training never sees a test scenario.
 TRAIN_SEED_BASE = 0
@@ -77,6 +95,11 @@ class TrainConfig:
         reference: the reference controller the residual rides on: ``"guarded"`` (PPC +
             RSIOP with :class:`~auv_formation_env.controllers.Guards`, the v1 default) or
             ``"paper"`` (the paper's PPC + RSIOP; configs saved before it existed mean this).
+        sizes: formation sizes trained on together (``scenario="randomized"`` only): 4 is the
+            paper's formation, other sizes :func:`fleet_scenario`'s wedge with the layered
+            graph; each size gets ``num_formations * 4 / N`` formations (rounded, at least
+            one), so every size has about as many AUV slots. ``[4]`` is the single-size run of
+            before.
         reward_error: ``RewardConfig.w_error`` of the training env (funnel-normalised squared
             error, clipped at 4).
         reward_effort: ``RewardConfig.w_effort`` (squared normalised residual).
@@ -114,6 +137,7 @@ class TrainConfig:
     learning_starts: int = 5_000
     train_freq: int = 1
     reference: str = "guarded"
+    sizes: list[int] = field(default_factory=lambda: [PAPER_N])
     reward_error: float = 1.0
     reward_effort: float = 0.1
     reward_exit: float = 10.0
@@ -136,10 +160,28 @@ class TrainConfig:
                 f"reference must be one of {sorted(REFERENCES)}, got {self.reference!r}"
             )
 
+        sizes = self.sizes
+        if (
+            not isinstance(sizes, (list, tuple))
+            or not sizes
+            or any(isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in sizes)
+            or len(set(sizes)) != len(sizes)
+        ):
+            raise ValueError(f"sizes must be distinct integers >= 2 (AUVs), got {sizes!r}")
+        self.sizes = list(sizes)
+        if self.sizes != [PAPER_N] and self.scenario != "randomized":
+            raise ValueError(
+                f"sizes {self.sizes} need scenario 'randomized' (a fixed scenario has one size), "
+                f"got scenario {self.scenario!r}"
+            )
         for name in ("reward_error", "reward_effort", "reward_exit", "reward_abs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+
+    def formations_per_size(self) -> dict[int, int]:
+        """``{N: formations}`` of :attr:`sizes` (the same AUV-slot count for every size)."""
+        return {n: max(1, round(self.num_formations * PAPER_N / n)) for n in self.sizes}
 
     def reward(self):
         """The training env's :class:`~auv_formation_env.env_core.RewardConfig`."""
@@ -224,6 +266,9 @@ HELP = {
     "learning_starts": "SAC steps before learning starts [AUV-steps] (default: %(default)s)",
     "train_freq": "SAC environment steps (of all slots) between gradient steps "
     "(default: %(default)s)",
+    "sizes": "formation sizes trained on together (randomized only): 4 is the paper's "
+    "formation, others the wedge with the layered graph (as the n8/n16 tiers); each size gets "
+    "num_formations * 4 / N formations (default: 4)",
     "reward_error": "reward weight of the funnel-normalised squared true error, clipped at 4 "
     "(default: %(default)s)",
     "reward_effort": "reward weight of the squared normalised residual (default: %(default)s)",

@@ -16,10 +16,39 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from auv_formation_env.env_core import OBS_BOUND, FormationCore
 
-__all__ = ["FormationSB3VecEnv"]
+__all__ = ["FormationSB3VecEnv", "ConcatSB3VecEnv"]
 
 
-class FormationSB3VecEnv(VecEnv):
+class _SlotVecEnv(VecEnv):
+    """What both VecEnvs here answer alike: attributes and methods are the VecEnv's own (one
+    object serves every slot), nothing is wrapped."""
+
+    render_mode = None
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._idx(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._idx(indices))
+
+    def _idx(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+
+class FormationSB3VecEnv(_SlotVecEnv):
     """``B`` formations of ``N`` AUVs as ``B * N`` SB3 slots.
 
     Args:
@@ -29,8 +58,6 @@ class FormationSB3VecEnv(VecEnv):
         **kwargs: arguments of :class:`~auv_formation_env.env_core.FormationCore`
             (``scenario``, ``randomize``, ``action_mode``, ``reward``, ...).
     """
-
-    render_mode = None
 
     def __init__(self, num_formations: int = 8, seed: int = 0, **kwargs: Any) -> None:
         self.core = FormationCore(num_envs=num_formations, **kwargs)
@@ -82,24 +109,57 @@ class FormationSB3VecEnv(VecEnv):
             self._ep_len[dones] = 0
         return obs, rew, dones, infos
 
+
+class ConcatSB3VecEnv(_SlotVecEnv):
+    """Several :class:`FormationSB3VecEnv` (for example formations of different sizes) as one
+    VecEnv: their slots one after the other, in the order given. They must share the observation
+    and action spaces (the same number of neighbour slots ``K``).
+
+    Args:
+        envs: the vector envs; each keeps its own core, seed and episodes.
+        seed_stride: :meth:`seed` gives env ``k`` the base seed ``seed + k * seed_stride``.
+    """
+
+    def __init__(self, envs: Sequence[FormationSB3VecEnv], seed_stride: int = 100_000) -> None:
+        envs = list(envs)
+        if not envs:
+            raise ValueError("ConcatSB3VecEnv needs at least one env")
+        first = envs[0]
+        for k, e in enumerate(envs):
+            if e.observation_space != first.observation_space:
+                raise ValueError(
+                    f"env {k} observes {e.observation_space.shape}, env 0 "
+                    f"{first.observation_space.shape}: give every core the same max_neighbours"
+                )
+        self.envs = envs
+        self.seed_stride = int(seed_stride)
+        self._bounds = np.cumsum([0] + [e.num_envs for e in envs])
+        super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
+
+    def _parts(self, x: np.ndarray) -> list[np.ndarray]:
+        return [x[a:b] for a, b in zip(self._bounds[:-1], self._bounds[1:], strict=True)]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        out: list[int | None] = []
+        for k, e in enumerate(self.envs):
+            out += e.seed(None if seed is None else seed + k * self.seed_stride)
+        return out
+
+    def reset(self) -> np.ndarray:
+        return np.concatenate([e.reset() for e in self.envs])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for e, a in zip(self.envs, self._parts(np.asarray(actions)), strict=True):
+            e.step_async(a)
+
+    def step_wait(self):
+        parts = [e.step_wait() for e in self.envs]
+        obs = np.concatenate([p[0] for p in parts])
+        rew = np.concatenate([p[1] for p in parts])
+        dones = np.concatenate([p[2] for p in parts])
+        infos = [i for p in parts for i in p[3]]
+        return obs, rew, dones, infos
+
     def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._idx(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._idx(indices))
-
-    def _idx(self, indices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+        for e in self.envs:
+            e.close()

@@ -26,7 +26,7 @@ from typing import Any
 from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 
-from .config import TrainConfig
+from .config import PAPER_N, SIZE_SEED_STRIDE, TrainConfig, fleet_scenario
 from .policy_io import (
     UnsafePolicyError,
     load_replay_buffer,
@@ -62,7 +62,7 @@ def train_distribution() -> RandomizeSpec:
 
 def make_env(cfg: TrainConfig):
     """The SB3 VecEnv of a config."""
-    from .sb3_vec_env import FormationSB3VecEnv
+    from .sb3_vec_env import ConcatSB3VecEnv, FormationSB3VecEnv
 
     kwargs: dict[str, Any] = dict(
         horizon=cfg.horizon,
@@ -76,7 +76,18 @@ def make_env(cfg: TrainConfig):
         kwargs["randomize"] = train_distribution()
     else:
         kwargs["scenario"] = cfg.scenario
-    return FormationSB3VecEnv(num_formations=cfg.num_formations, seed=cfg.seed, **kwargs)
+    if list(cfg.sizes) == [PAPER_N]:
+        return FormationSB3VecEnv(num_formations=cfg.num_formations, seed=cfg.seed, **kwargs)
+    envs = [
+        FormationSB3VecEnv(
+            num_formations=formations,
+            seed=cfg.seed + k * SIZE_SEED_STRIDE,
+            **kwargs,
+            **({} if n == PAPER_N else {"scenario": fleet_scenario(n)}),
+        )
+        for k, (n, formations) in enumerate(cfg.formations_per_size().items())
+    ]
+    return ConcatSB3VecEnv(envs, seed_stride=SIZE_SEED_STRIDE)
 
 
 def normalize(cfg: TrainConfig, env):

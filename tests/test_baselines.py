@@ -610,3 +610,41 @@ def test_configs_saved_before_the_guarded_reference_mean_the_paper(tmp_path):
     assert old.reference == "paper" and old.controller().guards is None
     with pytest.raises(ValueError, match="reference must be one of"):
         TrainConfig(reference="best")
+
+
+def test_training_reward_weights_reach_the_env_and_old_configs_keep_the_envs_reward(tmp_path):
+    """The config's reward weights are the training env's RewardConfig (the IAE-integrand term
+    changes the reward by exactly w_abs * sum |e|); a config saved before the weights existed
+    trains on the envs' reward; negative weights are refused naming the field."""
+    import json
+
+    from auv_formation_env.env_core import RewardConfig
+    from baselines.train import make_env
+
+    base = dict(num_formations=2, horizon=2.0, scenario="paper")
+    plain = make_env(TrainConfig(**base))
+    weighted = make_env(TrainConfig(**base, reward_abs=0.5, reward_exit=2.0))
+    assert plain.core.reward_config == RewardConfig()
+    assert weighted.core.reward_config == RewardConfig(exit_penalty=2.0, w_abs=0.5)
+    for env in (plain, weighted):
+        env.reset()
+    act = np.zeros((plain.num_envs, 3))
+    for _ in range(3):
+        plain.step_async(act)
+        _, r0, _, info = plain.step_wait()
+        weighted.step_async(act)
+        _, r1, _, _ = weighted.step_wait()
+    err = plain.core.sim.o_err.reshape(-1, 3)  # the true error, slot order = formation, AUV
+    outside = np.array([i["cost"] for i in info])
+    expect = r0 + 10.0 * outside - 2.0 * outside - 0.5 * np.abs(err).sum(axis=1)
+    assert np.abs(err).sum() > 0.1  # the term is not vacuous here
+    np.testing.assert_allclose(r1, expect, rtol=1e-5, atol=1e-5)  # float32 rewards
+    doc = TrainConfig().to_dict()
+    for k in ("reward_error", "reward_effort", "reward_exit", "reward_abs"):
+        del doc[k]
+    (tmp_path / "config.json").write_text(json.dumps(doc))
+    assert TrainConfig.load(tmp_path / "config.json").reward() == RewardConfig()
+    with pytest.raises(ValueError, match="reward_abs must be a finite number >= 0"):
+        TrainConfig(reward_abs=-0.1)
+    with pytest.raises(ValueError, match="reward_exit must be a finite number >= 0"):
+        TrainConfig(reward_exit=float("nan"))

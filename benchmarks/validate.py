@@ -1,0 +1,113 @@
+"""Score training designs on a validation split, so that choosing one never looks at test seeds.
+
+The benchmark's test episodes start at :data:`baselines.config.TEST_SEED_BASE` (1e9); training
+formations start at their run's seed and draw later episodes from seeded streams. This script
+runs the benchmark's tiers on episodes seeded from :data:`VALIDATION_SEED_BASE` (5e8), a third
+range, and prints per tier the IQM held IAE, the mean held funnel-exit steps and the fraction of
+the gap between the guarded reference and the bound that each learned policy closes (the
+benchmark's "gap closed", :func:`baselines.benchmark.gap_closed`)::
+
+    python benchmarks/validate.py --out runs/validation --episodes 10 \\
+        --tiers paper long_delays currents_3x n8 combined --policy runs/pilotA/model.zip
+
+Cells are kept in ``--out`` (one JSON per tier and policy, keyed by episodes and horizon, and for
+a learned policy by its file's content digest); delete them after changing the simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from baselines.benchmark import AGGREGATED, LABELS, TIERS, _per_episode, gap_closed
+from baselines.evaluate import evaluate
+from baselines.stats import iqm
+
+#: Validation episodes are seeded from here (training's first episodes use small seeds, the
+#: benchmark's test episodes start at 1e9).
+VALIDATION_SEED_BASE = 500_000_000
+REFERENCES = ("ppc-guarded", "ppc-guarded-oracle")
+
+
+def _digest(policy: str) -> str:
+    if policy in LABELS:
+        return policy
+    return hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:16]
+
+
+def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> dict:
+    """One (tier, policy) cell on the validation split: per-episode held IAE and exits."""
+    key = {"tier": tier, "policy": _digest(policy), "episodes": episodes, "horizon": horizon}
+    name = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    path = out / f"{tier}__{name}.json"
+    if path.exists():
+        doc = json.loads(path.read_text())
+        if doc["key"] == key:
+            return doc["row"]
+    t = TIERS[tier]
+    t0 = time.perf_counter()
+    res = evaluate(
+        policy,
+        t.scenario(),
+        episodes=episodes,
+        seed=VALIDATION_SEED_BASE,
+        horizon=horizon,
+        randomize=t.randomize,
+        record=False,
+    )
+    per = {k: _per_episode(res, k) for k in AGGREGATED}
+    row = {
+        "tier": tier,
+        "policy": LABELS.get(policy, f"residual RL: {policy}"),
+        "training_seeds": 0 if policy in LABELS else 1,
+        "summary": {
+            k: {"iqm": iqm(np.array(v)), "mean": float(np.mean(v))} for k, v in per.items()
+        },
+        "wall_s": time.perf_counter() - t0,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"key": key, "row": row}))
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="directory of the cells")
+    p.add_argument("--policy", action="append", default=[], help="a learned .zip (repeatable)")
+    p.add_argument("--tiers", nargs="+", default=list(TIERS), choices=list(TIERS))
+    p.add_argument("--episodes", type=int, default=10, help="episodes per tier (default: 10)")
+    p.add_argument("--horizon", type=float, default=300.0, help="episode length [s] (300)")
+    args = p.parse_args(argv)
+    for pol in args.policy:
+        if not Path(pol).is_file():
+            print(f"validate: no policy file {pol!r}", file=sys.stderr)
+            return 2
+    out = Path(args.out)
+    rows = []
+    for tier in args.tiers:
+        for pol in (*REFERENCES, *args.policy):
+            r = cell(tier, pol, args.episodes, args.horizon, out)
+            rows.append(r)
+            iae, ex = r["summary"]["iae_held_total"], r["summary"]["funnel_exit_steps_held"]
+            print(
+                f"{tier:12s} {r['policy'][:60]:60s} IQM held IAE {iae['iqm']:9.1f}  "
+                f"exits {ex['mean']:9.0f}  ({r['wall_s']:.0f} s)",
+                flush=True,
+            )
+    print("\ngap closed (IQM held IAE), exits RL / guarded:")
+    for g in gap_closed(rows):
+        print(
+            f"{g['tier']:12s} {g['policy'][:60]:60s} {g['gap_closed']:6.2f}  "
+            f"{g['exits_held']:9.0f} / {g['reference_exits_held']:.0f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
