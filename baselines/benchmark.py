@@ -46,11 +46,13 @@ SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zi
 #: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
 SHIPPED_POLICY_A03 = Path(__file__).parent / "policies" / "ppo_residual_a03" / "model.zip"
 #: The shipped residual policy of v1: PPO with parameter sharing trained on the guarded
-#: reference, one directory ``seed_K/`` per training seed (each with ``model.zip`` and the
-#: ``config.json`` of its documented command). The benchmark scores each seed and their
-#: aggregate. (The two policies above were trained on the paper's controller, before v1; they
-#: are scored only when named with ``--policy``.)
-SHIPPED_GROUP = Path(__file__).parent / "policies" / "ppo_guarded"
+#: reference with the IAE-integrand reward term (``--reward-abs 1``), one directory
+#: ``seed_K/`` per training seed (each with ``model.zip`` and the ``config.json`` of its
+#: documented command). The benchmark scores each seed and their aggregate. (The two policies
+#: above were trained on the paper's controller, before v1, and ``policies/ppo_guarded`` on
+#: the guarded reference with the envs' reward; they are scored only when named with
+#: ``--policy``.)
+SHIPPED_GROUP = Path(__file__).parent / "policies" / "ppo_guarded_iae"
 #: The reference rows of every suite: the paper's controller, the guarded reference RL rides
 #: on, and the guarded controller with true neighbour states (the bound of what better
 #: information can give).
@@ -601,7 +603,7 @@ def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
         default=None,
         help="a learned policy to score beside the reference rows: a .zip, or a directory of "
         "seed_K/model.zip (one row per seed and one over the seeds); repeatable (default: the "
-        "shipped seed group baselines/policies/ppo_guarded)",
+        "shipped seed group baselines/policies/ppo_guarded_iae)",
     )
     p.add_argument(
         "--episodes", type=int, default=None, help="test episodes per tier (default: the suite's)"

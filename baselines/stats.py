@@ -8,6 +8,13 @@ policy (one column for a controller or a single seed). The stratified bootstrap 
 episodes within each column, so an interval says how well the tier's episodes pin the figure
 down for these policies; how much the figure moves from one training seed to another is
 reported beside it (per-seed rows and their spread), not folded into the interval.
+
+The resampling is rliable's stratified percentile bootstrap, written here with numpy and
+vectorised over the replications: rliable 1.2 evaluates the statistic in Python once per
+replication, 3.2 s for one 50-episode column and 7.9 s for a (50, 3) seed group at 5000
+replications (measured beside a training), which made the bootstrap a third of the standard
+suite's wall time; the vectorised form takes milliseconds. ``tests/test_stats.py`` holds its
+intervals to rliable's on a fixed sample.
 """
 
 from __future__ import annotations
@@ -41,14 +48,28 @@ def _funcs(x: np.ndarray) -> np.ndarray:
     return np.array([float(np.mean(x)), float(np.median(x)), metrics.aggregate_iqm(x)])
 
 
+def _replicates(x: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``(reps, 3)``: the mean, median and IQM of ``reps`` stratified resamples of ``x (runs,
+    strata)`` (each column's rows drawn with replacement, independently of the other
+    columns)."""
+    runs, cols = x.shape
+    idx = rng.integers(0, runs, size=(reps, runs, cols))
+    flat = np.sort(np.take_along_axis(x[None], idx, axis=1).reshape(reps, runs * cols), axis=1)
+    n = runs * cols
+    k = int(np.floor(0.25 * n))  # scipy's trim_mean (rliable's IQM) cuts floor(n / 4) each end
+    iqms = flat[:, k : n - k].mean(axis=1)
+    return np.stack([flat.mean(axis=1), np.median(flat, axis=1), iqms], axis=1)
+
+
 def aggregate(scores: np.ndarray, reps: int = REPS, seed: int = 0) -> dict[str, dict[str, Any]]:
-    """Mean, median and IQM of ``scores`` with 95 % stratified-bootstrap intervals.
+    """Mean, median and IQM of ``scores`` with 95 % stratified-bootstrap percentile intervals.
 
     Args:
         scores: ``(runs,)`` or ``(runs, strata)`` finite values (e.g. held IAE [m s] of each test
             episode, one column per training seed).
         reps: bootstrap replications, >= 100.
-        seed: seed of the bootstrap's resampling (the same seed gives the same interval).
+        seed: seed of the bootstrap's resampling (the same seed gives the same interval; numpy's
+            global generator is not used).
 
     Returns:
         ``{"mean" | "median" | "iqm": {"value": float, "ci95": [low, high]}}``.
@@ -62,18 +83,9 @@ def aggregate(scores: np.ndarray, reps: int = REPS, seed: int = 0) -> dict[str, 
         raise ValueError("scores contain NaN or inf")
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 100:
         raise ValueError(f"reps must be an integer >= 100, got {reps!r}")
-    from rliable import library as rly
-
-    # rliable 1.2's StratifiedBootstrap draws its indices from numpy's global generator (its
-    # random_state is not used), so the call is seeded there and the caller's state restored
-    state = np.random.get_state()  # noqa: NPY002 - the legacy global generator is the point
-    try:
-        np.random.seed(seed)  # noqa: NPY002
-        point, ci = rly.get_interval_estimates({"s": x}, _funcs, reps=reps)
-    finally:
-        np.random.set_state(state)  # noqa: NPY002
-    out = {}
-    for k, name in enumerate(AGGREGATES):
-        lo, hi = float(ci["s"][0, k]), float(ci["s"][1, k])
-        out[name] = {"value": float(point["s"][k]), "ci95": [lo, hi]}
-    return out
+    point = _funcs(x)
+    lo, hi = np.percentile(_replicates(x, reps, np.random.default_rng(seed)), [2.5, 97.5], axis=0)
+    return {
+        name: {"value": float(point[k]), "ci95": [float(lo[k]), float(hi[k])]}
+        for k, name in enumerate(AGGREGATES)
+    }

@@ -648,3 +648,87 @@ def test_training_reward_weights_reach_the_env_and_old_configs_keep_the_envs_rew
         TrainConfig(reward_abs=-0.1)
     with pytest.raises(ValueError, match="reward_exit must be a finite number >= 0"):
         TrainConfig(reward_exit=float("nan"))
+
+
+def test_training_on_several_sizes_concatenates_one_core_per_size():
+    """--sizes: one core per size, its slots one after the other; each part steps exactly as
+    the same core alone (seeded seed + k * stride); bad sizes and mismatched envs are refused."""
+    from baselines.config import SIZE_SEED_STRIDE, fleet_scenario
+    from baselines.sb3_vec_env import ConcatSB3VecEnv
+    from baselines.train import make_env, train_distribution
+
+    cfg = TrainConfig(num_formations=4, sizes=[4, 8], horizon=1.0, seed=3)
+    assert cfg.formations_per_size() == {4: 4, 8: 2}
+    env = make_env(cfg)
+    assert isinstance(env, ConcatSB3VecEnv) and env.num_envs == 4 * 4 + 2 * 8
+    common = dict(horizon=1.0, residual_authority=0.2, action_mode="residual")
+    common.update(controller=cfg.controller(), randomize=train_distribution())
+    alone = [
+        FormationSB3VecEnv(num_formations=4, seed=3, **common),
+        FormationSB3VecEnv(
+            num_formations=2, seed=3 + SIZE_SEED_STRIDE, scenario=fleet_scenario(8), **common
+        ),
+    ]
+    rng = np.random.default_rng(0)
+    obs = env.reset()
+    obs_alone = np.concatenate([e.reset() for e in alone])
+    np.testing.assert_array_equal(obs, obs_alone)
+    ended = 0
+    for _ in range(12):  # past the 1 s horizon: both parts restart their formations
+        act = rng.uniform(-1, 1, (env.num_envs, 3)).astype(np.float32)
+        env.step_async(act)
+        obs, rew, done, infos = env.step_wait()
+        alone[0].step_async(act[:16])
+        alone[1].step_async(act[16:])
+        parts = [e.step_wait() for e in alone]
+        np.testing.assert_array_equal(obs, np.concatenate([p[0] for p in parts]))
+        np.testing.assert_array_equal(rew, np.concatenate([p[1] for p in parts]))
+        np.testing.assert_array_equal(done, np.concatenate([p[2] for p in parts]))
+        assert len(infos) == env.num_envs
+        ended += int(done.sum())
+    assert ended == env.num_envs  # every slot restarted once, at 1 s
+    assert TrainConfig().sizes == [4] and isinstance(make_env(TrainConfig()), FormationSB3VecEnv)
+    for bad in ([], [4, 4], [1], [4.0], "4"):
+        with pytest.raises(ValueError, match="sizes must be distinct integers >= 2"):
+            TrainConfig(sizes=bad)
+    with pytest.raises(ValueError, match="need scenario 'randomized'"):
+        TrainConfig(sizes=[4, 8], scenario="paper")
+    small = FormationSB3VecEnv(num_formations=1, max_neighbours=3)
+    with pytest.raises(ValueError, match="same max_neighbours"):
+        ConcatSB3VecEnv([alone[0], small])
+
+
+def test_validation_split_is_its_own_seed_range(tmp_path, capsys):
+    """benchmarks/validate.py scores on episodes seeded from VALIDATION_SEED_BASE (neither the
+    training's small seeds nor the test range), reuses its cells, and prints the gap closed."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "validate.py"
+    spec = importlib.util.spec_from_file_location("validate", path)
+    val = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(val)
+    assert 1_000_000 < val.VALIDATION_SEED_BASE < TEST_SEED_BASE
+    tier = TIERS["loss_50"]
+    row = val.cell("loss_50", "ppc-guarded", 2, 2.0, tmp_path)
+    direct = evaluate(
+        "ppc-guarded",
+        tier.scenario(),
+        episodes=2,
+        seed=val.VALIDATION_SEED_BASE,
+        horizon=2.0,
+        randomize=tier.randomize,
+        record=False,
+    )
+    got = row["summary"]["iae_held_total"]["mean"]
+    assert got == pytest.approx(direct["summary"]["iae_held_total"]["mean"], rel=1e-12)
+    test_range = evaluate(
+        "ppc-guarded", tier.scenario(), episodes=2, seed=TEST_SEED_BASE, horizon=2.0,
+        randomize=tier.randomize, record=False,
+    )  # fmt: skip
+    assert got != test_range["summary"]["iae_held_total"]["mean"]
+    assert val.cell("loss_50", "ppc-guarded", 2, 2.0, tmp_path) == row  # from its cell
+    assert val.main(["--out", str(tmp_path), "--episodes", "2", "--horizon", "2",
+                     "--tiers", "loss_50"]) == 0  # fmt: skip
+    assert "loss_50" in capsys.readouterr().out
+    assert val.main(["--out", str(tmp_path), "--policy", str(tmp_path / "none.zip")]) == 2

@@ -54,6 +54,31 @@ def test_intervals_agree_with_a_numpy_bootstrap(name, fn):
     assert out[name]["ci95"][1] == pytest.approx(hi, abs=0.1 * width)
 
 
+@pytest.mark.parametrize("shape", [(50,), (50, 3)])
+def test_intervals_agree_with_rliable(shape):
+    """The vectorised resampling gives rliable's stratified-bootstrap intervals (the field's
+    reference implementation), up to the bootstrap's own noise."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    from baselines.stats import AGGREGATES
+
+    x = SAMPLE[:, 0] if len(shape) == 1 else SAMPLE
+    ours = aggregate(x, reps=3000, seed=5)
+
+    def fns(v):
+        return np.array([np.mean(v), np.median(v), metrics.aggregate_iqm(v)])
+
+    np.random.seed(11)  # noqa: NPY002 - rliable 1.2 draws from the global generator
+    point, ci = rly.get_interval_estimates({"s": x.reshape(50, -1)}, fns, reps=3000)
+    for k, name in enumerate(AGGREGATES):
+        assert ours[name]["value"] == pytest.approx(point["s"][k], rel=1e-12)
+        width = ci["s"][1, k] - ci["s"][0, k]
+        assert width > 0
+        assert ours[name]["ci95"][0] == pytest.approx(ci["s"][0, k], abs=0.1 * width)
+        assert ours[name]["ci95"][1] == pytest.approx(ci["s"][1, k], abs=0.1 * width)
+
+
 def test_deterministic_and_one_column():
     a = aggregate(SAMPLE[:, 0], reps=500, seed=3)
     assert a == aggregate(SAMPLE[:, 0], reps=500, seed=3)
