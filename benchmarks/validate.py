@@ -12,6 +12,15 @@ benchmark's "gap closed", :func:`baselines.benchmark.gap_closed`)::
 
 Cells are kept in ``--out`` (one JSON per tier and policy, keyed by episodes and horizon, and for
 a learned policy by its file's content digest); delete them after changing the simulation.
+
+``--select SEED_DIR`` picks a training run's checkpoint by the validation split (early stopping):
+every ``SEED_DIR/checkpoints/*_steps.zip`` and the final model are scored on
+:data:`SELECT_TIERS`; the one with the highest mean gap closed becomes ``SEED_DIR/model.zip``
+(with its ``model.vecnormalize.json``); the final model is kept as ``model_final.zip``, and
+``selection.json`` records every candidate's scores and the choice::
+
+    python benchmarks/validate.py --out runs/validation \\
+        --select baselines/policies/ppo_guarded_iae/seed_0
 """
 
 from __future__ import annotations
@@ -19,6 +28,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import re
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -33,6 +44,10 @@ from baselines.stats import iqm
 #: benchmark's test episodes start at 1e9).
 VALIDATION_SEED_BASE = 500_000_000
 REFERENCES = ("ppc-guarded", "ppc-guarded-oracle")
+#: The tiers a checkpoint is selected on: the randomised ones of four AUVs (what training draws
+#: from) and n8. Not ``paper``: its episodes are all the paper's one scenario, the same as its
+#: test episodes, so scoring on it would select on the test. Not n16 and combined: the cost.
+SELECT_TIERS = ("loss_20", "loss_50", "long_delays", "currents_3x", "n8")
 
 
 def _digest(policy: str) -> str:
@@ -76,6 +91,68 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
     return row
 
 
+def _steps(path: Path) -> int:
+    m = re.search(r"_(\d+)_steps\.zip$", path.name)
+    return int(m.group(1)) if m else -1
+
+
+def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0) -> dict:
+    """Early stopping on the validation split: score every checkpoint of ``seed_dir`` and its
+    final model on :data:`SELECT_TIERS` and make the best one ``seed_dir/model.zip`` (module
+    docstring). Returns the record written to ``selection.json``."""
+    final = seed_dir / "model_final.zip"
+    if not final.exists():  # first selection: keep the final model under its own name
+        if not (seed_dir / "model.zip").is_file():
+            raise FileNotFoundError(f"{seed_dir} has no model.zip")
+        shutil.copy2(seed_dir / "model.zip", final)
+        shutil.copy2(
+            seed_dir / "model.vecnormalize.json", seed_dir / "model_final.vecnormalize.json"
+        )
+    ckpts = sorted((seed_dir / "checkpoints").glob("*_steps.zip"), key=_steps)
+    if not ckpts:
+        raise FileNotFoundError(f"{seed_dir}/checkpoints holds no *_steps.zip to select from")
+    stats = json.loads((seed_dir / "train_stats.json").read_text())
+    candidates = []
+    for path, steps in [*((c, _steps(c)) for c in ckpts), (final, stats["timesteps"])]:
+        rows = [
+            cell(t, pol, episodes, horizon, out)
+            for t in SELECT_TIERS
+            for pol in (*REFERENCES, str(path))
+        ]
+        gaps = {g["tier"]: g["gap_closed"] for g in gap_closed(rows)}
+        candidates.append(
+            {"file": path.name, "steps": steps, "gap_closed": gaps,
+             "score": float(np.mean(list(gaps.values())))}
+        )  # fmt: skip
+        per_tier = " ".join(f"{v:5.2f}" for v in gaps.values())
+        print(
+            f"{seed_dir.name} {path.name:28s} {steps:>10d} steps  mean gap closed "
+            f"{candidates[-1]['score']:6.3f}  {per_tier}"
+        )
+    best = max(candidates, key=lambda c: c["score"])
+    src = seed_dir / "checkpoints" / best["file"] if best["file"] != final.name else final
+    norm = (
+        seed_dir / "model_final.vecnormalize.json"
+        if src == final
+        else src.with_name(src.name.replace("ppo_", "ppo_vecnormalize_").replace(".zip", ".json"))
+    )
+    shutil.copy2(src, seed_dir / "model.zip")
+    shutil.copy2(norm, seed_dir / "model.vecnormalize.json")
+    record = {
+        "rule": "highest mean gap closed (IQM held IAE) over the selection tiers",
+        "tiers": list(SELECT_TIERS),
+        "episodes": episodes,
+        "horizon": horizon,
+        "seed_base": VALIDATION_SEED_BASE,
+        "candidates": candidates,
+        "chosen": best["file"],
+        "chosen_steps": best["steps"],
+    }
+    (seed_dir / "selection.json").write_text(json.dumps(record, indent=1) + "\n")
+    print(f"{seed_dir}: model.zip is now {best['file']} ({best['steps']} steps)")
+    return record
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="directory of the cells")
@@ -83,7 +160,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tiers", nargs="+", default=list(TIERS), choices=list(TIERS))
     p.add_argument("--episodes", type=int, default=10, help="episodes per tier (default: 10)")
     p.add_argument("--horizon", type=float, default=300.0, help="episode length [s] (300)")
+    p.add_argument(
+        "--select", type=Path, default=None, metavar="SEED_DIR",
+        help="pick SEED_DIR's checkpoint by the validation split (module docstring)",
+    )  # fmt: skip
     args = p.parse_args(argv)
+    if args.select is not None:
+        try:
+            select(args.select, Path(args.out), args.episodes, args.horizon)
+        except (FileNotFoundError, KeyError) as exc:
+            print(f"validate: {exc}", file=sys.stderr)
+            return 2
+        return 0
     for pol in args.policy:
         if not Path(pol).is_file():
             print(f"validate: no policy file {pol!r}", file=sys.stderr)

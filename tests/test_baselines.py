@@ -732,3 +732,43 @@ def test_validation_split_is_its_own_seed_range(tmp_path, capsys):
                      "--tiers", "loss_50"]) == 0  # fmt: skip
     assert "loss_50" in capsys.readouterr().out
     assert val.main(["--out", str(tmp_path), "--policy", str(tmp_path / "none.zip")]) == 2
+
+
+def test_checkpoint_selection_on_the_validation_split(tmp_path, capsys):
+    """--select scores every checkpoint and the final model on SELECT_TIERS (not paper), makes
+    the best one model.zip, keeps the final model as model_final.zip, records every score, and
+    selects from the same candidates when run again."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "validate.py"
+    spec = importlib.util.spec_from_file_location("validate", path)
+    val = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(val)
+    assert "paper" not in val.SELECT_TIERS
+    cfg = TrainConfig(
+        steps=256, out=str(tmp_path / "run"), num_formations=1, horizon=2.0,
+        checkpoint_every=128, n_steps=32, batch_size=64, tensorboard=False,
+    )  # fmt: skip
+    train(cfg, progress=False)
+    run = tmp_path / "run"
+    final = (run / "model.zip").read_bytes()
+    rec = val.select(run, tmp_path / "cells", episodes=1, horizon=1.0)
+    files = [c["file"] for c in rec["candidates"]]
+    assert files[-1] == "model_final.zip" and len(files) >= 3
+    assert all(set(c["gap_closed"]) == set(val.SELECT_TIERS) for c in rec["candidates"])
+    best = max(rec["candidates"], key=lambda c: c["score"])
+    assert rec["chosen"] == best["file"]
+    src = (
+        run / "model_final.zip"
+        if best["file"] == "model_final.zip"
+        else run / "checkpoints" / best["file"]
+    )
+    assert (run / "model.zip").read_bytes() == src.read_bytes()
+    assert (run / "model_final.zip").read_bytes() == final  # nothing the user made is lost
+    assert json.loads((run / "selection.json").read_text()) == rec
+    again = val.select(run, tmp_path / "cells", episodes=1, horizon=1.0)
+    assert [c["file"] for c in again["candidates"]] == files and again["chosen"] == rec["chosen"]
+    assert (run / "model_final.zip").read_bytes() == final
+    assert val.main(["--out", str(tmp_path / "cells"), "--select", str(tmp_path)]) == 2
+    assert "has no model.zip" in capsys.readouterr().err
