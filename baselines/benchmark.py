@@ -492,7 +492,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         f"{TEST_SEED_BASE}), {horizon:g} s each. IAE is the sum over AUVs and axes of the "
         "integral of the TRUE |e| [m s]; 'held' holds a diverged formation's last true error to "
         "the horizon (so diverging early does not score better). IQM: interquartile mean, with "
-        "its 95 % stratified-bootstrap interval (rliable). Success: the formation never "
+        "its 95 % stratified-bootstrap interval (rliable's method). Success: the formation never "
         "diverges and every AUV's true error is inside its funnel for >= 95 % of the time after "
         "60 s. Inside: fraction of AUV-time inside the funnel. Exits held: AUV-steps (0.01 s) "
         "outside the funnel. Recoveries: funnel re-initialisations of the guarded controller.",

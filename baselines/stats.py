@@ -1,6 +1,6 @@
 """Aggregate statistics of the benchmark: mean, median and interquartile mean (IQM) with 95 %
-stratified-bootstrap confidence intervals, computed with ``rliable`` (Agarwal et al., NeurIPS
-2021), the field's standard for reporting RL results.
+stratified-bootstrap confidence intervals, by the method of ``rliable`` (Agarwal et al.,
+NeurIPS 2021), the field's standard for reporting RL results.
 
 A score matrix is ``(runs, strata)``. In the benchmark, the runs are the test episodes of a
 tier (fixed seeds, disjoint from training) and the strata are the training seeds of a learned
