@@ -83,6 +83,21 @@ class Tier:
     def scenario(self) -> Scenario:
         return fleet_scenario(self.n_auv)
 
+    def run(self, policy: str, episodes: int, seed: int, horizon: float, run_eval=None, **kw):
+        """``episodes`` episodes of ``policy`` on this tier, from ``seed`` up, ``horizon`` [s]
+        each, without traces: :func:`baselines.evaluate.evaluate`'s result (or ``run_eval``'s,
+        the same signature; ``kw`` go to it)."""
+        return (run_eval or evaluate)(
+            policy,
+            self.scenario(),
+            episodes=episodes,
+            seed=seed,
+            horizon=horizon,
+            randomize=self.randomize,
+            record=False,
+            **kw,
+        )
+
 
 def _spec(**kw: Any) -> RandomizeSpec:
     base = dict(
@@ -189,14 +204,12 @@ def _run_cells(
                     from .ray_backend import evaluate_ray as run_eval
                 else:
                     run_eval = evaluate
-                res = run_eval(
+                res = tier.run(
                     pol,
-                    tier.scenario(),
-                    episodes=n_ep,
-                    seed=TEST_SEED_BASE,
-                    horizon=hor,
-                    randomize=tier.randomize,
-                    record=False,
+                    n_ep,
+                    TEST_SEED_BASE,
+                    hor,
+                    run_eval,
                     allow_pickle=allow_pickle,
                     accept_default_settings=accept_default_settings,
                     **({"address": address} if backend == "ray" else {}),

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from auv_formation_env import atomic
+from auv_formation_env.checks import is_count, is_nonnegative
 
 __all__ = [
     "TrainConfig",
@@ -164,7 +164,7 @@ class TrainConfig:
         if (
             not isinstance(sizes, (list, tuple))
             or not sizes
-            or any(isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in sizes)
+            or not all(is_count(n, 2) for n in sizes)
             or len(set(sizes)) != len(sizes)
         ):
             raise ValueError(f"sizes must be distinct integers >= 2 (AUVs), got {sizes!r}")
@@ -176,7 +176,7 @@ class TrainConfig:
             )
         for name in ("reward_error", "reward_effort", "reward_exit", "reward_abs"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+            if not is_nonnegative(v):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
 
     def formations_per_size(self) -> dict[int, int]:

@@ -16,6 +16,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from auv_formation_env.env_core import OBS_BOUND, FormationCore
 
+from .config import SIZE_SEED_STRIDE
+
 __all__ = ["FormationSB3VecEnv", "ConcatSB3VecEnv"]
 
 
@@ -120,7 +122,9 @@ class ConcatSB3VecEnv(_SlotVecEnv):
         seed_stride: :meth:`seed` gives env ``k`` the base seed ``seed + k * seed_stride``.
     """
 
-    def __init__(self, envs: Sequence[FormationSB3VecEnv], seed_stride: int = 100_000) -> None:
+    def __init__(
+        self, envs: Sequence[FormationSB3VecEnv], seed_stride: int = SIZE_SEED_STRIDE
+    ) -> None:
         envs = list(envs)
         if not envs:
             raise ValueError("ConcatSB3VecEnv needs at least one env")

@@ -76,7 +76,7 @@ def make_env(cfg: TrainConfig):
         kwargs["randomize"] = train_distribution()
     else:
         kwargs["scenario"] = cfg.scenario
-    if list(cfg.sizes) == [PAPER_N]:
+    if cfg.sizes == [PAPER_N]:
         return FormationSB3VecEnv(num_formations=cfg.num_formations, seed=cfg.seed, **kwargs)
     envs = [
         FormationSB3VecEnv(
@@ -87,7 +87,7 @@ def make_env(cfg: TrainConfig):
         )
         for k, (n, formations) in enumerate(cfg.formations_per_size().items())
     ]
-    return ConcatSB3VecEnv(envs, seed_stride=SIZE_SEED_STRIDE)
+    return ConcatSB3VecEnv(envs)
 
 
 def normalize(cfg: TrainConfig, env):

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import re
 import shutil
 import sys
 import time
@@ -37,8 +36,9 @@ from pathlib import Path
 import numpy as np
 
 from baselines.benchmark import AGGREGATED, LABELS, TIERS, _per_episode, gap_closed
-from baselines.evaluate import evaluate
+from baselines.config import TrainConfig
 from baselines.stats import iqm
+from baselines.train import _checkpoint_steps, _companion
 
 #: Validation episodes are seeded from here (training's first episodes use small seeds, the
 #: benchmark's test episodes start at 1e9).
@@ -65,17 +65,8 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
         doc = json.loads(path.read_text())
         if doc["key"] == key:
             return doc["row"]
-    t = TIERS[tier]
     t0 = time.perf_counter()
-    res = evaluate(
-        policy,
-        t.scenario(),
-        episodes=episodes,
-        seed=VALIDATION_SEED_BASE,
-        horizon=horizon,
-        randomize=t.randomize,
-        record=False,
-    )
+    res = TIERS[tier].run(policy, episodes, VALIDATION_SEED_BASE, horizon)
     per = {k: _per_episode(res, k) for k in AGGREGATED}
     row = {
         "tier": tier,
@@ -91,11 +82,6 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
     return row
 
 
-def _steps(path: Path) -> int:
-    m = re.search(r"_(\d+)_steps\.zip$", path.name)
-    return int(m.group(1)) if m else -1
-
-
 def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0) -> dict:
     """Early stopping on the validation split: score every checkpoint of ``seed_dir`` and its
     final model on :data:`SELECT_TIERS` and make the best one ``seed_dir/model.zip`` (module
@@ -108,12 +94,12 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
         shutil.copy2(
             seed_dir / "model.vecnormalize.json", seed_dir / "model_final.vecnormalize.json"
         )
-    ckpts = sorted((seed_dir / "checkpoints").glob("*_steps.zip"), key=_steps)
+    ckpts = sorted((seed_dir / "checkpoints").glob("*_steps.zip"), key=_checkpoint_steps)
     if not ckpts:
         raise FileNotFoundError(f"{seed_dir}/checkpoints holds no *_steps.zip to select from")
     stats = json.loads((seed_dir / "train_stats.json").read_text())
     candidates = []
-    for path, steps in [*((c, _steps(c)) for c in ckpts), (final, stats["timesteps"])]:
+    for path, steps in [*((c, _checkpoint_steps(c)) for c in ckpts), (final, stats["timesteps"])]:
         rows = [
             cell(t, pol, episodes, horizon, out)
             for t in SELECT_TIERS
@@ -131,11 +117,12 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
         )
     best = max(candidates, key=lambda c: c["score"])
     src = seed_dir / "checkpoints" / best["file"] if best["file"] != final.name else final
-    norm = (
-        seed_dir / "model_final.vecnormalize.json"
-        if src == final
-        else src.with_name(src.name.replace("ppo_", "ppo_vecnormalize_").replace(".zip", ".json"))
-    )
+    if src == final:
+        norm = seed_dir / "model_final.vecnormalize.json"
+    else:
+        norm = _companion(src, TrainConfig.load(seed_dir / "config.json").algo, "vecnormalize")
+        if norm is None or norm.suffix != ".json":
+            raise FileNotFoundError(f"{src} has no vecnormalize .json beside it")
     shutil.copy2(src, seed_dir / "model.zip")
     shutil.copy2(norm, seed_dir / "model.vecnormalize.json")
     record = {
