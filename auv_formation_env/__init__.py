@@ -9,7 +9,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from . import scenario, threads  # noqa: F401 - threads picks numba's threading layer
+from . import _cache  # noqa: F401, I001 - first: the kernels' cache directory (_cache.py)
+from . import scenario, threads  # noqa: F401
 from .registration import register_when_imported
 from .scenario import Scenario, ScenarioError, load
 

@@ -92,7 +92,7 @@ from .estimators import (
 )
 from .faults import actuator_faults, pack_faults
 from .formation import error, references
-from .kernel_options import KERNEL_FP
+from .kernel_options import KERNEL_FP, borrow, call_address, carve, entry_address
 from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
     A_EXIT,
     A_IAE,
@@ -127,7 +127,7 @@ from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-export
 )
 from .rng import formation_keys
 from .scenario import Scenario, ScenarioError
-from .threads import call_kernel
+from .threads import announce_compile, announce_done, call_kernel
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
 
@@ -251,6 +251,7 @@ KERNEL_GROUPS = {
         "acc", "lacc", "facc",
     ),
     "rec": tuple("rec_" + f.name for f in fields(Records)),
+    "scratch": ("work_f", "work_i"),
 }  # fmt: skip
 _GET = {g: attrgetter(*names) for g, names in KERNEL_GROUPS.items() if g not in ("run", "rec")}
 _GET_REC = attrgetter(*(f.name for f in fields(Records)))
@@ -290,104 +291,141 @@ def _diverged(x, b, i):
 # the order of every sum (reassoc is off): fused multiply-adds, reciprocal multiplication, no
 # signed zeros. 14 % faster on one thread; results move in the last digits (paper run: IAE equal
 # to 7 digits, input total variation to 4-5), and stay bit for bit reproducible on one machine.
-@nb.njit(cache=True, parallel=True, **KERNEL_FP)
-def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
-    """Advance the active formations ``n_iter`` steps (phase B, then phase A at the new time;
-    the module docstring), or with ``prepare`` run phase A once at the current step.
+@nb.njit(cache=True, inline="always")
+def _carve(buf, o, n):
+    """The view ``buf[o:o + n]`` and the next offset."""
+    return buf[o : o + n], o + n
 
-    One parallel loop over the formations whose body calls the named phases, each inlined from
-    the module of its equation (so the body stays one parfor: a serial body, or one behind a
-    prange wrapper, is slower). The groups are :data:`KERNEL_GROUPS`; the arrays, shapes and
-    units are :class:`Simulation`'s (and :class:`Records`').
+
+@nb.njit(cache=True, inline="always")
+def _carve2(buf, o, n, m):
+    """The ``(n, m)`` view of ``buf[o:o + n m]`` and the next offset."""
+    return carve(buf, o, n, m), o + n * m
+
+
+def scratch_size(
+    n_auv: int, n_links: int, n_edges: int, p_ord: int, n_aic: int, n_fc: int
+) -> tuple[int, int]:
+    """Lengths ``(floats, integers)`` of one formation's rows of the work buffers, the layout
+    that :func:`step_formation` carves them in."""
+    n, nl, p = n_auv, n_links, p_ord
+    floats = (
+        12 * 3 + 2 * 5 + 3 * n + CS_SIZE * n + (p + 2) + (2 * p + 2) + n_aic
+        + n * (3 + 3 + 3 + N_INFO) + nl * N_STATE + N_STATE * (p + 2 + n_aic + n_fc + 1)
+        + n_edges * 6 + 4 * n + 8 * nl
+    )  # fmt: skip
+    return floats, (p + 2) + n_aic + nl
+
+
+@nb.njit(cache=True, **KERNEL_FP)
+def step_formation(b, groups):
+    """Advance formation ``b`` ``n_iter`` steps (phase B, then phase A at the new time; the
+    module docstring), or with ``prepare`` run phase A once at its current step.
+
+    The one compiled body of the simulation: :func:`_kernel` (parallel over the formations)
+    and :func:`_kernel_serial` call it, never inline it, so both give the same bits. The
+    groups are :data:`KERNEL_GROUPS`; the arrays, shapes and units are :class:`Simulation`'s
+    (and :class:`Records`').
     """
     # ---- the groups, unpacked by position (never through a tuple unpacking: see KERNEL_GROUPS)
-    kb = run[0]
-    active = run[1]
+    run = groups[0]
+    topo = groups[1]
+    par = groups[2]
+    plant = groups[3]
+    ctrl = groups[4]
+    links = groups[5]
+    est_state = groups[6]
+    out = groups[7]
+    rec = groups[8]
+    scratch = groups[9]
+    kb = borrow(run[0])
     n_iter = run[2]
     prepare = run[3]
     dt = run[4]
     mode = run[5]
     rec_every = run[6]
-    edge_send = topo[1]
-    edge_link = topo[2]
-    auv_ptr = topo[3]
-    auv_edges = topo[4]
-    link_recv = topo[5]
-    link_send = topo[6]
-    prm = par[0]
-    act = par[1]
-    lrow = par[2]
-    lsig = par[3]
-    dsig = par[4]
-    dscale = par[5]
-    gm = par[6]
-    osig = par[7]
-    leadsig = par[8]
-    keys = par[9]
-    faults = par[10]
-    lead_tab = par[11]
-    off_tab = par[12]
-    dist_tab = par[13]
-    ctl = par[14]
-    est = par[15]
-    mpar = par[16]
-    x = plant[0]
-    x0 = plant[1]
-    u_ext = plant[2]
-    gm_state = plant[3]
-    status = plant[4]
-    u_ref = ctrl[0]
-    g0 = ctrl[1]
-    g0m = ctrl[2]
-    zeta0 = ctrl[3]
-    zeta1 = ctrl[4]
-    fresh = ctrl[5]
-    foff = ctrl[6]
-    aw = ctrl[7]
-    q_state = links[0]
-    q_send = links[1]
-    q_arr = links[2]
-    q_head = links[3]
-    q_cnt = links[4]
-    last_arr = links[5]
-    ge_bad = links[6]
-    r_state = links[7]
-    r_send = links[8]
-    r_newest = links[9]
-    r_n = links[10]
-    n_state = links[11]
-    n_send = links[12]
-    beta = est_state[0]
-    qbeta = est_state[1]
-    p_sel = est_state[2]
-    o_err = out[0]
-    o_seen = out[1]
-    o_fun = out[2]
-    o_w1 = out[3]
-    o_zeta = out[4]
-    o_est = out[5]
-    o_age = out[6]
-    o_rel = out[7]
-    o_cmd = out[8]
-    o_app = out[9]
-    acc = out[10]
-    lacc = out[11]
-    facc = out[12]
-    rec_t = rec[0]
-    rec_state = rec[1]
-    rec_error = rec[2]
-    rec_seen = rec[3]
-    rec_upper = rec[4]
-    rec_lower = rec[5]
-    rec_w1 = rec[6]
-    rec_zeta = rec[7]
-    rec_zeta0 = rec[8]
-    rec_command = rec[9]
-    rec_applied = rec[10]
-    rec_pred_error = rec[11]
-    rec_age = rec[12]
+    edge_send = borrow(topo[1])
+    edge_link = borrow(topo[2])
+    auv_ptr = borrow(topo[3])
+    auv_edges = borrow(topo[4])
+    link_recv = borrow(topo[5])
+    link_send = borrow(topo[6])
+    prm = borrow(par[0])
+    act = borrow(par[1])
+    lrow = borrow(par[2])
+    lsig = borrow(par[3])
+    dsig = borrow(par[4])
+    dscale = borrow(par[5])
+    gm = borrow(par[6])
+    osig = borrow(par[7])
+    leadsig = borrow(par[8])
+    keys = borrow(par[9])
+    faults = borrow(par[10])
+    lead_tab = borrow(par[11])
+    off_tab = borrow(par[12])
+    dist_tab = borrow(par[13])
+    ctl = borrow(par[14])
+    est = borrow(par[15])
+    mpar = borrow(par[16])
+    x = borrow(plant[0])
+    x0 = borrow(plant[1])
+    u_ext = borrow(plant[2])
+    gm_state = borrow(plant[3])
+    status = borrow(plant[4])
+    u_ref = borrow(ctrl[0])
+    g0 = borrow(ctrl[1])
+    g0m = borrow(ctrl[2])
+    zeta0 = borrow(ctrl[3])
+    zeta1 = borrow(ctrl[4])
+    fresh = borrow(ctrl[5])
+    foff = borrow(ctrl[6])
+    aw = borrow(ctrl[7])
+    q_state = borrow(links[0])
+    q_send = borrow(links[1])
+    q_arr = borrow(links[2])
+    q_head = borrow(links[3])
+    q_cnt = borrow(links[4])
+    last_arr = borrow(links[5])
+    ge_bad = borrow(links[6])
+    r_state = borrow(links[7])
+    r_send = borrow(links[8])
+    r_newest = borrow(links[9])
+    r_n = borrow(links[10])
+    n_state = borrow(links[11])
+    n_send = borrow(links[12])
+    beta = borrow(est_state[0])
+    qbeta = borrow(est_state[1])
+    p_sel = borrow(est_state[2])
+    o_err = borrow(out[0])
+    o_seen = borrow(out[1])
+    o_fun = borrow(out[2])
+    o_w1 = borrow(out[3])
+    o_zeta = borrow(out[4])
+    o_est = borrow(out[5])
+    o_age = borrow(out[6])
+    o_rel = borrow(out[7])
+    o_cmd = borrow(out[8])
+    o_app = borrow(out[9])
+    acc = borrow(out[10])
+    lacc = borrow(out[11])
+    facc = borrow(out[12])
+    rec_t = borrow(rec[0])
+    rec_state = borrow(rec[1])
+    rec_error = borrow(rec[2])
+    rec_seen = borrow(rec[3])
+    rec_upper = borrow(rec[4])
+    rec_lower = borrow(rec[5])
+    rec_w1 = borrow(rec[6])
+    rec_zeta = borrow(rec[7])
+    rec_zeta0 = borrow(rec[8])
+    rec_command = borrow(rec[9])
+    rec_applied = borrow(rec[10])
+    rec_pred_error = borrow(rec[11])
+    rec_age = borrow(rec[12])
+    work_f = borrow(scratch[0])
+    work_i = borrow(scratch[1])
     # ---- sizes and settings shared by the batch
-    n_b, n_auv = x.shape[0], x.shape[1]
+    n_auv = x.shape[1]
     n_links, n_edges = link_recv.shape[0], edge_send.shape[0]
     p_ord, n_fc = beta.shape[3], int(est[E_N])
     oracle = est[E_KIND] == EK_ORACLE
@@ -400,185 +438,209 @@ def _kernel(run, topo, par, plant, ctrl, links, est_state, out, rec):
     settle_band, t_ss = mpar[M_SETTLE_BAND], mpar[M_STEADY_FROM]
     band_p, band_v = mpar[M_BAND_POS], mpar[M_BAND_VEL]
     g_inf, decay = ctl[C_GINF], ctl[C_DECAY]
-    for b in nb.prange(n_b):
-        if not active[b]:
-            continue
-        # ---- the formation's scratch (thread-local)
-        tau = np.empty(3)  # applied input [N, N m]
-        ucmd = np.empty(3)  # commanded input
-        dist = np.empty(5)
-        dbase = np.empty(5)
-        y0 = np.empty(3)
-        y0d = np.empty(3)
-        yi = np.empty(3)
-        yid = np.empty(3)
-        yj = np.empty(3)
-        yjd = np.empty(3)
-        yh = np.empty(3)
-        yhd = np.empty(3)
-        e_seen = np.empty((n_auv, 3))  # perceived errors (19)
-        e_true = np.empty((n_auv, 3))  # true errors (19)
-        ff = np.empty((n_auv, 3))  # feed-forward
-        info = np.empty((n_auv, N_INFO))
-        cscr = np.empty(CS_SIZE * n_auv)
-        tfa = np.empty(n_auv)  # funnel times
-        exa = np.empty(n_auv)  # their exp(-decay t)
-        fba = np.empty(n_auv)  # feedback gates
-        phi = np.empty((n_links, N_STATE))  # the links' estimates
-        g = np.empty((N_STATE, p_ord + 2))
-        gi = np.empty(p_ord + 2, dtype=np.int64)
-        gf = np.empty(p_ord + 2)
-        work = np.empty(2 * p_ord + 2)
-        gia = np.empty(n_aic, dtype=np.int64)
-        gfa = np.empty(n_aic)
-        ga = np.empty((N_STATE, n_aic))
-        vpath = np.empty((N_STATE, n_fc + 1))
-        alpha = np.empty(3)
-        ukern = np.empty(3)
-        offv = np.empty((n_edges, 6))
-        # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
-        # points and the controller share them (one libm call per angle and step)
-        trg = np.empty((n_auv, 4))
-        # per link: cos/sin of the newest received pitch and yaw (the forecast's start; valid
-        # while hkey[l] is the newest slot, reset by every delivery) and of the estimate
-        htrig = np.empty((n_links, 4))
-        hkey = np.full(n_links, -1, dtype=np.int64)
-        etrig = np.empty((n_links, 4))
-        for i in range(n_auv):
-            _trig(x, b, i, trg)
-        gm_on, phi_gm, kick = gm_coefficients(gm, b, dt)
-        aw_on, ed_aw = antiwindup_coefficients(ctl, dt)
-        k = kb[b]
-        for _ in range(n_iter):
-            if status[b] >= 0:
-                break
-            if not prepare:
-                # ========== phase B: act over [t_k, t_k+1) ==========
-                t = k * dt
-                accumulate(acc, facc, o_err, o_fun, b, t, dt, settle_band, t_ss)
-                current(dsig, dscale, b, t, dbase)  # the same for every AUV
-                rr = k // rec_every
-                do_rec = k % rec_every == 0 and rr < n_rec
-                for i in range(n_auv):
-                    _command(mode, u_ref, u_ext, b, i, ucmd)
-                    apply_kernel(ucmd, act, b, i, tau)  # eqs. (6)-(8)
-                    actuator_faults(faults, b, i, t, tau)
-                    if aw_on:  # the guards' anti-windup widening
-                        antiwindup(aw, b, i, ucmd, tau, act, ctl, ed_aw)
-                    force(dbase, gm_state, dist_tab, use_dist_tab, min(k, n_tab - 1), b, i, dist)
-                    rk4_inplace(
-                        x[b, i], tau, dist, prm[b, i], dt, trg[i, 0], trg[i, 1], trg[i, 2],
-                        trg[i, 3],
-                    )  # fmt: skip
-                    _trig(x, b, i, trg)
-                    accumulate_inputs(acc, b, i, k, ucmd, tau, act)
-                    for c in range(3):
-                        o_cmd[b, i, c] = ucmd[c]
-                        o_app[b, i, c] = tau[c]
-                        if do_rec:
-                            rec_command[b, rr, i, c] = ucmd[c]
-                            rec_applied[b, rr, i, c] = tau[c]
-                    if gm_on:
-                        gm_step(gm_state, gm, keys[b], b, i, k, n_auv, phi_gm, kick)
-                    if _diverged(x, b, i):
-                        status[b] = k
-                k += 1
-                if status[b] >= 0:
-                    break
-            # ========== phase A: sense and decide at t_k ==========
+    # ---- the formation's scratch: views of its rows of the work buffers (layout: scratch_size)
+    wf = work_f[b]
+    wi = work_i[b]
+    tau, o = _carve(wf, 0, 3)  # applied input [N, N m]
+    ucmd, o = _carve(wf, o, 3)  # commanded input
+    dist, o = _carve(wf, o, 5)
+    dbase, o = _carve(wf, o, 5)
+    y0, o = _carve(wf, o, 3)
+    y0d, o = _carve(wf, o, 3)
+    yi, o = _carve(wf, o, 3)
+    yid, o = _carve(wf, o, 3)
+    yj, o = _carve(wf, o, 3)
+    yjd, o = _carve(wf, o, 3)
+    yh, o = _carve(wf, o, 3)
+    yhd, o = _carve(wf, o, 3)
+    alpha, o = _carve(wf, o, 3)
+    ukern, o = _carve(wf, o, 3)
+    tfa, o = _carve(wf, o, n_auv)  # funnel times
+    exa, o = _carve(wf, o, n_auv)  # their exp(-decay t)
+    fba, o = _carve(wf, o, n_auv)  # feedback gates
+    cscr, o = _carve(wf, o, CS_SIZE * n_auv)
+    gf, o = _carve(wf, o, p_ord + 2)
+    work, o = _carve(wf, o, 2 * p_ord + 2)
+    gfa, o = _carve(wf, o, n_aic)
+    e_seen, o = _carve2(wf, o, n_auv, 3)  # perceived errors (19)
+    e_true, o = _carve2(wf, o, n_auv, 3)  # true errors (19)
+    ff, o = _carve2(wf, o, n_auv, 3)  # feed-forward
+    info, o = _carve2(wf, o, n_auv, N_INFO)
+    phi, o = _carve2(wf, o, n_links, N_STATE)  # the links' estimates
+    g, o = _carve2(wf, o, N_STATE, p_ord + 2)
+    ga, o = _carve2(wf, o, N_STATE, n_aic)
+    vpath, o = _carve2(wf, o, N_STATE, n_fc + 1)
+    offv, o = _carve2(wf, o, n_edges, 6)
+    # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
+    # points and the controller share them (one libm call per angle and step)
+    trg, o = _carve2(wf, o, n_auv, 4)
+    # per link: cos/sin of the newest received pitch and yaw (the forecast's start; valid
+    # while hkey[l] is the newest slot, reset by every delivery) and of the estimate
+    htrig, o = _carve2(wf, o, n_links, 4)
+    etrig, o = _carve2(wf, o, n_links, 4)
+    gi, oi = _carve(wi, 0, p_ord + 2)
+    gia, oi = _carve(wi, oi, n_aic)
+    hkey, oi = _carve(wi, oi, n_links)
+    if o != wf.shape[0] or oi != wi.shape[0]:
+        return  # buffers not sized by scratch_size: step nothing (never write outside them)
+    hkey[:] = -1
+    for i in range(n_auv):
+        _trig(x, b, i, trg)
+    gm_on, phi_gm, kick = gm_coefficients(gm, b, dt)
+    aw_on, ed_aw = antiwindup_coefficients(ctl, dt)
+    k = kb[b]
+    for _ in range(n_iter):
+        if status[b] >= 0:
+            break
+        if not prepare:
+            # ========== phase B: act over [t_k, t_k+1) ==========
             t = k * dt
-            references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), t, y0, y0d, offv)
-            lkey = keys[b] ^ LINK_KEY
-            dt_adapt = 0.0 if prepare else dt
-            aic_now = not prepare and k % aic_steps == 0
-            for lk in range(n_links):
-                j, ir = link_send[lk], link_recv[lk]
-                send(
-                    b, lk, k, t, ir, j, lkey, x, lrow, lsig, faults, ge_bad, q_state, q_send,
-                    q_arr, q_head, q_cnt, last_arr, lacc,
-                )  # fmt: skip
-                if deliver(
-                    b, lk, t, spacing, smooth, q_state, q_send, q_arr, q_head, q_cnt, r_state,
-                    r_send, r_newest, r_n, n_state, n_send, lacc,
-                ):  # fmt: skip
-                    hkey[lk] = -1
-                prestart(b, lk, t, dt, ir, j, x0, lrow, lsig, n_send)
-                age = t - n_send[b, lk]
-                estimate_link(
-                    est, b, lk, j, t, dt_adapt, aic_now, age, x, trg, n_state, r_state, r_send,
-                    r_newest, r_n, beta, qbeta, p_sel, phi, etrig, htrig, hkey, g, gi, gf, work, ga,
-                    gia, gfa, vpath,
-                )  # fmt: skip
-                accumulate_link(lacc, o_est, o_age, b, lk, t, age, phi, x, j, band_p, band_v)
+            accumulate(acc, facc, o_err, o_fun, b, t, dt, settle_band, t_ss)
+            current(dsig, dscale, b, t, dbase)  # the same for every AUV
             rr = k // rec_every
             do_rec = k % rec_every == 0 and rr < n_rec
-            if do_rec and b == 0:
-                rec_t[rr] = t
             for i in range(n_auv):
-                error(
-                    i, b, x, prm, trg, phi, etrig, y0, y0d, offv, auv_ptr, auv_edges, edge_send,
-                    edge_link, yi, yid, yh, yhd, yj, yjd, e_seen, e_true, ff, o_rel,
+                _command(mode, u_ref, u_ext, b, i, ucmd)
+                apply_kernel(ucmd, act, b, i, tau)  # eqs. (6)-(8)
+                actuator_faults(faults, b, i, t, tau)
+                if aw_on:  # the guards' anti-windup widening
+                    antiwindup(aw, b, i, ucmd, tau, act, ctl, ed_aw)
+                force(dbase, gm_state, dist_tab, use_dist_tab, min(k, n_tab - 1), b, i, dist)
+                rk4_inplace(
+                    x[b, i], tau, dist, prm[b, i], dt, trg[i, 0], trg[i, 1], trg[i, 2],
+                    trg[i, 3],
                 )  # fmt: skip
-                tfa[i] = funnel_time(
-                    ctl, oracle, fresh, b, i, t, auv_ptr, auv_edges, edge_link, r_send, r_newest
-                )
-                # the funnel's exp, once for the AUVs that share a funnel time
-                if i > 0 and tfa[i] == tfa[i - 1]:
-                    exa[i] = exa[i - 1]
-                else:
-                    exa[i] = math.exp(-decay * tfa[i])
-                fba[i] = feedback_gate(ctl, fresh, b, i)
-                control_begin(
-                    ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], e_seen, ff,
-                    float(auv_ptr[i + 1] - auv_ptr[i]), exa[i], g0, zeta0, zeta1, k == 0, fba[i],
-                    info, cscr, tfa[i], foff, aw,
-                )  # fmt: skip
-                acc[b, i, A_REC] += info[i, INFO_REC]
-            levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)  # all AUVs side by side
-            for i in range(n_auv):
+                _trig(x, b, i, trg)
+                accumulate_inputs(acc, b, i, k, ucmd, tau, act)
                 for c in range(3):
-                    alpha[c] = act[b, i, ACT_ALPHA + c]  # eq. (9); mu E = 1 with the paper's
-                control_finish(
-                    ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], alpha,
-                    float(auv_ptr[i + 1] - auv_ptr[i]), fba[i], ukern, info, cscr,
-                )  # fmt: skip
-                # the metrics' funnel: from the true initial error's sign (the controller's at
-                # t = 0, where every estimate equals the truth)
-                if k == 0:
-                    funnel_sides(ctl, e_true, i, g0m, b, i)
-                for c in range(3):
-                    up, _ = funnel_bound(g0m[b, i, c, UP], g_inf, decay, exa[i])
-                    lo, _ = funnel_bound(g0m[b, i, c, LO], g_inf, decay, exa[i])
-                    u_ref[b, i, c] = ukern[c]
-                    o_err[b, i, c] = e_true[i, c]
-                    o_seen[b, i, c] = e_seen[i, c]
-                    o_fun[b, i, c, UP] = up
-                    o_fun[b, i, c, LO] = lo
-                    o_w1[b, i, c] = info[i, INFO_W1 + c]
-                    o_zeta[b, i, OZ_ZETA + c] = info[i, INFO_ZETA + c]
-                    o_zeta[b, i, OZ_ZETA0 + c] = info[i, INFO_ZETA0 + c]
+                    o_cmd[b, i, c] = ucmd[c]
+                    o_app[b, i, c] = tau[c]
                     if do_rec:
-                        rec_error[b, rr, i, c] = e_true[i, c]
-                        rec_seen[b, rr, i, c] = e_seen[i, c]
-                        rec_upper[b, rr, i, c] = up
-                        rec_lower[b, rr, i, c] = lo
-                        rec_w1[b, rr, i, c] = info[i, INFO_W1 + c]
-                        rec_zeta[b, rr, i, c] = info[i, INFO_ZETA + c]
-                        rec_zeta0[b, rr, i, c] = info[i, INFO_ZETA0 + c]
+                        rec_command[b, rr, i, c] = ucmd[c]
+                        rec_applied[b, rr, i, c] = tau[c]
+                if gm_on:
+                    gm_step(gm_state, gm, keys[b], b, i, k, n_auv, phi_gm, kick)
+                if _diverged(x, b, i):
+                    status[b] = k
+            k += 1
+            if status[b] >= 0:
+                break
+        # ========== phase A: sense and decide at t_k ==========
+        t = k * dt
+        references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), t, y0, y0d, offv)
+        lkey = keys[b] ^ LINK_KEY
+        dt_adapt = 0.0 if prepare else dt
+        aic_now = not prepare and k % aic_steps == 0
+        for lk in range(n_links):
+            j, ir = link_send[lk], link_recv[lk]
+            send(
+                b, lk, k, t, ir, j, lkey, x, lrow, lsig, faults, ge_bad, q_state, q_send,
+                q_arr, q_head, q_cnt, last_arr, lacc,
+            )  # fmt: skip
+            if deliver(
+                b, lk, t, spacing, smooth, q_state, q_send, q_arr, q_head, q_cnt, r_state,
+                r_send, r_newest, r_n, n_state, n_send, lacc,
+            ):  # fmt: skip
+                hkey[lk] = -1
+            prestart(b, lk, t, dt, ir, j, x0, lrow, lsig, n_send)
+            age = t - n_send[b, lk]
+            estimate_link(
+                est, b, lk, j, t, dt_adapt, aic_now, age, x, trg, n_state, r_state, r_send,
+                r_newest, r_n, beta, qbeta, p_sel, phi, etrig, htrig, hkey, g, gi, gf, work, ga,
+                gia, gfa, vpath,
+            )  # fmt: skip
+            accumulate_link(lacc, o_est, o_age, b, lk, t, age, phi, x, j, band_p, band_v)
+        rr = k // rec_every
+        do_rec = k % rec_every == 0 and rr < n_rec
+        if do_rec and b == 0:
+            rec_t[rr] = t
+        for i in range(n_auv):
+            error(
+                i, b, x, prm, trg, phi, etrig, y0, y0d, offv, auv_ptr, auv_edges, edge_send,
+                edge_link, yi, yid, yh, yhd, yj, yjd, e_seen, e_true, ff, o_rel,
+            )  # fmt: skip
+            tfa[i] = funnel_time(
+                ctl, oracle, fresh, b, i, t, auv_ptr, auv_edges, edge_link, r_send, r_newest
+            )
+            # the funnel's exp, once for the AUVs that share a funnel time
+            if i > 0 and tfa[i] == tfa[i - 1]:
+                exa[i] = exa[i - 1]
+            else:
+                exa[i] = math.exp(-decay * tfa[i])
+            fba[i] = feedback_gate(ctl, fresh, b, i)
+            control_begin(
+                ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], e_seen, ff,
+                float(auv_ptr[i + 1] - auv_ptr[i]), exa[i], g0, zeta0, zeta1, k == 0, fba[i],
+                info, cscr, tfa[i], foff, aw,
+            )  # fmt: skip
+            acc[b, i, A_REC] += info[i, INFO_REC]
+        levant_steps(ctl, zeta0, zeta1, b, n_auv, cscr, dt)  # all AUVs side by side
+        for i in range(n_auv):
+            for c in range(3):
+                alpha[c] = act[b, i, ACT_ALPHA + c]  # eq. (9); mu E = 1 with the paper's
+            control_finish(
+                ctl, x, prm, b, i, trg[i, 0], trg[i, 1], trg[i, 2], trg[i, 3], alpha,
+                float(auv_ptr[i + 1] - auv_ptr[i]), fba[i], ukern, info, cscr,
+            )  # fmt: skip
+            # the metrics' funnel: from the true initial error's sign (the controller's at
+            # t = 0, where every estimate equals the truth)
+            if k == 0:
+                funnel_sides(ctl, e_true, i, g0m, b, i)
+            for c in range(3):
+                up, _ = funnel_bound(g0m[b, i, c, UP], g_inf, decay, exa[i])
+                lo, _ = funnel_bound(g0m[b, i, c, LO], g_inf, decay, exa[i])
+                u_ref[b, i, c] = ukern[c]
+                o_err[b, i, c] = e_true[i, c]
+                o_seen[b, i, c] = e_seen[i, c]
+                o_fun[b, i, c, UP] = up
+                o_fun[b, i, c, LO] = lo
+                o_w1[b, i, c] = info[i, INFO_W1 + c]
+                o_zeta[b, i, OZ_ZETA + c] = info[i, INFO_ZETA + c]
+                o_zeta[b, i, OZ_ZETA0 + c] = info[i, INFO_ZETA0 + c]
                 if do_rec:
-                    for c in range(N_STATE):
-                        rec_state[b, rr, i, c] = x[b, i, c]
+                    rec_error[b, rr, i, c] = e_true[i, c]
+                    rec_seen[b, rr, i, c] = e_seen[i, c]
+                    rec_upper[b, rr, i, c] = up
+                    rec_lower[b, rr, i, c] = lo
+                    rec_w1[b, rr, i, c] = info[i, INFO_W1 + c]
+                    rec_zeta[b, rr, i, c] = info[i, INFO_ZETA + c]
+                    rec_zeta0[b, rr, i, c] = info[i, INFO_ZETA0 + c]
             if do_rec:
-                for lk in range(n_links):
-                    rec_age[b, rr, lk] = o_age[b, lk]
-                    for c in range(N_STATE):
-                        rec_pred_error[b, rr, lk, c] = o_est[b, lk, c] - x[b, link_send[lk], c]
-        kb[b] = k
+                for c in range(N_STATE):
+                    rec_state[b, rr, i, c] = x[b, i, c]
+        if do_rec:
+            for lk in range(n_links):
+                rec_age[b, rr, lk] = o_age[b, lk]
+                for c in range(N_STATE):
+                    rec_pred_error[b, rr, lk, c] = o_est[b, lk, c] - x[b, link_send[lk], c]
+    kb[b] = k
+
+
+@nb.njit(cache=True, nogil=True, **KERNEL_FP)
+def _kernel(body, groups, lo, hi):
+    """The compiled body at address ``body`` (:func:`step_formation`, see
+    :func:`~auv_formation_env.kernel_options.entry_address`) for every active formation of
+    ``lo .. hi - 1``, one after the other, without the GIL (:mod:`auv_formation_env.threads`
+    runs ranges of a batch on several threads)."""
+    active = groups[0][1]
+    for b in range(lo, hi):
+        if active[b]:
+            call_address(body, (np.uint64(b), groups))
 
 
 # --------------------------------------------------------------------------------------------
 # Python side
 # --------------------------------------------------------------------------------------------
+
+
+def _body_address(groups: tuple) -> int:
+    """:func:`step_formation`'s entry point for these groups' types (compiled on first use,
+    announced on stderr, or loaded from numba's cache)."""
+    args = (np.uint64(0), groups)
+    announce_compile(step_formation, args, "simulation")
+    address = entry_address(step_formation, args)
+    announce_done("simulation")
+    return address
 
 
 def _as_scenarios(scenarios: Scenario | Sequence[Scenario], batch: int | None) -> list[Scenario]:
@@ -790,6 +852,10 @@ class Simulation:
         self.lacc = np.zeros((b, nl, N_LACC))
         self.facc = np.zeros((b, N_FACC))
         self._no_rec = Records.empty(b, 0, n, nl)
+        n_aic = p + 1 + self.estimator.aic_window if self.estimator.order_selection == "aic" else 1
+        nf, ni = scratch_size(n, nl, self.n_edges, p, n_aic, self.estimator.steps)
+        self.work_f = np.zeros((b, nf))  # the kernel's scratch, per formation
+        self.work_i = np.zeros((b, ni), dtype=np.int64)
         self.kb = np.zeros(b, dtype=np.int64)
         self._all = np.ones(b, dtype=np.bool_)
         self.seeds = np.zeros(b, dtype=np.int64)
@@ -798,6 +864,7 @@ class Simulation:
         # above and only ever changed in place (tests/test_core.py checks that the groups still
         # hold the attributes after resets, set_scenario and steps).
         self._groups = tuple(get(self) for get in _GET.values())
+        self._body: int | None = None  # step_formation's entry point (on first call)
         self.reset(seeds)
 
     # ---------------------------------------------------------------------------- set-up
@@ -1033,9 +1100,11 @@ class Simulation:
             rec_every=record_every,
         )
         # every array is taken by its name (KERNEL_GROUPS): the call cannot misplace one
-        args = (run, *self._groups, _GET_REC(rec))
+        groups = (run, *self._groups[:-1], _GET_REC(rec), self._groups[-1])
+        if self._body is None:
+            self._body = _body_address(groups)
         batch = self.n_b if active is None else int(np.count_nonzero(act))
-        call_kernel(_kernel, args, batch, "simulation")
+        call_kernel(_kernel, self._body, groups, self.n_b, batch, "simulation")
 
     def advance(
         self,

@@ -13,3 +13,122 @@ __all__ = ["KERNEL_FP"]
 
 #: ``nb.njit(**KERNEL_FP)``: the kernel's floating-point options.
 KERNEL_FP = {"error_model": "numpy", "fastmath": {"contract", "arcp", "nsz"}}
+
+
+# --------------------------------------------------------------------------------------------
+# Borrowed arrays and calls by address (the compiled body's calling convention)
+# --------------------------------------------------------------------------------------------
+
+from llvmlite import ir as _llir  # noqa: E402
+from numba.core import cgutils as _cgutils  # noqa: E402
+from numba.core import types as _types  # noqa: E402
+from numba.core.callconv import excinfo_t as _excinfo_t  # noqa: E402
+from numba.extending import intrinsic as _intrinsic  # noqa: E402
+
+
+@_intrinsic
+def borrow(typingctx, arr):
+    """``arr`` without its owner: the same data, shape and strides, no reference count.
+
+    Inside a compiled function every array that is assigned, sliced or passed on gets a
+    reference-count increment and decrement (atomic, and opaque to LLVM's optimiser, so it
+    reloads every array's pointers after each). A borrowed array carries a null owner, so those
+    updates fold away. Only for arrays that the caller keeps alive for the whole call (the
+    kernel's arguments: the ``Simulation`` holds them).
+    """
+    if not isinstance(arr, _types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(arr)(context, builder, value=args[0])
+        out = context.make_array(arr)(context, builder)
+        out.meminfo = _cgutils.get_null_value(out.meminfo.type)
+        out.parent = _cgutils.get_null_value(out.parent.type)
+        out.nitems = src.nitems
+        out.itemsize = src.itemsize
+        out.data = src.data
+        out.shape = src.shape
+        out.strides = src.strides
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
+@_intrinsic
+def call_address(typingctx, address, args):
+    """Call the compiled function at ``address`` (an integer: its entry point, see
+    :func:`entry_address`) with the arguments in the tuple ``args``; it returns nothing.
+
+    The callee is not linked into (nor inlined in) the caller: every caller runs the same machine
+    code, and a caller compiles in a second whatever the callee's size.
+    """
+    if not isinstance(address, _types.Integer) or not isinstance(args, _types.BaseTuple):
+        return None
+    argtys = tuple(args.types)
+
+    def codegen(context, builder, signature, llargs):
+        cc = context.call_conv
+        fnty = cc.get_function_type(_types.none, argtys)
+        fn = builder.inttoptr(llargs[0], fnty.as_pointer())
+        retty = cc.get_return_type(_types.none).pointee
+        ret = _cgutils.alloca_once(builder, retty)
+        builder.store(_cgutils.get_null_value(retty), ret)
+        excinfo = _cgutils.alloca_once(builder, _llir.PointerType(_excinfo_t))
+        values = [builder.extract_value(llargs[1], i) for i in range(len(argtys))]
+        real = [ret, excinfo, *cc._get_arg_packer(argtys).as_arguments(builder, values)]
+        code = builder.call(fn, real)
+        status = cc._get_return_status(builder, code, builder.load(excinfo))
+        with builder.if_then(status.is_error, likely=False):
+            cc.return_status_propagate(builder, status)
+        return context.get_dummy_value()
+
+    return _types.none(address, args), codegen
+
+
+def entry_address(dispatcher, args: tuple) -> int:
+    """The entry point of ``dispatcher``'s compiled code for ``args`` (compiled, or loaded from
+    numba's cache, on first use), for :func:`call_address`."""
+    import numba
+
+    sig = tuple(numba.typeof(a) for a in args)
+    dispatcher.compile(sig)
+    cres = dispatcher.overloads[sig]
+    return cres.library.get_pointer_to_function(cres.fndesc.mangled_name)
+
+
+@_intrinsic
+def carve(typingctx, buf, offset, rows, cols):
+    """The C-contiguous ``(rows, cols)`` view of ``buf[offset : offset + rows * cols]`` of a
+    1-D C-contiguous ``buf``, borrowed (no owner, like :func:`borrow`). No bounds check: the
+    caller checks that the views fit in ``buf``."""
+    if not (
+        isinstance(buf, _types.Array)
+        and buf.ndim == 1
+        and buf.layout == "C"
+        and all(isinstance(t, _types.Integer) for t in (offset, rows, cols))
+    ):
+        return None
+    out_t = buf.copy(ndim=2, layout="C")
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(buf)(context, builder, value=args[0])
+        i64 = _llir.IntType(64)
+        o, n, m = (
+            context.cast(builder, v, t, _types.int64)
+            for v, t in zip(args[1:], signature.args[1:], strict=True)
+        )
+        out = context.make_array(out_t)(context, builder)
+        item = context.get_constant(
+            _types.intp, context.get_abi_sizeof(context.get_data_type(buf.dtype))
+        )
+        data = builder.gep(src.data, [o])
+        out.meminfo = _cgutils.get_null_value(out.meminfo.type)
+        out.parent = _cgutils.get_null_value(out.parent.type)
+        out.nitems = builder.mul(n, m)
+        out.itemsize = item
+        out.data = data
+        out.shape = _cgutils.pack_array(builder, [n, m], ty=i64)
+        out.strides = _cgutils.pack_array(builder, [builder.mul(m, item), item], ty=i64)
+        return out._getvalue()
+
+    return out_t(buf, offset, rows, cols), codegen

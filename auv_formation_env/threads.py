@@ -1,39 +1,37 @@
 """Thread policy of the compiled kernels, and the one line that says when they compile.
 
-**Threading layer.** On import, unless the user chose one (``NUMBA_THREADING_LAYER`` in the
-environment, or ``numba.config.THREADING_LAYER`` set before), numba's ``workqueue`` layer is
-selected. numba's default on Linux is GNU OpenMP, and a process that has run one parallel
-region with it aborts on ``fork()`` ("fork() called from a process already using GNU OpenMP"),
-which breaks every fork-based vector env (Gymnasium's ``AsyncVectorEnv``, SB3's
-``SubprocVecEnv``, SuperSuit). ``workqueue`` is fork-safe and ships with numba; TBB, numba's
-other fork-safe layer, needs the ``tbb`` package (the PyPI wheel does not load with numba
-0.68). The measurements behind the choice are in the docs' performance page.
+**No threading layer.** The simulation's compiled body (:func:`auv_formation_env.core.
+step_formation`) steps one formation; its driver (:func:`auv_formation_env.core._kernel`) runs
+it over a range of formations, serially, without holding the GIL. A batch runs on
+:func:`threads_for` ``(B)`` threads: below :data:`PARALLEL_FROM` formations the calling thread
+runs the whole batch (nothing is handed off); larger batches are cut into contiguous ranges that
+the calling thread and this module's worker threads (plain Python threads, each calling the same
+driver) take in turn. No numba parallel region ever runs, so:
 
-**Thread count.** A kernel call over ``B`` formations runs on
-:func:`threads_for` ``(B)`` threads: one thread (no hand-off to a worker, nothing to wait for
-when the other cores are busy) below :data:`PARALLEL_FROM` formations, otherwise every thread
-numba allows, capped by :func:`set_num_threads`. numba's own limit (``NUMBA_NUM_THREADS``, the
-number of cores by default) is respected. torch's thread count is never touched.
+- a process that stepped any batch forks safely (GNU OpenMP, numba's default layer on Linux,
+  aborts a child forked after a parallel region; Gymnasium's ``AsyncVectorEnv``, SB3's
+  ``SubprocVecEnv`` and SuperSuit fork); worker threads do not survive a fork, and a child
+  starts its own when it first needs them;
+- every formation runs the same machine code whichever thread takes it: the same seed gives the
+  same bits alone, in any batch, on any number of threads;
+- the process's threading layer, OpenMP thread count and torch's threads are never touched.
 
-**torch's threads.** numba's GNU OpenMP layer sets the calling thread's OpenMP thread count
-(the ``omp_set_num_threads`` value, which torch's CPU kernels read as well) to numba's count at
-every parallel launch, so on ``omp`` a kernel call would leave torch on numba's thread count
-(checked: ``torch.set_num_threads(1)``, one kernel call, ``torch.get_num_threads()`` gave 2).
-:func:`call_kernel` restores the calling thread's OpenMP count after each call on ``omp``.
+**Thread count.** Every thread numba allows (``NUMBA_NUM_THREADS``, the number of cores by
+default), capped by :func:`set_num_threads`.
 
-**Thread safety.** numba's ``workqueue`` layer aborts the process when two Python threads launch
-parallel regions at once; :func:`kernel_lock` serialises the kernel calls of a process, so envs
-stepped from several Python threads are safe (they take turns).
+**Thread safety.** Kernel calls on different simulations may run from several Python threads at
+once (they share no state). :func:`kernel_lock` is kept for code that wants to serialise its own
+calls.
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
 import sys
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numba
@@ -49,62 +47,22 @@ __all__ = [
     "use_fast_layer",
 ]
 
-#: The default layer (see the module docstring).
-DEFAULT_LAYER = "workqueue"
-
-#: Smallest batch (formations) that runs on more than one thread; smaller batches cannot gain
-#: from a hand-off to worker threads (measured: docs' performance page).
+#: Smallest batch (formations) that is split over more than one thread; a smaller batch gains
+#: less from a second thread than the hand-off costs (measured: docs' performance page).
 PARALLEL_FROM = 4
+
+#: Ranges per thread a split batch is cut into (a thread that the OS deschedules holds back at
+#: most one range; the others take the rest).
+CHUNKS_PER_THREAD = 2
 
 _user_cap: int | None = None
 _lock = threading.RLock()
 
 
-def _choose_layer() -> None:
-    """Select :data:`DEFAULT_LAYER` unless the user chose a layer or numba already launched."""
-    if "NUMBA_THREADING_LAYER" in os.environ:
-        return
-    if numba.config.THREADING_LAYER != "default":
-        return
-    from numba.np.ufunc import parallel
-
-    if getattr(parallel, "_is_initialized", False):
-        return  # too late to change: numba's threads run already
-    global _we_chose
-    numba.config.THREADING_LAYER = DEFAULT_LAYER
-    _we_chose = True
-
-
-_we_chose = False
-
-
-_choose_layer()
-
-#: The layer for processes that never fork after running a kernel (see :func:`use_fast_layer`).
-FAST_LAYER = "omp"
-
-
 def use_fast_layer() -> bool:
-    """Switch to GNU OpenMP (:data:`FAST_LAYER`) for a process that will not fork after running
-    a kernel, unless the user chose a layer or numba's threads already run. Returns whether the
-    switch was made.
-
-    Measured on this project's 2-core VM (docs' performance page): with ``omp`` the SB3 vec env
-    of 32 formations steps 955 times/s against 666 with ``workqueue``, and a one-formation
-    ParallelEnv 5,131 against 3,804 calls/s. The package's own commands that never fork
-    (``train``, ``evaluate``, ``benchmark``, ``reproduce``, ``simulate``, ``faults``, ``bench``)
-    call it; a user's script that does not fork can set ``NUMBA_THREADING_LAYER=omp``.
-    """
-    if "NUMBA_THREADING_LAYER" in os.environ:
-        return False
-    if numba.config.THREADING_LAYER not in ("default", DEFAULT_LAYER) or not _we_chose:
-        return False
-    from numba.np.ufunc import parallel
-
-    if getattr(parallel, "_is_initialized", False):
-        return False
-    numba.config.THREADING_LAYER = FAST_LAYER
-    return True
+    """Kept for compatibility: the kernels use no threading layer any more (module docstring),
+    so there is nothing to switch. Returns ``False``."""
+    return False
 
 
 def set_num_threads(n: int | None) -> None:
@@ -140,29 +98,20 @@ def threads_for(batch: int) -> int:
 
 
 def kernel_lock() -> threading.RLock:
-    """The process-wide lock around kernel calls (module docstring)."""
+    """A process-wide lock for callers that want to serialise their kernel calls (the kernels
+    themselves need none)."""
     return _lock
 
 
 @contextmanager
-def kernel_threads(batch: int) -> Iterator[None]:
-    """Run the body (one kernel call) on :func:`threads_for` ``(batch)`` threads, holding
-    :func:`kernel_lock`; numba's thread count of the calling thread is restored afterwards."""
-    n = threads_for(batch)
-    with _lock:
-        old = numba.get_num_threads()
-        if n != old:
-            numba.set_num_threads(n)
-        try:
-            yield
-        finally:
-            if n != old:
-                numba.set_num_threads(old)
+def kernel_threads(batch: int) -> Iterator[int]:
+    """Kept for compatibility: yields :func:`threads_for` ``(batch)``; nothing to set up."""
+    yield threads_for(batch)
 
 
 #: What a cold compile of each kernel usually takes (measured, docs' performance page).
 COMPILE_HINT = {
-    "simulation": "about 2-3 min on 2 cores",
+    "simulation": "about a minute on 2 cores",
     "observation": "about 10-20 s",
 }
 
@@ -210,63 +159,58 @@ def announce_done(what: str) -> None:
         )
 
 
-def _omp_layer_expected() -> bool:
-    """Whether this process's parallel kernels run (or will run) on GNU OpenMP."""
-    from numba.np.ufunc import parallel
+class _Workers:
+    """The worker threads of split batches: created on first use, again after a fork (threads
+    do not survive one) or when more are needed."""
 
-    if getattr(parallel, "_is_initialized", False):
-        try:
-            return numba.threading_layer() == "omp"
-        except ValueError:  # numba's threads not launched after all
-            return False
-    return numba.config.THREADING_LAYER == "omp"
+    def __init__(self) -> None:
+        self._pool: ThreadPoolExecutor | None = None
+        self._size = 0
+        self._pid = -1
+        self._guard = threading.Lock()
 
+    def get(self, n: int) -> ThreadPoolExecutor:
+        with self._guard:
+            if self._pool is None or self._pid != os.getpid() or self._size < n:
+                self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="auv-kernel")
+                self._size, self._pid = n, os.getpid()
+            return self._pool
 
-_gomp_funcs: list = []
-
-
-def _gomp():
-    """``(omp_get_max_threads, omp_set_num_threads)`` of the GNU OpenMP that numba's ``omp``
-    layer's calls go to (the process's global scope first, as the dynamic linker binds them,
-    then the layer's own library), or ``None`` when the layer is not ``omp`` or the lookup
-    fails."""
-    if not _omp_layer_expected():
-        return None
-    if not _gomp_funcs:
-        try:
-            from numba.np.ufunc import omppool
-
-            # the dynamic linker binds the layer's OpenMP calls to the process's global scope
-            # first (where torch puts its own GNU OpenMP), then to the layer's own dependencies
-            try:
-                lib = ctypes.CDLL(None)
-                get, put = lib.omp_get_max_threads, lib.omp_set_num_threads
-            except AttributeError:
-                lib = ctypes.CDLL(omppool.__file__)
-                get, put = lib.omp_get_max_threads, lib.omp_set_num_threads
-            get.restype, get.argtypes = ctypes.c_int, []
-            put.restype, put.argtypes = None, [ctypes.c_int]
-            _gomp_funcs.append((get, put))
-        except (ImportError, OSError, AttributeError):  # no omp layer in this numba build
-            _gomp_funcs.append(None)
-    return _gomp_funcs[0]
+    def forget(self) -> None:
+        """In a forked child: the parent's threads are gone; start new ones on next use."""
+        self._pool, self._size, self._pid = None, 0, -1
 
 
-def call_kernel(dispatcher, args: tuple, batch: int, what: str) -> object:
-    """Call ``dispatcher(*args)`` for ``batch`` formations under the thread policy, announcing a
-    compile, and leave the calling thread's OpenMP thread count (torch's, module docstring) as
-    it was. Returns the dispatcher's result."""
-    if not dispatcher.overloads:
-        announce_compile(dispatcher, args, what)
-    gomp = _gomp()
-    with _lock:  # reentrant: kernel_threads takes it again
-        before = gomp[0]() if gomp else None
-        try:
-            with kernel_threads(batch):
-                out = dispatcher(*args)
-        finally:
-            if before is not None:
-                gomp[1](before)
+_workers = _Workers()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_workers.forget)
+
+
+def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int, what: str) -> None:
+    """Run ``driver(body, groups, lo, hi)`` over the formations ``0 .. n_b - 1`` (``batch`` of
+    them active) under the thread policy (module docstring), announcing a compile."""
+    if not driver.overloads:
+        announce_compile(driver, (body, groups, 0, n_b), what)
+    n = threads_for(batch)
+    if n == 1 or n_b < 2:
+        driver(body, groups, 0, n_b)
+    else:
+        cuts = min(n_b, n * CHUNKS_PER_THREAD)
+        edges = [n_b * c // cuts for c in range(cuts + 1)]
+        ranges = iter(zip(edges[:-1], edges[1:], strict=True))
+        take = threading.Lock()
+
+        def work() -> None:
+            while True:
+                with take:
+                    r = next(ranges, None)
+                if r is None:
+                    return
+                driver(body, groups, r[0], r[1])
+
+        futures = [_workers.get(n - 1).submit(work) for _ in range(n - 1)]
+        work()
+        for f in futures:
+            f.result()
     if _announced:
         announce_done(what)
-    return out
