@@ -291,18 +291,6 @@ def _diverged(x, b, i):
 # the order of every sum (reassoc is off): fused multiply-adds, reciprocal multiplication, no
 # signed zeros. 14 % faster on one thread; results move in the last digits (paper run: IAE equal
 # to 7 digits, input total variation to 4-5), and stay bit for bit reproducible on one machine.
-@nb.njit(cache=True, inline="always")
-def _carve(buf, o, n):
-    """The view ``buf[o:o + n]`` and the next offset."""
-    return buf[o : o + n], o + n
-
-
-@nb.njit(cache=True, inline="always")
-def _carve2(buf, o, n, m):
-    """The ``(n, m)`` view of ``buf[o:o + n m]`` and the next offset."""
-    return carve(buf, o, n, m), o + n * m
-
-
 def scratch_size(
     n_auv: int, n_links: int, n_edges: int, p_ord: int, n_aic: int, n_fc: int
 ) -> tuple[int, int]:
@@ -441,46 +429,84 @@ def step_formation(b, groups):
     # ---- the formation's scratch: views of its rows of the work buffers (layout: scratch_size)
     wf = work_f[b]
     wi = work_i[b]
-    tau, o = _carve(wf, 0, 3)  # applied input [N, N m]
-    ucmd, o = _carve(wf, o, 3)  # commanded input
-    dist, o = _carve(wf, o, 5)
-    dbase, o = _carve(wf, o, 5)
-    y0, o = _carve(wf, o, 3)
-    y0d, o = _carve(wf, o, 3)
-    yi, o = _carve(wf, o, 3)
-    yid, o = _carve(wf, o, 3)
-    yj, o = _carve(wf, o, 3)
-    yjd, o = _carve(wf, o, 3)
-    yh, o = _carve(wf, o, 3)
-    yhd, o = _carve(wf, o, 3)
-    alpha, o = _carve(wf, o, 3)
-    ukern, o = _carve(wf, o, 3)
-    tfa, o = _carve(wf, o, n_auv)  # funnel times
-    exa, o = _carve(wf, o, n_auv)  # their exp(-decay t)
-    fba, o = _carve(wf, o, n_auv)  # feedback gates
-    cscr, o = _carve(wf, o, CS_SIZE * n_auv)
-    gf, o = _carve(wf, o, p_ord + 2)
-    work, o = _carve(wf, o, 2 * p_ord + 2)
-    gfa, o = _carve(wf, o, n_aic)
-    e_seen, o = _carve2(wf, o, n_auv, 3)  # perceived errors (19)
-    e_true, o = _carve2(wf, o, n_auv, 3)  # true errors (19)
-    ff, o = _carve2(wf, o, n_auv, 3)  # feed-forward
-    info, o = _carve2(wf, o, n_auv, N_INFO)
-    phi, o = _carve2(wf, o, n_links, N_STATE)  # the links' estimates
-    g, o = _carve2(wf, o, N_STATE, p_ord + 2)
-    ga, o = _carve2(wf, o, N_STATE, n_aic)
-    vpath, o = _carve2(wf, o, N_STATE, n_fc + 1)
-    offv, o = _carve2(wf, o, n_edges, 6)
+    o = 0
+    tau = carve(wf, o, (3,))  # applied input [N, N m]
+    o += 3
+    ucmd = carve(wf, o, (3,))  # commanded input
+    o += 3
+    dist = carve(wf, o, (5,))
+    o += 5
+    dbase = carve(wf, o, (5,))
+    o += 5
+    y0 = carve(wf, o, (3,))
+    o += 3
+    y0d = carve(wf, o, (3,))
+    o += 3
+    yi = carve(wf, o, (3,))
+    o += 3
+    yid = carve(wf, o, (3,))
+    o += 3
+    yj = carve(wf, o, (3,))
+    o += 3
+    yjd = carve(wf, o, (3,))
+    o += 3
+    yh = carve(wf, o, (3,))
+    o += 3
+    yhd = carve(wf, o, (3,))
+    o += 3
+    alpha = carve(wf, o, (3,))
+    o += 3
+    ukern = carve(wf, o, (3,))
+    o += 3
+    tfa = carve(wf, o, (n_auv,))  # funnel times
+    o += n_auv
+    exa = carve(wf, o, (n_auv,))  # their exp(-decay t)
+    o += n_auv
+    fba = carve(wf, o, (n_auv,))  # feedback gates
+    o += n_auv
+    cscr = carve(wf, o, (CS_SIZE * n_auv,))
+    o += CS_SIZE * n_auv
+    gf = carve(wf, o, (p_ord + 2,))
+    o += p_ord + 2
+    work = carve(wf, o, (2 * p_ord + 2,))
+    o += 2 * p_ord + 2
+    gfa = carve(wf, o, (n_aic,))
+    o += n_aic
+    e_seen = carve(wf, o, (n_auv, 3))  # perceived errors (19)
+    o += n_auv * 3
+    e_true = carve(wf, o, (n_auv, 3))  # true errors (19)
+    o += n_auv * 3
+    ff = carve(wf, o, (n_auv, 3))  # feed-forward
+    o += n_auv * 3
+    info = carve(wf, o, (n_auv, N_INFO))
+    o += n_auv * N_INFO
+    phi = carve(wf, o, (n_links, N_STATE))  # the links' estimates
+    o += n_links * N_STATE
+    g = carve(wf, o, (N_STATE, p_ord + 2))
+    o += N_STATE * p_ord + 2
+    ga = carve(wf, o, (N_STATE, n_aic))
+    o += N_STATE * n_aic
+    vpath = carve(wf, o, (N_STATE, n_fc + 1))
+    o += N_STATE * n_fc + 1
+    offv = carve(wf, o, (n_edges, 6))
+    o += n_edges * 6
     # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
     # points and the controller share them (one libm call per angle and step)
-    trg, o = _carve2(wf, o, n_auv, 4)
+    trg = carve(wf, o, (n_auv, 4))
+    o += n_auv * 4
     # per link: cos/sin of the newest received pitch and yaw (the forecast's start; valid
     # while hkey[l] is the newest slot, reset by every delivery) and of the estimate
-    htrig, o = _carve2(wf, o, n_links, 4)
-    etrig, o = _carve2(wf, o, n_links, 4)
-    gi, oi = _carve(wi, 0, p_ord + 2)
-    gia, oi = _carve(wi, oi, n_aic)
-    hkey, oi = _carve(wi, oi, n_links)
+    htrig = carve(wf, o, (n_links, 4))
+    o += n_links * 4
+    etrig = carve(wf, o, (n_links, 4))
+    o += n_links * 4
+    oi = 0
+    gi = carve(wi, oi, (p_ord + 2,))
+    oi += p_ord + 2
+    gia = carve(wi, oi, (n_aic,))
+    oi += n_aic
+    hkey = carve(wi, oi, (n_links,))
+    oi += n_links
     if o != wf.shape[0] or oi != wi.shape[0]:
         return  # buffers not sized by scratch_size: step nothing (never write outside them)
     hkey[:] = -1
@@ -634,11 +660,13 @@ def _kernel(body, groups, lo, hi):
 
 
 def _body_address(groups: tuple) -> int:
-    """:func:`step_formation`'s entry point for these groups' types (compiled on first use,
-    announced on stderr, or loaded from numba's cache)."""
+    """:func:`step_formation`'s entry point for these groups' types, and its driver
+    :func:`_kernel` ready (both compiled on first use, announced on stderr, or loaded from
+    numba's cache)."""
     args = (np.uint64(0), groups)
     announce_compile(step_formation, args, "simulation")
     address = entry_address(step_formation, args)
+    _kernel(address, groups, 0, 0)  # the driver for these types: compiled or loaded, runs nothing
     announce_done("simulation")
     return address
 
@@ -1100,11 +1128,16 @@ class Simulation:
             rec_every=record_every,
         )
         # every array is taken by its name (KERNEL_GROUPS): the call cannot misplace one
-        groups = (run, *self._groups[:-1], _GET_REC(rec), self._groups[-1])
+        groups = self._kernel_groups(run, rec)
         if self._body is None:
             self._body = _body_address(groups)
         batch = self.n_b if active is None else int(np.count_nonzero(act))
         call_kernel(_kernel, self._body, groups, self.n_b, batch, "simulation")
+
+    def _kernel_groups(self, run: tuple, rec: Records) -> tuple:
+        """The body's argument: the :data:`KERNEL_GROUPS` in their order."""
+        named = dict(zip(_GET, self._groups, strict=True), run=run, rec=_GET_REC(rec))
+        return tuple(named[g] for g in KERNEL_GROUPS)
 
     def advance(
         self,

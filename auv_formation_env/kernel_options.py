@@ -97,38 +97,43 @@ def entry_address(dispatcher, args: tuple) -> int:
 
 
 @_intrinsic
-def carve(typingctx, buf, offset, rows, cols):
-    """The C-contiguous ``(rows, cols)`` view of ``buf[offset : offset + rows * cols]`` of a
-    1-D C-contiguous ``buf``, borrowed (no owner, like :func:`borrow`). No bounds check: the
-    caller checks that the views fit in ``buf``."""
+def carve(typingctx, buf, offset, shape):
+    """The C-contiguous view of shape ``shape`` (a tuple of 1 or 2 integers) of
+    ``buf[offset : offset + prod(shape)]`` of a 1-D C-contiguous ``buf``, borrowed (no owner,
+    like :func:`borrow`). No bounds check: the caller checks that its views fit in ``buf``."""
     if not (
         isinstance(buf, _types.Array)
         and buf.ndim == 1
         and buf.layout == "C"
-        and all(isinstance(t, _types.Integer) for t in (offset, rows, cols))
+        and isinstance(offset, _types.Integer)
+        and isinstance(shape, _types.UniTuple)
+        and isinstance(shape.dtype, _types.Integer)
+        and shape.count in (1, 2)
     ):
         return None
-    out_t = buf.copy(ndim=2, layout="C")
+    ndim = shape.count
+    out_t = buf.copy(ndim=ndim, layout="C")
 
     def codegen(context, builder, signature, args):
         src = context.make_array(buf)(context, builder, value=args[0])
-        i64 = _llir.IntType(64)
-        o, n, m = (
-            context.cast(builder, v, t, _types.int64)
-            for v, t in zip(args[1:], signature.args[1:], strict=True)
-        )
-        out = context.make_array(out_t)(context, builder)
+        i64 = _types.int64
+        o = context.cast(builder, args[1], signature.args[1], i64)
+        dims = [
+            context.cast(builder, builder.extract_value(args[2], k), shape.dtype, i64)
+            for k in range(ndim)
+        ]
         item = context.get_constant(
             _types.intp, context.get_abi_sizeof(context.get_data_type(buf.dtype))
         )
-        data = builder.gep(src.data, [o])
+        strides = [item] if ndim == 1 else [builder.mul(dims[1], item), item]
+        out = context.make_array(out_t)(context, builder)
         out.meminfo = _cgutils.get_null_value(out.meminfo.type)
         out.parent = _cgutils.get_null_value(out.parent.type)
-        out.nitems = builder.mul(n, m)
+        out.nitems = dims[0] if ndim == 1 else builder.mul(dims[0], dims[1])
         out.itemsize = item
-        out.data = data
-        out.shape = _cgutils.pack_array(builder, [n, m], ty=i64)
-        out.strides = _cgutils.pack_array(builder, [builder.mul(m, item), item], ty=i64)
+        out.data = builder.gep(src.data, [o])
+        out.shape = _cgutils.pack_array(builder, dims)
+        out.strides = _cgutils.pack_array(builder, strides)
         return out._getvalue()
 
-    return out_t(buf, offset, rows, cols), codegen
+    return out_t(buf, offset, shape), codegen

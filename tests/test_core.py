@@ -404,11 +404,10 @@ def test_simulation_reset_refuses_seeds_out_of_range(bad):
 
 
 def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
-    """The kernel takes its arrays in named groups (core.KERNEL_GROUPS), taken from the
-    Simulation by attribute name, and unpacks each by position: every ``name = group[k]`` at
-    its top must be field ``k`` of the group, and no group may be unpacked or reached otherwise
-    (numba 0.68's parallel dead-code elimination drops writes through a tuple unpacking or a
-    namedtuple field, see KERNEL_GROUPS)."""
+    """The compiled body takes its arrays in named groups (core.KERNEL_GROUPS), taken from the
+    Simulation by attribute name, and unpacks each by position: ``name = groups[i]`` must be
+    group ``i``, every ``name = group[k]`` (or ``borrow(group[k])``) field ``k`` of the group,
+    and no group may be reached otherwise."""
     import ast
     import dataclasses
     import inspect
@@ -416,27 +415,53 @@ def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
 
     from auv_formation_env import core
 
-    fn = ast.parse(textwrap.dedent(inspect.getsource(core._kernel.py_func))).body[0]
-    assert [a.arg for a in fn.args.args] == list(core.KERNEL_GROUPS)
+    fn = ast.parse(textwrap.dedent(inspect.getsource(core.step_formation.py_func))).body[0]
+    assert [a.arg for a in fn.args.args] == ["b", "groups"]
     groups = set(core.KERNEL_GROUPS)
-    unpacked = []
+    order, unpacked = [], []
     for node in ast.walk(fn):
-        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Subscript):
-            sub = node.value
-            if isinstance(sub.value, ast.Name) and sub.value.id in groups:
-                (target,) = node.targets
-                k = sub.slice.value
-                assert isinstance(target, ast.Name) and isinstance(k, int)
-                assert core.KERNEL_GROUPS[sub.value.id][k] == target.id, (sub.value.id, k)
-                unpacked.append((sub.value.id, k))
+        if not isinstance(node, ast.Assign):
+            continue
+        value = node.value
+        if isinstance(value, ast.Call) and getattr(value.func, "id", "") == "borrow":
+            (value,) = value.args
+        if not isinstance(value, ast.Subscript) or not isinstance(value.value, ast.Name):
+            continue
+        (target,) = node.targets
+        k = value.slice.value
+        if value.value.id == "groups":
+            order.append((k, target.id))
+        elif value.value.id in groups:
+            assert isinstance(target, ast.Name) and isinstance(k, int)
+            assert core.KERNEL_GROUPS[value.value.id][k] == target.id, (value.value.id, k)
+            unpacked.append((value.value.id, k))
+    assert order == list(enumerate(core.KERNEL_GROUPS))
     # each use of a group's name is one of those statements, each field at most once
     uses = [n for n in ast.walk(fn) if isinstance(n, ast.Name) and n.id in groups]
-    assert len(uses) == len(unpacked) == len(set(unpacked))
+    assert len(uses) == len(unpacked) + len(order)
+    assert len(unpacked) == len(set(unpacked))
     assert {g for g, _ in unpacked} == groups  # every group is read
     assert core.KERNEL_GROUPS["rec"] == tuple("rec_" + f.name for f in dataclasses.fields(Records))
     run = inspect.signature(core._run_group).parameters
     assert tuple(run) == core.KERNEL_GROUPS["run"]
     assert core._run_group(*range(len(run))) == tuple(range(len(run)))
+
+
+def test_scratch_layout_fits_the_body():
+    """scratch_size is what the body carves: a buffer one element short steps nothing (the body
+    refuses to write outside it), the right size steps."""
+    from auv_formation_env import core
+
+    sim = Simulation(lossy(), batch=1)
+    sim.advance(3)
+    assert sim.k == 3
+    short = core.Simulation(lossy(), batch=1)
+    short.work_f = short.work_f[:, :-1].copy()
+    short._groups = tuple(get(short) for get in core._GET.values())
+    short._body = None
+    k = short.k
+    short.advance(3)
+    assert short.k == k
 
 
 def test_kernel_groups_hold_the_simulation_arrays():

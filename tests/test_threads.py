@@ -1,8 +1,9 @@
-"""The thread policy (threads.py): threading layer, thread counts per batch, fork safety, the
-kernel lock, and the compile announcement."""
+"""The thread policy (threads.py): no threading layer, one compiled body on any number of
+threads, thread counts per batch, fork safety, thread safety, the compile announcement."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 
 import auv_formation_env as afe
-from auv_formation_env import threads
-from auv_formation_env.core import Simulation, _kernel
+from auv_formation_env import core, threads
+from auv_formation_env.core import Simulation
+from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.scenario import builtin
 
 
@@ -22,51 +24,95 @@ def _run(code: str, **env: str) -> subprocess.CompletedProcess:
     full = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
     full.update(env)
     return subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=full
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=full
     )
 
 
-# A small parallel function: the layer and fork behaviour do not depend on the kernel, and a
-# subprocess would otherwise wait for the simulation kernel's cache.
-_PAR = """
-import numba, numpy as np
-@numba.njit(parallel=True)
-def f(x):
-    for i in numba.prange(x.shape[0]):
-        x[i] = np.sin(x[i])
-    return x.sum()
-f(np.ones(1000))
-"""
+def _recipe_digest(n_env: int, steps: int = 120) -> str:
+    """The determinism recipe: random residuals, 20-40 % loss, acoustic-rate delays."""
+    c = FormationCore(num_envs=n_env, randomize=RandomizeSpec(loss=(0.2, 0.4)), horizon=60.0)
+    c.reset(seeds=list(range(11, 11 + n_env)))
+    rng = np.random.default_rng(0)
+    h = hashlib.sha256()
+    for _ in range(steps):
+        r = c.step(rng.uniform(-1, 1, (n_env, c.n_auv, 3)))
+        h.update(r.obs.tobytes())
+        h.update(r.reward.tobytes())
+    h.update(c.sim.x.tobytes())
+    return h.hexdigest()
 
 
-def test_layer_is_workqueue_by_default():
-    r = _run("import auv_formation_env\n" + _PAR + "print(numba.threading_layer())")
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "workqueue"
+@pytest.mark.parametrize("n_env", [1, 3, 64])
+def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
+    """The same compiled body on the calling thread alone and split over worker threads (every
+    batch split, however small): identical bytes."""
+    monkeypatch.setattr(threads, "PARALLEL_FROM", 1)
+    monkeypatch.setattr(threads, "CHUNKS_PER_THREAD", 3)
+    try:
+        threads.set_num_threads(1)
+        serial = _recipe_digest(n_env)
+    finally:
+        threads.set_num_threads(None)
+    split = _recipe_digest(n_env)
+    assert serial == split
+    if n_env == 1:  # nothing to split: the same recipe on a worker thread instead
+        out = []
+        t = threading.Thread(target=lambda: out.append(_recipe_digest(1)))
+        t.start()
+        t.join()
+        assert out == [serial]
 
 
-def test_user_layer_is_respected():
-    r = _run(
-        "import auv_formation_env\n" + _PAR + "print(numba.threading_layer())",
-        NUMBA_THREADING_LAYER="omp",
-    )
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "omp"
-
-
-def test_fork_after_a_parallel_region():
-    """With the default layer, a process that ran a parallel region forks, and the child runs
-    parallel code (GNU OpenMP aborts the child instead)."""
+def test_no_threading_layer_is_ever_started():
+    """Structural: stepping one formation and a batch split over every thread never launches
+    numba's threading layer (no parallel region exists), and one formation never hands off to a
+    worker thread."""
     code = (
-        "import auv_formation_env, os\n" + _PAR + "pid = os.fork()\n"
-        "if pid == 0:\n"
-        "    f(np.ones(1000)); os._exit(7)\n"
-        "_, st = os.waitpid(pid, 0)\n"
-        "print(os.waitstatus_to_exitcode(st))\n"
+        "import numpy as np, auv_formation_env as afe\n"
+        "from auv_formation_env import threads\n"
+        "from auv_formation_env.core import Simulation\n"
+        "from auv_formation_env.scenario import builtin\n"
+        "from numba.np.ufunc import parallel\n"
+        "handed = []\n"
+        "real = threads._workers.get\n"
+        "threads._workers.get = lambda n: handed.append(n) or real(n)\n"
+        "env = afe.parallel_env(scenario='paper')\n"
+        "env.reset(seed=0)\n"
+        "for _ in range(3):\n"
+        "    env.step({a: np.zeros(3, np.float32) for a in env.agents})\n"
+        "single = list(handed)\n"
+        "Simulation(builtin('paper'), batch=64).advance(5)\n"
+        "print(single, len(handed) > 0 or threads.get_num_threads() == 1,\n"
+        "      getattr(parallel, '_is_initialized', False))\n"
     )
     r = _run(code)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "7", r.stderr
+    assert r.stdout.split() == ["[]", "True", "False"], r.stdout
+
+
+@pytest.mark.parametrize("layer", ["", "omp"])
+def test_fork_after_a_large_batch(layer):
+    """A process that stepped a large batch on every thread forks; the child steps an env and
+    a split batch (its own worker threads) and exits 0, whatever NUMBA_THREADING_LAYER says
+    (GNU OpenMP aborted such a child when the kernel was a parallel region)."""
+    code = (
+        "import os, numpy as np, auv_formation_env as afe\n"
+        "from auv_formation_env.core import Simulation\n"
+        "from auv_formation_env.scenario import builtin\n"
+        "Simulation(builtin('paper'), batch=64).advance(20)\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    env = afe.parallel_env(scenario='paper')\n"
+        "    env.reset(seed=1)\n"
+        "    env.step({a: np.zeros(3, np.float32) for a in env.agents})\n"
+        "    Simulation(builtin('paper'), batch=16).advance(5)\n"
+        "    os._exit(0)\n"
+        "_, st = os.waitpid(pid, 0)\n"
+        "print(os.waitstatus_to_exitcode(st))\n"
+    )
+    r = _run(code, **({"NUMBA_THREADING_LAYER": layer} if layer else {}))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "0", r.stderr
 
 
 def test_threads_for_policy():
@@ -89,41 +135,29 @@ def test_set_num_threads_refuses(bad):
         threads.set_num_threads(bad)
 
 
-def test_single_formation_runs_on_one_thread(monkeypatch):
-    """Structural check of the policy: a PettingZoo step (one formation) calls the kernel with
-    numba's thread count 1, a large batch with all threads; the count is restored after."""
-    seen = []
-    real = threads.kernel_threads
+def test_split_ranges_cover_every_formation_once(monkeypatch):
+    """call_kernel hands the driver contiguous ranges that cover 0 .. B-1 exactly once."""
+    seen: list[tuple[int, int]] = []
+    lock = threading.Lock()
 
-    def spy(batch):
-        ctx = real(batch)
+    class Driver:
+        overloads = {"compiled": True}
 
-        class Wrapped:
-            def __enter__(self):
-                ctx.__enter__()
-                seen.append((batch, numba.get_num_threads()))
+        def __call__(self, body, groups, lo, hi):
+            with lock:
+                seen.append((lo, hi))
 
-            def __exit__(self, *exc):
-                return ctx.__exit__(*exc)
-
-        return Wrapped()
-
-    monkeypatch.setattr(threads, "kernel_threads", spy)
-    before = numba.get_num_threads()
-    env = afe.parallel_env(scenario="paper")
-    env.reset(seed=0)
-    env.step({a: np.zeros(3, np.float32) for a in env.agents})
-    assert seen and all(n == 1 for b, n in seen if b == 1)
-    sim = Simulation(builtin("paper"), batch=threads.PARALLEL_FROM)
-    sim.advance(1)
-    big = [n for b, n in seen if b == threads.PARALLEL_FROM]
-    assert big and big[-1] == min(numba.config.NUMBA_NUM_THREADS, threads.PARALLEL_FROM)
-    assert numba.get_num_threads() == before
+    monkeypatch.setattr(threads, "PARALLEL_FROM", 2)
+    for n_b in (2, 3, 7, 64):
+        seen.clear()
+        threads.call_kernel(Driver(), 0, (), n_b, n_b, "test")
+        covered = sorted(i for lo, hi in seen for i in range(lo, hi))
+        assert covered == list(range(n_b))
 
 
 def test_concurrent_python_threads_are_safe():
-    """Two Python threads stepping their own batches at once (the workqueue layer would abort
-    the process on concurrent parallel launches) give the results of a serial run."""
+    """Two Python threads stepping their own split batches at once give the results of a
+    serial run."""
     sc = builtin("paper")
     b = max(threads.PARALLEL_FROM, 4)
     ref = Simulation(sc, batch=b)
@@ -155,6 +189,7 @@ def test_compile_announcement(capsys):
     sim.advance(1)
     capsys.readouterr()
     sim.advance(1)
+    Simulation(builtin("paper"))
     assert capsys.readouterr().err == ""
 
     @numba.njit(cache=False)
@@ -166,71 +201,60 @@ def test_compile_announcement(capsys):
     assert err.count("\n") == 1 and "compiling the test kernel" in err
     threads.announce_done("test")
     assert "test kernel compiled in" in capsys.readouterr().err
-    # the kernel is compiled: no line
-    threads.announce_compile(_kernel, (), "simulation")
+    # the body is compiled: no line
+    threads.announce_compile(core.step_formation, (np.uint64(0), ()), "simulation")
     assert capsys.readouterr().err == ""
 
 
-def test_fast_layer_for_commands_that_never_fork():
-    """use_fast_layer switches to GNU OpenMP before numba's threads run, and not when the user
-    chose a layer or the threads already run."""
+def test_use_fast_layer_is_a_no_op():
+    """Kept for compatibility: nothing to switch, the layer is left as the user set it."""
     code = (
         "import auv_formation_env, numba\n"
         "from auv_formation_env import threads\n"
-        "print(threads.use_fast_layer())\n" + _PAR + "print(numba.threading_layer())\n"
-        "print(threads.use_fast_layer())\n"
+        "print(threads.use_fast_layer(), numba.config.THREADING_LAYER)\n"
     )
     r = _run(code)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["True", "omp", "False"]
-    r = _run(code, NUMBA_THREADING_LAYER="workqueue")
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["False", "workqueue", "False"]
+    assert r.stdout.split() == ["False", "default"]
 
 
-def test_console_script_uses_the_fast_layer_and_main_does_not():
-    """The console script (a process of its own) switches to GNU OpenMP; cli.main called inside
-    another program (a test, a notebook) leaves the layer alone."""
-    code = (
-        "import sys, numba\n"
-        "from auv_formation_env import cli\n"
-        "sys.argv = ['auv-formation', 'bench', '--help']\n"
-        "try:\n"
-        "    cli.{fn}()\n"
-        "except SystemExit:\n"
-        "    pass\n"
-        "print(numba.config.THREADING_LAYER)\n"
-    )
-    r = _run(code.format(fn="entry"))
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "omp"
-    r = _run(code.format(fn="main"))
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "workqueue"
-
-
-@pytest.mark.parametrize("layer", ["omp", "workqueue"])
-def test_kernel_calls_leave_torchs_thread_count_alone(layer):
-    """numba's omp layer sets the calling thread's OpenMP count at each launch (torch reads the
-    same count); call_kernel restores it, for one-thread and all-thread batches."""
+def test_kernel_calls_leave_torchs_thread_count_alone():
+    """No OpenMP runs in a kernel call: torch's thread count stays as set, for one formation
+    and for a split batch."""
     pytest.importorskip("torch")
-    # torch has run (and read its count) before numba's first contact, the kernel call (as in
-    # an env): that is when numba's start of its threads changed torch's count (checked)
     code = (
         "import torch\ntorch.set_num_threads(1)\ntorch.tanh(torch.ones(4))\n"
-        "assert torch.get_num_threads() == 1\nimport auv_formation_env\n"
-        "from auv_formation_env import threads\n"
-        + _PAR.replace("f(np.ones(1000))", "")
-        + "seen = []\n"
-        "for batch in (1, 1000, 1):\n"
-        "    threads.call_kernel(f, (np.ones(1000),), batch, 'test')\n"
+        "from auv_formation_env.core import Simulation\n"
+        "from auv_formation_env.scenario import builtin\n"
+        "seen = []\n"
+        "for batch in (1, 64, 1):\n"
+        "    Simulation(builtin('paper'), batch=batch).advance(2)\n"
         "    seen.append(torch.get_num_threads())\n"
         "torch.set_num_threads(2)\n"
-        "threads.call_kernel(f, (np.ones(1000),), 1, 'test')\n"
+        "Simulation(builtin('paper'), batch=64).advance(2)\n"
         "seen.append(torch.get_num_threads())\n"
-        "print(numba.threading_layer(), seen)\n"
+        "print(seen)\n"
     )
-    r = _run(code, NUMBA_THREADING_LAYER=layer)
+    r = _run(code)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split()[0] == layer
-    assert r.stdout.strip().endswith("[1, 1, 1, 2]"), r.stdout
+    assert r.stdout.strip() == "[1, 1, 1, 2]", r.stdout
+
+
+def test_parallel_env_steps_in_a_forked_vector_env():
+    """Gymnasium's AsyncVectorEnv (fork) after the parent stepped an env of its own."""
+    gym = pytest.importorskip("gymnasium")
+    env = afe.parallel_env(scenario="paper")
+    env.reset(seed=0)
+    env.step({a: np.zeros(3, np.float32) for a in env.agents})
+    vec = gym.make_vec(
+        "auv_formation_env/FormationSingle-v1",
+        num_envs=2,
+        vectorization_mode="async",
+        vector_kwargs={"context": "fork"},
+    )
+    try:
+        vec.reset(seed=3)
+        out = vec.step(np.zeros(vec.action_space.shape, np.float32))
+        assert np.all(np.isfinite(out[0]))
+    finally:
+        vec.close()
