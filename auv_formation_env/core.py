@@ -430,85 +430,49 @@ def step_formation(b, groups):
     wf = work_f[b]
     wi = work_i[b]
     o = 0
-    tau = carve(wf, o, (3,))  # applied input [N, N m]
-    o += 3
-    ucmd = carve(wf, o, (3,))  # commanded input
-    o += 3
-    dist = carve(wf, o, (5,))
-    o += 5
-    dbase = carve(wf, o, (5,))
-    o += 5
-    y0 = carve(wf, o, (3,))
-    o += 3
-    y0d = carve(wf, o, (3,))
-    o += 3
-    yi = carve(wf, o, (3,))
-    o += 3
-    yid = carve(wf, o, (3,))
-    o += 3
-    yj = carve(wf, o, (3,))
-    o += 3
-    yjd = carve(wf, o, (3,))
-    o += 3
-    yh = carve(wf, o, (3,))
-    o += 3
-    yhd = carve(wf, o, (3,))
-    o += 3
-    alpha = carve(wf, o, (3,))
-    o += 3
-    ukern = carve(wf, o, (3,))
-    o += 3
-    tfa = carve(wf, o, (n_auv,))  # funnel times
-    o += n_auv
-    exa = carve(wf, o, (n_auv,))  # their exp(-decay t)
-    o += n_auv
-    fba = carve(wf, o, (n_auv,))  # feedback gates
-    o += n_auv
-    cscr = carve(wf, o, (CS_SIZE * n_auv,))
-    o += CS_SIZE * n_auv
-    gf = carve(wf, o, (p_ord + 2,))
-    o += p_ord + 2
-    work = carve(wf, o, (2 * p_ord + 2,))
-    o += 2 * p_ord + 2
-    gfa = carve(wf, o, (n_aic,))
-    o += n_aic
-    e_seen = carve(wf, o, (n_auv, 3))  # perceived errors (19)
-    o += n_auv * 3
-    e_true = carve(wf, o, (n_auv, 3))  # true errors (19)
-    o += n_auv * 3
-    ff = carve(wf, o, (n_auv, 3))  # feed-forward
-    o += n_auv * 3
-    info = carve(wf, o, (n_auv, N_INFO))
-    o += n_auv * N_INFO
-    phi = carve(wf, o, (n_links, N_STATE))  # the links' estimates
-    o += n_links * N_STATE
-    g = carve(wf, o, (N_STATE, p_ord + 2))
-    o += N_STATE * p_ord + 2
-    ga = carve(wf, o, (N_STATE, n_aic))
-    o += N_STATE * n_aic
-    vpath = carve(wf, o, (N_STATE, n_fc + 1))
-    o += N_STATE * n_fc + 1
-    offv = carve(wf, o, (n_edges, 6))
-    o += n_edges * 6
+    tau, o = carve(wf, o, (3,))  # applied input [N, N m]
+    ucmd, o = carve(wf, o, (3,))  # commanded input
+    dist, o = carve(wf, o, (5,))
+    dbase, o = carve(wf, o, (5,))
+    y0, o = carve(wf, o, (3,))
+    y0d, o = carve(wf, o, (3,))
+    yi, o = carve(wf, o, (3,))
+    yid, o = carve(wf, o, (3,))
+    yj, o = carve(wf, o, (3,))
+    yjd, o = carve(wf, o, (3,))
+    yh, o = carve(wf, o, (3,))
+    yhd, o = carve(wf, o, (3,))
+    alpha, o = carve(wf, o, (3,))
+    ukern, o = carve(wf, o, (3,))
+    tfa, o = carve(wf, o, (n_auv,))  # funnel times
+    exa, o = carve(wf, o, (n_auv,))  # their exp(-decay t)
+    fba, o = carve(wf, o, (n_auv,))  # feedback gates
+    cscr, o = carve(wf, o, (CS_SIZE * n_auv,))
+    gf, o = carve(wf, o, (p_ord + 2,))
+    work, o = carve(wf, o, (2 * p_ord + 2,))
+    gfa, o = carve(wf, o, (n_aic,))
+    e_seen, o = carve(wf, o, (n_auv, 3))  # perceived errors (19)
+    e_true, o = carve(wf, o, (n_auv, 3))  # true errors (19)
+    ff, o = carve(wf, o, (n_auv, 3))  # feed-forward
+    info, o = carve(wf, o, (n_auv, N_INFO))
+    phi, o = carve(wf, o, (n_links, N_STATE))  # the links' estimates
+    g, o = carve(wf, o, (N_STATE, p_ord + 2))
+    ga, o = carve(wf, o, (N_STATE, n_aic))
+    vpath, o = carve(wf, o, (N_STATE, n_fc + 1))
+    offv, o = carve(wf, o, (n_edges, 6))
     # cos/sin of every AUV's pitch and yaw, kept current with the state: RK4, the virtual
     # points and the controller share them (one libm call per angle and step)
-    trg = carve(wf, o, (n_auv, 4))
-    o += n_auv * 4
+    trg, o = carve(wf, o, (n_auv, 4))
     # per link: cos/sin of the newest received pitch and yaw (the forecast's start; valid
     # while hkey[l] is the newest slot, reset by every delivery) and of the estimate
-    htrig = carve(wf, o, (n_links, 4))
-    o += n_links * 4
-    etrig = carve(wf, o, (n_links, 4))
-    o += n_links * 4
+    htrig, o = carve(wf, o, (n_links, 4))
+    etrig, o = carve(wf, o, (n_links, 4))
     oi = 0
-    gi = carve(wi, oi, (p_ord + 2,))
-    oi += p_ord + 2
-    gia = carve(wi, oi, (n_aic,))
-    oi += n_aic
-    hkey = carve(wi, oi, (n_links,))
-    oi += n_links
-    if o != wf.shape[0] or oi != wi.shape[0]:
-        return  # buffers not sized by scratch_size: step nothing (never write outside them)
+    gi, oi = carve(wi, oi, (p_ord + 2,))
+    gia, oi = carve(wi, oi, (n_aic,))
+    hkey, oi = carve(wi, oi, (n_links,))
+    if o != wf.shape[0] or oi != wi.shape[0]:  # never write outside the buffers
+        raise ValueError("the work buffers are not sized by scratch_size")
     hkey[:] = -1
     for i in range(n_auv):
         _trig(x, b, i, trg)
@@ -1212,7 +1176,10 @@ class Simulation:
             bar = tqdm(total=total - self.k, unit="step", desc="simulate", leave=False)
         while self.k < total:
             m = min(chunk, total - self.k)
+            k0 = self.k
             self._call(m, prepare=False, records=rec, record_every=record_every)
+            if self.k == k0 and np.all(self.status < 0):
+                raise RuntimeError("the kernel stepped no formation (an internal error)")
             if bar is not None:
                 bar.update(m)
             if np.any(self.status >= 0):

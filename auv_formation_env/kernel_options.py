@@ -98,9 +98,10 @@ def entry_address(dispatcher, args: tuple) -> int:
 
 @_intrinsic
 def carve(typingctx, buf, offset, shape):
-    """The C-contiguous view of shape ``shape`` (a tuple of 1 or 2 integers) of
-    ``buf[offset : offset + prod(shape)]`` of a 1-D C-contiguous ``buf``, borrowed (no owner,
-    like :func:`borrow`). No bounds check: the caller checks that its views fit in ``buf``."""
+    """``(view, offset + prod(shape))``: the C-contiguous view of shape ``shape`` (a tuple of 1
+    or 2 integers) of ``buf[offset : offset + prod(shape)]`` of a 1-D C-contiguous ``buf``,
+    borrowed (no owner, like :func:`borrow`), and the offset of the next view. No bounds check:
+    the caller checks that its views fit in ``buf``."""
     if not (
         isinstance(buf, _types.Array)
         and buf.ndim == 1
@@ -113,6 +114,7 @@ def carve(typingctx, buf, offset, shape):
         return None
     ndim = shape.count
     out_t = buf.copy(ndim=ndim, layout="C")
+    ret_t = _types.Tuple((out_t, _types.int64))
 
     def codegen(context, builder, signature, args):
         src = context.make_array(buf)(context, builder, value=args[0])
@@ -134,6 +136,7 @@ def carve(typingctx, buf, offset, shape):
         out.data = builder.gep(src.data, [o])
         out.shape = _cgutils.pack_array(builder, dims)
         out.strides = _cgutils.pack_array(builder, strides)
-        return out._getvalue()
+        nxt = builder.add(o, out.nitems)
+        return context.make_tuple(builder, ret_t, [out._getvalue(), nxt])
 
-    return out_t(buf, offset, shape), codegen
+    return ret_t(buf, offset, shape), codegen

@@ -427,6 +427,8 @@ def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
             (value,) = value.args
         if not isinstance(value, ast.Subscript) or not isinstance(value.value, ast.Name):
             continue
+        if not isinstance(value.slice, ast.Constant):
+            continue  # a view of a local array (e.g. a formation's row), not a group
         (target,) = node.targets
         k = value.slice.value
         if value.value.id == "groups":
@@ -448,8 +450,8 @@ def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
 
 
 def test_scratch_layout_fits_the_body():
-    """scratch_size is what the body carves: a buffer one element short steps nothing (the body
-    refuses to write outside it), the right size steps."""
+    """scratch_size is what the body carves: the right size steps, a buffer one element short
+    is refused with a clear error (the body never writes outside it)."""
     from auv_formation_env import core
 
     sim = Simulation(lossy(), batch=1)
@@ -459,9 +461,8 @@ def test_scratch_layout_fits_the_body():
     short.work_f = short.work_f[:, :-1].copy()
     short._groups = tuple(get(short) for get in core._GET.values())
     short._body = None
-    k = short.k
-    short.advance(3)
-    assert short.k == k
+    with pytest.raises(ValueError, match="work buffers are not sized by scratch_size"):
+        short.advance(3)
 
 
 def test_kernel_groups_hold_the_simulation_arrays():
