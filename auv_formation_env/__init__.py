@@ -7,7 +7,7 @@ controllers, and RL environments on top.
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from . import _cache  # noqa: F401, I001 - first: the kernels' cache directory (_cache.py)
 from . import scenario, threads  # noqa: F401

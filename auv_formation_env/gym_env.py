@@ -380,6 +380,10 @@ class FormationEnv(_GymBase):
       with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
       benchmark page), which keeps formations from pitching over where the paper's controller
       does.
+      Since 0.2.0 the simulation is one serially compiled body (design notes, issue 29): the
+      same seed still gives the same bits (alone, in any batch, on any thread), but not those of
+      0.1.0, which differ in the last digits (diverging episodes of the paper's controller can
+      diverge at other times).
     - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
       0.1.0 the registered ids carry no `max_episode_steps` (the env truncates itself at its
       horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry
@@ -552,6 +556,10 @@ class FormationSingleEnv(_GymBase):
       with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
       benchmark page), which keeps formations from pitching over where the paper's controller
       does.
+      Since 0.2.0 the simulation is one serially compiled body (design notes, issue 29): the
+      same seed still gives the same bits (alone, in any batch, on any thread), but not those of
+      0.1.0, which differ in the last digits (diverging episodes of the paper's controller can
+      diverge at other times).
     - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
       0.1.0 the registered ids carry no `max_episode_steps` (the env truncates itself at its
       horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry

@@ -265,6 +265,10 @@ class FormationParallelEnv(ParallelEnv):
       with the pitch envelope, funnel recovery and anti-windup of `controllers.Guards`; see the
       benchmark page), which keeps formations from pitching over where the paper's controller
       does.
+      Since 0.2.0 the simulation is one serially compiled body (design notes, issue 29): the
+      same seed still gives the same bits (alone, in any batch, on any thread), but not those of
+      0.1.0, which differ in the last digits (diverging episodes of the paper's controller can
+      diverge at other times).
     - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
       0.1.0 the Gymnasium ids carry no `max_episode_steps` (the env truncates itself at its
       horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry
@@ -423,7 +427,14 @@ class FormationParallelEnv(ParallelEnv):
             raise ValueError(f"missing actions for agents {missing}")
         act = np.zeros((1, self.core.n_auv, 3))
         for i, a in enumerate(self.agents):
-            act[0, i] = _checked_action(a, actions[a])
+            v = actions[a]
+            if type(v) is np.ndarray and v.shape == (3,) and v.dtype.kind in "fiu":
+                act[0, i] = v  # the common case, checked for finiteness below, all at once
+            else:
+                act[0, i] = _checked_action(a, v)
+        if not np.isfinite(act).all():
+            for a in self.agents:
+                _checked_action(a, actions[a])  # raises, naming the agent
         r = self.core.step(act)
         obs = self._split_obs(r.obs)
         rewards = {a: float(r.reward[0, i]) for i, a in enumerate(self.agents)}

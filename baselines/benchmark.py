@@ -571,7 +571,9 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
             np.arange(len(tiers)) + k * width,
             mid,
             width,
-            yerr=np.vstack([mid - lo, hi - mid]),
+            # a bootstrap percentile interval need not contain the point estimate (the IQM of a
+            # resample is biased where the runs diverge): a bar never gets a negative error bar
+            yerr=np.clip(np.vstack([mid - lo, hi - mid]), 0.0, None),
             label=pol,
         )
     ax.set_xticks(np.arange(len(tiers)) + 0.4 - width / 2)

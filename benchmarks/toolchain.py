@@ -1,6 +1,6 @@
 """Throughput of the env adapters as MARL toolchains use them, idle and with the other core busy.
 
-Prints, for the current numba threading layer (``NUMBA_THREADING_LAYER`` chooses another):
+Prints (the kernels start no threading layer since issue 29; the line says so):
 
 - ``ParallelEnv.step`` calls/s of one formation (4 AUVs), idle and beside a busy process;
 - the SB3 vec env of 32 formations (128 slots) and Gymnasium's ``vector_entry_point`` env of 64
@@ -146,29 +146,18 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="1 s per timed run instead of 3 s")
     p.add_argument("--repeat", type=int, default=3, help="timed runs per figure (best is kept)")
     p.add_argument("--skip-fork", action="store_true", help="skip the subprocess vector envs")
-    p.add_argument(
-        "--before",
-        action="store_true",
-        help="the behaviour before the thread policy: GNU OpenMP layer, every batch on all threads",
-    )
     args = p.parse_args()
     sec = 1.0 if args.quick else 3.0
-    if args.before:
-        os.environ["NUMBA_THREADING_LAYER"] = "omp"
-        args.skip_fork = True  # it aborts on fork
     import numba
-
-    import auv_formation_env  # noqa: F401 - picks the threading layer
-    from auv_formation_env import threads
-
-    if args.before:
-        threads.PARALLEL_FROM = 1
+    from numba.np.ufunc import parallel
 
     parallel_env_rate(0.2, 1)  # load the kernels
+    sb3_vec_rate(0.2, 1)
+    layer = numba.threading_layer() if getattr(parallel, "_is_initialized", False) else "none"
     print(
-        f"numba {numba.__version__}, layer {numba.config.THREADING_LAYER!r} -> "
-        f"{numba.threading_layer()}, NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS}, "
-        f"cpus={os.cpu_count()}"
+        f"numba {numba.__version__}, threading layer started: {layer}, "
+        f"NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS}, cpus={os.cpu_count()}, "
+        f"load {os.getloadavg()[0]:.2f}"
     )
     idle = parallel_env_rate(sec, args.repeat)
     with Busy():

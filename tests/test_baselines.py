@@ -772,3 +772,19 @@ def test_checkpoint_selection_on_the_validation_split(tmp_path, capsys):
     assert (run / "model_final.zip").read_bytes() == final
     assert val.main(["--out", str(tmp_path / "cells"), "--select", str(tmp_path)]) == 2
     assert "has no model.zip" in capsys.readouterr().err
+
+
+def test_benchmark_figure_takes_an_interval_that_misses_its_estimate(tmp_path):
+    """A percentile interval that does not contain the IQM (seen on n8 with the paper's
+    controller) draws a bar with a zero-length error bar instead of raising."""
+    from baselines import benchmark
+
+    def row(tier, iqm, lo, hi):
+        return {
+            "tier": tier,
+            "policy": "p",
+            "summary": {"iae_held_total": {"iqm": iqm, "iqm_ci95": [lo, hi]}},
+        }
+
+    benchmark._figure([row("a", 10.0, 11.0, 12.0), row("b", 5.0, 4.0, 6.0)], tmp_path / "f.png")
+    assert (tmp_path / "f.png").stat().st_size > 0
