@@ -92,7 +92,7 @@ from .estimators import (
 )
 from .faults import actuator_faults, pack_faults
 from .formation import error, references
-from .kernel_options import KERNEL_FP, borrow, call_address, carve, entry_address
+from .kernel_options import KERNEL_FP, borrow, call_address, carve, entry_address, fetch_add
 from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
     A_EXIT,
     A_IAE,
@@ -607,20 +607,21 @@ def step_formation(b, groups):
 
 
 @nb.njit(cache=True, nogil=True, **KERNEL_FP)
-def _kernel(body, groups, lo, hi):
+def _kernel(body, groups, counter, n_b, chunk):
     """The compiled body at address ``body`` (:func:`step_formation`, see
-    :func:`~auv_formation_env.kernel_options.entry_address`) for every active formation of
-    ``lo .. hi - 1``, one after the other, without the GIL (:mod:`auv_formation_env.threads`
-    runs ranges of a batch on several threads)."""
+    :func:`~auv_formation_env.kernel_options.entry_address`) for the active formations of the
+    runs of ``chunk`` formations it takes from the shared ``counter (1,)`` int64 (atomically),
+    until all ``n_b`` are taken; without the GIL. One thread with a zero counter and
+    ``chunk = n_b`` steps the whole batch; several threads calling it at once share the batch
+    (:mod:`auv_formation_env.threads`)."""
     active = groups[0][1]
-    for b in range(lo, hi):
-        if active[b]:
-            call_address(body, (np.uint64(b), groups))
-
-
-# --------------------------------------------------------------------------------------------
-# Python side
-# --------------------------------------------------------------------------------------------
+    while True:
+        lo = fetch_add(counter, chunk)
+        if lo >= n_b:
+            return
+        for b in range(lo, min(lo + chunk, n_b)):
+            if active[b]:
+                call_address(body, (np.uint64(b), groups))
 
 
 def _body_address(groups: tuple) -> int:
@@ -630,7 +631,7 @@ def _body_address(groups: tuple) -> int:
     args = (np.uint64(0), groups)
     announce_compile(step_formation, args, "simulation")
     address = entry_address(step_formation, args)
-    _kernel(address, groups, 0, 0)  # the driver for these types: compiled or loaded, runs nothing
+    _kernel(address, groups, np.ones(1, np.int64), 0, 1)  # the driver: compiled or loaded, idle
     announce_done("simulation")
     return address
 
@@ -855,7 +856,7 @@ class Simulation:
         # The kernel's array groups, taken by name once: every array of the state is created
         # above and only ever changed in place (tests/test_core.py checks that the groups still
         # hold the attributes after resets, set_scenario and steps).
-        self._groups = tuple(get(self) for get in _GET.values())
+        self._take_groups()
         self._body: int | None = None  # step_formation's entry point (on first call)
         self.reset(seeds)
 
@@ -1098,8 +1099,16 @@ class Simulation:
         batch = self.n_b if active is None else int(np.count_nonzero(act))
         call_kernel(_kernel, self._body, groups, self.n_b, batch, "simulation")
 
+    def _take_groups(self) -> None:
+        """Take the kernel's array groups by name (once: the arrays change in place only)."""
+        self._groups = tuple(get(self) for get in _GET.values())
+        named = dict(zip(_GET, self._groups, strict=True), run=(), rec=_GET_REC(self._no_rec))
+        self._groups_no_rec = tuple(named[g] for g in KERNEL_GROUPS)  # every call of an env
+
     def _kernel_groups(self, run: tuple, rec: Records) -> tuple:
         """The body's argument: the :data:`KERNEL_GROUPS` in their order."""
+        if rec is self._no_rec:
+            return (run, *self._groups_no_rec[1:])
         named = dict(zip(_GET, self._groups, strict=True), run=run, rec=_GET_REC(rec))
         return tuple(named[g] for g in KERNEL_GROUPS)
 

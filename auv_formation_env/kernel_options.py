@@ -140,3 +140,23 @@ def carve(typingctx, buf, offset, shape):
         return context.make_tuple(builder, ret_t, [out._getvalue(), nxt])
 
     return ret_t(buf, offset, shape), codegen
+
+
+@_intrinsic
+def fetch_add(typingctx, counter, value):
+    """Atomically add ``value`` to ``counter[0]`` (a 1-D int64 array) and return the value it
+    held: how the threads of a split batch take formations (one each, in turn)."""
+    if not (
+        isinstance(counter, _types.Array)
+        and counter.ndim == 1
+        and counter.dtype == _types.int64
+        and isinstance(value, _types.Integer)
+    ):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(counter)(context, builder, value=args[0])
+        v = context.cast(builder, args[1], signature.args[1], _types.int64)
+        return builder.atomic_rmw("add", ary.data, v, "seq_cst")
+
+    return _types.int64(counter, value), codegen

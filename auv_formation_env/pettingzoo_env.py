@@ -437,7 +437,7 @@ class FormationParallelEnv(ParallelEnv):
                 _checked_action(a, actions[a])  # raises, naming the agent
         r = self.core.step(act)
         obs = self._split_obs(r.obs)
-        rewards = {a: float(r.reward[0, i]) for i, a in enumerate(self.agents)}
+        rewards = dict(zip(self.agents, r.reward[0].tolist(), strict=False))
         term = bool(r.terminated[0])
         trunc = bool(r.truncated[0])
         terminations = {a: term for a in self.agents}

@@ -2,11 +2,12 @@
 
 **No threading layer.** The simulation's compiled body (:func:`auv_formation_env.core.
 step_formation`) steps one formation; its driver (:func:`auv_formation_env.core._kernel`) runs
-it over a range of formations, serially, without holding the GIL. A batch runs on
-:func:`threads_for` ``(B)`` threads: below :data:`PARALLEL_FROM` formations the calling thread
-runs the whole batch (nothing is handed off); larger batches are cut into contiguous ranges that
-the calling thread and this module's worker threads (plain Python threads, each calling the same
-driver) take in turn. No numba parallel region ever runs, so:
+it over formations, serially, without holding the GIL. A batch runs on :func:`threads_for`
+``(B)`` threads: below :data:`PARALLEL_FROM` formations the calling thread runs the whole batch
+(nothing is handed off); for a larger batch the calling thread and this module's worker threads
+(plain Python threads) call the same driver at once, each taking the next run of formations from a
+shared atomic counter, so a thread that the OS deschedules holds back one run at most.
+No numba parallel region ever runs, so:
 
 - a process that stepped any batch forks safely (GNU OpenMP, numba's default layer on Linux,
   aborts a child forked after a parallel region; Gymnasium's ``AsyncVectorEnv``, SB3's
@@ -35,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numba
+import numpy as np
 
 __all__ = [
     "PARALLEL_FROM",
@@ -51,9 +53,9 @@ __all__ = [
 #: less from a second thread than the hand-off costs (measured: docs' performance page).
 PARALLEL_FROM = 4
 
-#: Ranges per thread a split batch is cut into (a thread that the OS deschedules holds back at
-#: most one range; the others take the rest).
-CHUNKS_PER_THREAD = 2
+#: Runs of formations per thread a split batch is taken in (a thread that the OS deschedules
+#: holds back one run at most; the others take the rest).
+CHUNKS_PER_THREAD = 4
 
 _user_cap: int | None = None
 _lock = threading.RLock()
@@ -187,29 +189,22 @@ if hasattr(os, "register_at_fork"):
 
 
 def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int, what: str) -> None:
-    """Run ``driver(body, groups, lo, hi)`` over the formations ``0 .. n_b - 1`` (``batch`` of
-    them active) under the thread policy (module docstring), announcing a compile."""
+    """Run ``driver(body, groups, counter, n_b, chunk)`` over the formations ``0 .. n_b - 1``
+    (``batch`` of them active) under the thread policy (module docstring), announcing a
+    compile: on the calling thread alone, or on it and ``threads_for(batch) - 1`` worker threads
+    at once, each taking the next run of ``chunk`` formations from the shared ``counter`` until
+    none is left (runs of neighbouring formations: threads do not write the same cache lines)."""
+    counter = np.zeros(1, dtype=np.int64)
+    n = min(threads_for(batch), n_b)
+    chunk = n_b if n <= 1 else max(1, n_b // (CHUNKS_PER_THREAD * n))
     if not driver.overloads:
-        announce_compile(driver, (body, groups, 0, n_b), what)
-    n = threads_for(batch)
-    if n == 1 or n_b < 2:
-        driver(body, groups, 0, n_b)
+        announce_compile(driver, (body, groups, counter, n_b, chunk), what)
+    if n <= 1:
+        driver(body, groups, counter, n_b, chunk)
     else:
-        cuts = min(n_b, n * CHUNKS_PER_THREAD)
-        edges = [n_b * c // cuts for c in range(cuts + 1)]
-        ranges = iter(zip(edges[:-1], edges[1:], strict=True))
-        take = threading.Lock()
-
-        def work() -> None:
-            while True:
-                with take:
-                    r = next(ranges, None)
-                if r is None:
-                    return
-                driver(body, groups, r[0], r[1])
-
-        futures = [_workers.get(n - 1).submit(work) for _ in range(n - 1)]
-        work()
+        pool = _workers.get(n - 1)
+        futures = [pool.submit(driver, body, groups, counter, n_b, chunk) for _ in range(n - 1)]
+        driver(body, groups, counter, n_b, chunk)
         for f in futures:
             f.result()
     if _announced:

@@ -120,7 +120,7 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
         for _ in range(repeat):
             t0 = time.perf_counter()
             for _ in range(reps):
-                core._kernel(sim._body, groups, 0, sim.n_b)
+                core._kernel(sim._body, groups, np.zeros(1, np.int64), sim.n_b, sim.n_b)
             best = min(best, (time.perf_counter() - t0) / reps)
         dispatch = best
     step = 1.0 / best_rate

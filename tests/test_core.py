@@ -459,7 +459,7 @@ def test_scratch_layout_fits_the_body():
     assert sim.k == 3
     short = core.Simulation(lossy(), batch=1)
     short.work_f = short.work_f[:, :-1].copy()
-    short._groups = tuple(get(short) for get in core._GET.values())
+    short._take_groups()
     short._body = None
     with pytest.raises(ValueError, match="work buffers are not sized by scratch_size"):
         short.advance(3)

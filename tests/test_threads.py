@@ -47,7 +47,6 @@ def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
     """The same compiled body on the calling thread alone and split over worker threads (every
     batch split, however small): identical bytes."""
     monkeypatch.setattr(threads, "PARALLEL_FROM", 1)
-    monkeypatch.setattr(threads, "CHUNKS_PER_THREAD", 3)
     try:
         threads.set_num_threads(1)
         serial = _recipe_digest(n_env)
@@ -135,24 +134,14 @@ def test_set_num_threads_refuses(bad):
         threads.set_num_threads(bad)
 
 
-def test_split_ranges_cover_every_formation_once(monkeypatch):
-    """call_kernel hands the driver contiguous ranges that cover 0 .. B-1 exactly once."""
-    seen: list[tuple[int, int]] = []
-    lock = threading.Lock()
-
-    class Driver:
-        overloads = {"compiled": True}
-
-        def __call__(self, body, groups, lo, hi):
-            with lock:
-                seen.append((lo, hi))
-
-    monkeypatch.setattr(threads, "PARALLEL_FROM", 2)
-    for n_b in (2, 3, 7, 64):
-        seen.clear()
-        threads.call_kernel(Driver(), 0, (), n_b, n_b, "test")
-        covered = sorted(i for lo, hi in seen for i in range(lo, hi))
-        assert covered == list(range(n_b))
+def test_threads_of_a_split_batch_take_every_formation_once():
+    """The driver's shared counter hands each formation to exactly one of the threads that call
+    it at once: every formation of the batch advances exactly the steps asked for."""
+    for n_b in (4, 7, 64):
+        sim = Simulation(builtin("paper"), batch=n_b)
+        sim.advance(7)
+        assert np.all(sim.kb == 7)
+        assert threads.threads_for(n_b) == min(threads.get_num_threads(), n_b)
 
 
 def test_concurrent_python_threads_are_safe():
