@@ -426,12 +426,7 @@ def _one_line_warnings(command: str) -> None:
 
 
 def entry() -> int:
-    """The ``auv-formation`` console script: :func:`main` in a process of its own, on the faster
-    GNU OpenMP threading layer (no command forks after running a kernel;
-    :func:`~auv_formation_env.threads.use_fast_layer`)."""
-    from .threads import use_fast_layer
-
-    use_fast_layer()
+    """The ``auv-formation`` console script: :func:`main` in a process of its own."""
     return main()
 
 

@@ -656,7 +656,4 @@ def main(argv=None, prog: str = "benchmark") -> int:
 
 
 if __name__ == "__main__":
-    from auv_formation_env.threads import use_fast_layer
-
-    use_fast_layer()  # a process of its own that never forks after running a kernel
     raise SystemExit(main())

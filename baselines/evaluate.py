@@ -573,7 +573,4 @@ def _run_main(args: argparse.Namespace, key: dict[str, Any], oset: atomic.Output
 
 
 if __name__ == "__main__":
-    from auv_formation_env.threads import use_fast_layer
-
-    use_fast_layer()  # a process of its own that never forks after running a kernel
     raise SystemExit(main())

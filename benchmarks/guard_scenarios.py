@@ -170,7 +170,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    from auv_formation_env.threads import use_fast_layer
-
-    use_fast_layer()
     raise SystemExit(main())
