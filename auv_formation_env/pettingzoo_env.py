@@ -304,6 +304,7 @@ class FormationParallelEnv(ParallelEnv):
         self._max_cycles = self.core.max_steps
         self._rebuild = False
         self.possible_agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
+        self._possible = frozenset(self.possible_agents)
         self.agents: list[str] = []
         self._obs_space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, shape=(self.core.obs_dim,), dtype=np.float32
@@ -397,27 +398,33 @@ class FormationParallelEnv(ParallelEnv):
 
     def _split_info(self, info: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
         """Per-agent infos (module docstring) from the core's ``(1, N, ...)`` arrays."""
-        rows = {k: info[k][0] for k in ("true_error", "funnel_upper", "funnel_lower")}
-        vals = {k: info[k][0].tolist() for k in ("cost", "saturation", "prediction_error")}
-        common = {
-            "time": float(info["time"][0]),
-            "diverged": bool(info["diverged"][0]),
-            "faults_active": int(info["faults_active"][0]),
+        te, fu, fl = info["true_error"][0], info["funnel_upper"][0], info["funnel_lower"][0]
+        cost = info["cost"][0].tolist()
+        sat = info["saturation"][0].tolist()
+        pred = info["prediction_error"][0].tolist()
+        t, div = float(info["time"][0]), bool(info["diverged"][0])
+        nf = int(info["faults_active"][0])
+        return {
+            a: {
+                "true_error": te[i],
+                "funnel_upper": fu[i],
+                "funnel_lower": fl[i],
+                "cost": cost[i],
+                "saturation": sat[i],
+                "prediction_error": pred[i],
+                "time": t,
+                "diverged": div,
+                "faults_active": nf,
+            }
+            for i, a in enumerate(self.agents)
         }
-        out = {}
-        for i, a in enumerate(self.agents):
-            d: dict[str, Any] = {k: rows[k][i] for k in rows}
-            d.update({k: vals[k][i] for k in vals})
-            d.update(common)
-            out[a] = d
-        return out
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
         # actions of absent agents (possible, not in this episode) are ignored: toolchains with
         # one slot per possible agent (TorchRL) send them; other names are an error
-        unknown = set(actions) - set(self.possible_agents)
+        unknown = actions.keys() - self._possible
         if unknown:
             raise ValueError(
                 f"actions for unknown agents {sorted(unknown)}; the agents are {self.agents}"
@@ -440,8 +447,8 @@ class FormationParallelEnv(ParallelEnv):
         rewards = dict(zip(self.agents, r.reward[0].tolist(), strict=False))
         term = bool(r.terminated[0])
         trunc = bool(r.truncated[0])
-        terminations = {a: term for a in self.agents}
-        truncations = {a: trunc for a in self.agents}
+        terminations = dict.fromkeys(self.agents, term)
+        truncations = dict.fromkeys(self.agents, trunc)
         infos = self._split_info(r.info)
         self._rendering.step(self.core)
         if self.render_mode == "human":
