@@ -32,4 +32,22 @@ def env(**kwargs):
     return _env(**kwargs)
 
 
-__all__ = ["Scenario", "ScenarioError", "load", "scenario", "parallel_env", "env", "__version__"]
+def __getattr__(name: str):
+    """``RandomizeSpec`` from the top level, imported on first use (it pulls in the RL layer)."""
+    if name == "RandomizeSpec":
+        from .env_core import RandomizeSpec
+
+        return RandomizeSpec
+    raise AttributeError(f"module 'auv_formation_env' has no attribute {name!r}")
+
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load",
+    "scenario",
+    "parallel_env",
+    "env",
+    "RandomizeSpec",
+    "__version__",
+]

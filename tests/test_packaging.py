@@ -68,3 +68,13 @@ def test_the_simulation_modules_do_not_import_gymnasium():
             "print(all(i in gym.registry for i in IDS))"
         )
         assert got == "True", code
+
+
+def test_randomize_spec_is_importable_from_the_top_level():
+    import auv_formation_env as afe
+    from auv_formation_env.env_core import RandomizeSpec
+
+    assert afe.RandomizeSpec is RandomizeSpec
+    from auv_formation_env import RandomizeSpec as again  # noqa: F401 - the form users write
+
+    assert again is RandomizeSpec
