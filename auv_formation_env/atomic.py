@@ -5,7 +5,6 @@ target, so an interrupted run never leaves a truncated results file; and output 
 
 from __future__ import annotations
 
-import fnmatch
 import hashlib
 import json
 import os
@@ -106,6 +105,18 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _plain(name: object) -> bool:
+    """A plain file name: a non-empty string with no path separator, not ``.``, ``..`` or the
+    manifest's own name."""
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..", MANIFEST)
+        and "/" not in name
+        and "\\" not in name
+        and "\0" not in name
+    )
+
+
 def read_manifest(out: str | Path, verify: bool = False) -> dict[str, Any] | None:
     """The manifest of the complete output set in ``out``, or None when there is none (no set,
     an interrupted one, or a manifest that is not one). With ``verify``, also None when a
@@ -120,6 +131,8 @@ def read_manifest(out: str | Path, verify: bool = False) -> dict[str, Any] | Non
     files = doc.get("files")
     if not isinstance(files, dict):
         return None
+    if not all(_plain(name) for name in files):
+        return None  # not a manifest of ours
     if verify:
         for name, digest in files.items():
             f = Path(out) / str(name)
@@ -135,17 +148,18 @@ class OutputSet:
 
     Guarantees: until :meth:`commit`, ``out`` is untouched (an interrupted or failed run leaves
     the previous set as it was; the staging directory is removed, except after SIGKILL); at
-    commit, the files of the previous set (its manifest's, and older files matching
-    ``legacy``) that the new set does not have are deleted, so old and new files are never
-    mixed; a set is complete when ``manifest.json`` is there (:func:`read_manifest`), and a
-    reader that finds none must not trust the files. Files in ``out`` that belong to no set
-    are left alone. Creating the set checks at once that ``out`` is writable.
+    commit, the files of the previous set that the new set does not have are deleted (only
+    those its manifest lists by plain name with the content it recorded: never a file a user
+    made or changed, never anything outside ``out``), so old and new files are never mixed; a
+    set is complete when ``manifest.json`` is there (:func:`read_manifest`), and a reader that
+    finds none must not trust the files. Files in ``out`` that belong to no set are left alone.
+    Creating the set checks at once that ``out`` is writable.
 
     Args:
         out: the output directory (created if needed).
         command: what wrote the set (recorded in the manifest).
-        legacy: file-name patterns of outputs written before manifests existed (deleted at
-            commit unless part of the new set).
+        legacy: kept for compatibility; file-name patterns of outputs written before
+            manifests existed, which are no longer deleted (a user's file may match them).
     """
 
     def __init__(self, out: str | Path, command: str, legacy: Sequence[str] = ()) -> None:
@@ -173,11 +187,7 @@ class OutputSet:
         old = read_manifest(self.out) or {}
         manifest = self.out / MANIFEST
         manifest.unlink(missing_ok=True)  # from here until the end, the set is incomplete
-        stale = set(old.get("files", {}))
-        for f in self.out.iterdir():
-            if f.is_file() and any(fnmatch.fnmatch(f.name, pat) for pat in self.legacy):
-                stale.add(f.name)
-        for name in sorted(stale - set(names)):
+        for name in sorted(self._ours(old) - set(names)):
             (self.out / name).unlink(missing_ok=True)
         for name in names:
             os.replace(self.staging / name, self.out / name)
@@ -192,6 +202,26 @@ class OutputSet:
         write_text(manifest, json.dumps(doc, indent=1, allow_nan=False) + "\n")
         self.committed = True
         return doc
+
+    def _ours(self, old: dict[str, Any]) -> set[str]:
+        """The files of the previous set that this program wrote and nobody changed since: plain
+        names (no separator, no ``..``, not absolute) of regular files in ``out`` whose content
+        is the digest the old manifest recorded. A crafted or hand-edited manifest cannot make a
+        commit delete anything else."""
+        files = old.get("files", {})
+        out = set()
+        for name, digest in files.items() if isinstance(files, dict) else ():
+            if not _plain(name) or not isinstance(digest, str):
+                continue
+            f = self.out / name
+            if f.is_symlink() or not f.is_file():
+                continue
+            try:
+                if _sha256(f) == digest:
+                    out.add(name)
+            except OSError:
+                continue
+        return out
 
     def abort(self) -> None:
         """Drop the staged files (``out`` stays as it was)."""

@@ -230,3 +230,55 @@ def test_pickled_statistics_and_buffers_are_refused_without_allow_pickle(tmp_pat
         load_vecnormalize(pkl, None)
     with pytest.raises(UnsafePolicyError, match="replay buffer of an older run.*--allow-pickle"):
         load_replay_buffer(None, pkl)
+
+
+# ----------------------------------------------------------------------------- issue 27, item 1-2
+
+
+def _commit(out, files: dict[str, str], legacy=()):
+    from auv_formation_env import atomic
+
+    with atomic.OutputSet(out, "test", legacy) as oset:
+        for name, text in files.items():
+            oset.path(name).write_text(text)
+        oset.commit()
+
+
+def test_a_crafted_manifest_cannot_delete_outside_out(tmp_path):
+    """A manifest naming ``../x`` or an absolute path makes the next commit delete nothing
+    outside ``--out`` (at d549392 both files were deleted)."""
+    import json
+
+    out = tmp_path / "out"
+    out.mkdir()
+    precious = tmp_path / "precious.txt"
+    precious.write_text("mine")
+    victim = tmp_path / "victim"
+    victim.write_text("mine too")
+    doc = {"complete": True, "files": {"../precious.txt": "x", str(victim): "x"}}
+    (out / "manifest.json").write_text(json.dumps(doc))
+    _commit(out, {"a.txt": "new"})
+    assert precious.read_text() == "mine" and victim.read_text() == "mine too"
+    assert (out / "a.txt").read_text() == "new"
+
+
+def test_only_unchanged_files_of_our_previous_set_are_deleted(tmp_path):
+    """A stale file of our previous set goes; one the user edited since, or one that merely
+    matches a legacy pattern, stays (at d549392 a user's ``fig_thesis_final.png`` was
+    deleted)."""
+    out = tmp_path / "out"
+    _commit(out, {"old.txt": "ours", "edited.txt": "ours"})
+    (out / "edited.txt").write_text("the user's now")
+    (out / "fig_thesis_final.png").write_bytes(b"user figure")
+    _commit(out, {"new.txt": "ours"}, legacy=("fig_*.png",))
+    assert not (out / "old.txt").exists()
+    assert (out / "edited.txt").read_text() == "the user's now"
+    assert (out / "fig_thesis_final.png").read_bytes() == b"user figure"
+    assert (out / "new.txt").exists()
+
+
+def test_a_manifest_with_a_path_in_it_is_not_ours(tmp_path):
+    from auv_formation_env import atomic
+
+    (tmp_path / "manifest.json").write_text('{"complete": true, "files": {"../a": "x"}}')
+    assert atomic.read_manifest(tmp_path) is None
