@@ -120,3 +120,31 @@ class _PackageLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocat
 _IMPL = getattr(caching, "CacheImpl", None) or caching._CacheImpl
 if _PackageLocator not in _IMPL._locator_classes:
     _IMPL._locator_classes.insert(0, _PackageLocator)
+
+
+# A cache entry that cannot be read (a truncated or corrupt file: a disk that filled up, a
+# process killed while numba wrote it) is a cache miss for this package's functions: numba
+# compiles again and overwrites it, and one line says so. numba's own behaviour (every later run
+# fails with the unpickling error, never recovering) is kept for every other package.
+_load_overload = caching.Cache.load_overload
+
+
+def _load_or_rebuild(self, sig, target_context):
+    try:
+        return _load_overload(self, sig, target_context)
+    except Exception as exc:  # noqa: BLE001 - any unreadable entry of ours is rebuilt
+        if not isinstance(getattr(self._impl, "locator", None), _PackageLocator):
+            raise
+        import sys
+
+        print(
+            f"auv-formation-env: a cached kernel in {self._cache_path} could not be read "
+            f"({type(exc).__name__}); compiling it again",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
+
+
+if getattr(caching.Cache.load_overload, "__name__", "") != "_load_or_rebuild":
+    caching.Cache.load_overload = _load_or_rebuild

@@ -89,3 +89,28 @@ def test_digest_covers_every_compiled_module():
     for must in ("core.py", "dynamics.py", "estimators.py", "signals.py", "env_core.py"):
         assert must in names
     assert "cli.py" not in names  # no numba function there: editing it recompiles nothing
+
+
+def test_a_corrupt_cache_entry_is_rebuilt(tmp_path):
+    """A truncated cache file (issue 27, item 9: at d549392 every later run failed with
+    UnpicklingError) is compiled again with one line saying so, and the run succeeds."""
+    src = Path(auv_formation_env.__file__).resolve().parent
+    copy = tmp_path / "tree" / "auv_formation_env"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__", "*.nb?"))
+    home = tmp_path / "cache"
+    value, hits, where = _probe(copy.parent, home)
+    data = list(Path(where).glob("communication.prestart_delays-*.nbc"))
+    assert data
+    for f in data:
+        f.write_bytes(f.read_bytes()[:100])  # truncated
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
+    env.update(XDG_CACHE_HOME=str(home), PYTHONPATH=str(copy.parent))
+    r = subprocess.run(
+        [sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=300, env=env
+    )
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout.split()[0]) == 0.5
+    assert "could not be read" in r.stderr and "compiling it again" in r.stderr
+    # and the entry is good again
+    value, hits, _ = _probe(copy.parent, home)
+    assert float(value) == 0.5 and hits != "0"
