@@ -55,6 +55,18 @@ def _positive_int(v: str) -> int:
     return _int_at_least(v, 1)
 
 
+#: Largest record stride [steps]: a stride past a run's length records its first instant only,
+#: and the compiled kernel takes the stride as a 64-bit integer.
+MAX_RECORD_EVERY = 2**31 - 1
+
+
+def _record_stride(v: str) -> int:
+    i = _int_at_least(v, 1)
+    if i > MAX_RECORD_EVERY:
+        raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_RECORD_EVERY} [steps], got {v}")
+    return i
+
+
 def nonnegative_int(v: str) -> int:
     """An argparse type: an integer >= 0 (a seed)."""
     return _int_at_least(v, 0)
@@ -126,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--record-every",
-        type=_positive_int,
+        type=_record_stride,
         default=1,
         help="record every k-th step of dt [steps] (default: %(default)s)",
     )
@@ -195,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--record-every",
-        type=_positive_int,
+        type=_record_stride,
         default=1,
         help="record every k-th step of dt [steps] (default: %(default)s)",
     )

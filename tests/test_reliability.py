@@ -282,3 +282,17 @@ def test_a_manifest_with_a_path_in_it_is_not_ours(tmp_path):
 
     (tmp_path / "manifest.json").write_text('{"complete": true, "files": {"../a": "x"}}')
     assert atomic.read_manifest(tmp_path) is None
+
+
+@pytest.mark.parametrize("command", ["simulate", "reproduce"])
+def test_a_huge_record_stride_is_refused_with_one_line(tmp_path, capsys, command):
+    """Issue 27, item 12: at d549392 an OverflowError traceback."""
+    from auv_formation_env import cli
+
+    args = [command, "--record-every", "9223372036854775808", "--out", str(tmp_path / "o")]
+    with pytest.raises(SystemExit) as exc:
+        cli.main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--record-every" in err and "must be from 1 to 2147483647" in err
+    assert "Traceback" not in err
