@@ -310,8 +310,8 @@ def step_formation(b, groups):
     """Advance formation ``b`` ``n_iter`` steps (phase B, then phase A at the new time; the
     module docstring), or with ``prepare`` run phase A once at its current step.
 
-    The one compiled body of the simulation: :func:`_kernel` (parallel over the formations)
-    and :func:`_kernel_serial` call it, never inline it, so both give the same bits. The
+    The one compiled body of the simulation: :func:`_kernel` calls it by address, never inlines
+    it, on whichever thread takes formation ``b``, so every thread gives the same bits. The
     groups are :data:`KERNEL_GROUPS`; the arrays, shapes and units are :class:`Simulation`'s
     (and :class:`Records`').
     """
@@ -1097,7 +1097,7 @@ class Simulation:
         if self._body is None:
             self._body = _body_address(groups)
         batch = self.n_b if active is None else int(np.count_nonzero(act))
-        call_kernel(_kernel, self._body, groups, self.n_b, batch, "simulation")
+        call_kernel(_kernel, self._body, groups, self.n_b, batch)
 
     def _take_groups(self) -> None:
         """Take the kernel's array groups by name (once: the arrays change in place only)."""

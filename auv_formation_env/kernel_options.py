@@ -1,5 +1,8 @@
-"""The floating-point options of the simulation kernel (``core._kernel``), shared with the phases
-that it calls without inlining them, so that their arithmetic is compiled under the same rules.
+"""How the simulation's compiled body is built and called: its floating-point options
+(:data:`KERNEL_FP`, shared with the phases it calls without inlining them, so that their
+arithmetic is compiled under the same rules) and the intrinsics of its calling convention
+(:func:`borrow`, :func:`carve`, :func:`call_address` with :func:`entry_address`,
+:func:`fetch_add`; the design notes' "one compiled body").
 
 ``error_model="numpy"``: divisions need no Python ``ZeroDivisionError`` checks (non-finite
 states are caught by the kernel's status check instead). ``fastmath``: only the flags that keep
@@ -9,7 +12,7 @@ IEEE semantics for NaN/inf (the status check needs them) and the order of every 
 
 from __future__ import annotations
 
-__all__ = ["KERNEL_FP"]
+__all__ = ["KERNEL_FP", "borrow", "call_address", "carve", "entry_address", "fetch_add"]
 
 #: ``nb.njit(**KERNEL_FP)``: the kernel's floating-point options.
 KERNEL_FP = {"error_model": "numpy", "fastmath": {"contract", "arcp", "nsz"}}
@@ -41,17 +44,25 @@ def borrow(typingctx, arr):
 
     def codegen(context, builder, signature, args):
         src = context.make_array(arr)(context, builder, value=args[0])
-        out = context.make_array(arr)(context, builder)
-        out.meminfo = _cgutils.get_null_value(out.meminfo.type)
-        out.parent = _cgutils.get_null_value(out.parent.type)
-        out.nitems = src.nitems
-        out.itemsize = src.itemsize
-        out.data = src.data
-        out.shape = src.shape
-        out.strides = src.strides
-        return out._getvalue()
+        return _ownerless(
+            context, builder, arr, src.data, src.shape, src.strides, src.nitems, src.itemsize
+        )
 
     return arr(arr), codegen
+
+
+def _ownerless(context, builder, ty, data, shape, strides, nitems, itemsize):
+    """The LLVM value of an array of type ``ty`` over ``data`` with a null owner (``meminfo``)
+    and parent: what :func:`borrow` and :func:`carve` return."""
+    out = context.make_array(ty)(context, builder)
+    out.meminfo = _cgutils.get_null_value(out.meminfo.type)
+    out.parent = _cgutils.get_null_value(out.parent.type)
+    out.nitems = nitems
+    out.itemsize = itemsize
+    out.data = data
+    out.shape = shape
+    out.strides = strides
+    return out._getvalue()
 
 
 @_intrinsic
@@ -128,16 +139,13 @@ def carve(typingctx, buf, offset, shape):
             _types.intp, context.get_abi_sizeof(context.get_data_type(buf.dtype))
         )
         strides = [item] if ndim == 1 else [builder.mul(dims[1], item), item]
-        out = context.make_array(out_t)(context, builder)
-        out.meminfo = _cgutils.get_null_value(out.meminfo.type)
-        out.parent = _cgutils.get_null_value(out.parent.type)
-        out.nitems = dims[0] if ndim == 1 else builder.mul(dims[0], dims[1])
-        out.itemsize = item
-        out.data = builder.gep(src.data, [o])
-        out.shape = _cgutils.pack_array(builder, dims)
-        out.strides = _cgutils.pack_array(builder, strides)
-        nxt = builder.add(o, out.nitems)
-        return context.make_tuple(builder, ret_t, [out._getvalue(), nxt])
+        nitems = dims[0] if ndim == 1 else builder.mul(dims[0], dims[1])
+        view = _ownerless(
+            context, builder, out_t, builder.gep(src.data, [o]),
+            _cgutils.pack_array(builder, dims), _cgutils.pack_array(builder, strides), nitems,
+            item,
+        )  # fmt: skip
+        return context.make_tuple(builder, ret_t, [view, builder.add(o, nitems)])
 
     return ret_t(buf, offset, shape), codegen
 
@@ -145,7 +153,7 @@ def carve(typingctx, buf, offset, shape):
 @_intrinsic
 def fetch_add(typingctx, counter, value):
     """Atomically add ``value`` to ``counter[0]`` (a 1-D int64 array) and return the value it
-    held: how the threads of a split batch take formations (one each, in turn)."""
+    held: how the threads of a split batch take their runs of formations, in turn."""
     if not (
         isinstance(counter, _types.Array)
         and counter.ndim == 1

@@ -174,6 +174,8 @@ class _Workers:
     def get(self, n: int) -> ThreadPoolExecutor:
         with self._guard:
             if self._pool is None or self._pid != os.getpid() or self._size < n:
+                if self._pool is not None and self._pid == os.getpid():
+                    self._pool.shutdown(wait=False)  # too few threads: its idle ones end
                 self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="auv-kernel")
                 self._size, self._pid = n, os.getpid()
             return self._pool
@@ -188,24 +190,21 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_workers.forget)
 
 
-def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int, what: str) -> None:
-    """Run ``driver(body, groups, counter, n_b, chunk)`` over the formations ``0 .. n_b - 1``
-    (``batch`` of them active) under the thread policy (module docstring), announcing a
-    compile: on the calling thread alone, or on it and ``threads_for(batch) - 1`` worker threads
-    at once, each taking the next run of ``chunk`` formations from the shared ``counter`` until
-    none is left (runs of neighbouring formations: threads do not write the same cache lines)."""
+def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int) -> None:
+    """Run ``driver(body, groups, counter, n_b, chunk)`` (compiled beforehand, see
+    ``core._body_address``, which announces the compile) over the formations ``0 .. n_b - 1``
+    (``batch`` of them active) under the thread policy (module docstring): on the calling
+    thread alone, or on it and ``threads_for(batch) - 1`` worker threads at once, each taking
+    the next run of ``chunk`` formations from the shared ``counter`` until none is left (runs of
+    neighbouring formations: threads do not write the same cache lines)."""
     counter = np.zeros(1, dtype=np.int64)
     n = min(threads_for(batch), n_b)
-    chunk = n_b if n <= 1 else max(1, n_b // (CHUNKS_PER_THREAD * n))
-    if not driver.overloads:
-        announce_compile(driver, (body, groups, counter, n_b, chunk), what)
     if n <= 1:
-        driver(body, groups, counter, n_b, chunk)
-    else:
-        pool = _workers.get(n - 1)
-        futures = [pool.submit(driver, body, groups, counter, n_b, chunk) for _ in range(n - 1)]
-        driver(body, groups, counter, n_b, chunk)
-        for f in futures:
-            f.result()
-    if _announced:
-        announce_done(what)
+        driver(body, groups, counter, n_b, n_b)
+        return
+    chunk = max(1, n_b // (CHUNKS_PER_THREAD * n))
+    pool = _workers.get(n - 1)
+    futures = [pool.submit(driver, body, groups, counter, n_b, chunk) for _ in range(n - 1)]
+    driver(body, groups, counter, n_b, chunk)
+    for f in futures:
+        f.result()

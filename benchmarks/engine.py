@@ -80,9 +80,9 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
     inside = []
     real = threads.call_kernel
 
-    def timed(driver, body, groups, n_b, batch, what):
+    def timed(driver, body, groups, n_b, batch):
         t0 = time.perf_counter()
-        real(driver, body, groups, n_b, batch, what)
+        real(driver, body, groups, n_b, batch)
         inside.append(time.perf_counter() - t0)
 
     core.call_kernel = timed
