@@ -22,6 +22,7 @@ nav:
       - "PettingZoo: auv_formation_v1": envs/pettingzoo.md
       - "Gymnasium: Formation-v1": envs/formation.md
       - "Gymnasium: FormationSingle-v1": envs/formation-single.md
+      - "TorchRL: FormationTorchEnv (batched)": envs/torchrl.md
       - Threads, processes, toolchains: envs/integration.md
   - Library and scenarios:
       - The library: library.md

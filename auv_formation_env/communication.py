@@ -326,7 +326,7 @@ def arrival_time(sig: np.ndarray, s: float) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core._kernel)
+# Inside the simulation kernel (inlined into core.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

@@ -92,7 +92,16 @@ from .estimators import (
 )
 from .faults import actuator_faults, pack_faults
 from .formation import error, references
-from .kernel_options import KERNEL_FP, borrow, call_address, carve, entry_address, fetch_add
+from .kernel_options import (
+    KERNEL_FP,
+    Held,
+    borrow,
+    call_address,
+    carve,
+    entry_address,
+    fetch_add,
+    hold,
+)
 from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
     A_EXIT,
     A_IAE,
@@ -607,14 +616,21 @@ def step_formation(b, groups):
 
 
 @nb.njit(cache=True, nogil=True, **KERNEL_FP)
-def _kernel(body, groups, counter, n_b, chunk):
+def _kernel(body, held, rec, run, counter, n_b, chunk):
     """The compiled body at address ``body`` (:func:`step_formation`, see
     :func:`~auv_formation_env.kernel_options.entry_address`) for the active formations of the
     runs of ``chunk`` formations it takes from the shared ``counter (1,)`` int64 (atomically),
     until all ``n_b`` are taken; without the GIL. One thread with a zero counter and
     ``chunk = n_b`` steps the whole batch; several threads calling it at once share the batch
-    (:mod:`auv_formation_env.threads`)."""
-    active = groups[0][1]
+    (:mod:`auv_formation_env.threads`).
+
+    The body's groups (:data:`KERNEL_GROUPS`) come as ``run`` (a tuple), ``rec.static`` (the
+    ``rec`` group) and ``held.static`` (every other group, in order), both
+    :class:`~auv_formation_env.kernel_options.Held`: about 90 arrays unboxed as two pointers on
+    every call of an env."""
+    static = held.static
+    groups = (run,) + static[:-1] + (rec.static, static[-1])
+    active = run[1]
     while True:
         lo = fetch_add(counter, chunk)
         if lo >= n_b:
@@ -624,14 +640,15 @@ def _kernel(body, groups, counter, n_b, chunk):
                 call_address(body, (np.uint64(b), groups))
 
 
-def _body_address(groups: tuple) -> int:
+def _body_address(groups: tuple, held: Held, rec: Held) -> int:
     """:func:`step_formation`'s entry point for these groups' types, and its driver
-    :func:`_kernel` ready (both compiled on first use, announced on stderr, or loaded from
-    numba's cache)."""
+    :func:`_kernel` (``held`` and ``rec`` holding the groups after ``run``) ready (compiled on
+    first use, announced on stderr, or loaded from numba's cache)."""
     args = (np.uint64(0), groups)
     announce_compile(step_formation, args, "simulation")
     address = entry_address(step_formation, args)
-    _kernel(address, groups, np.ones(1, np.int64), 0, 1)  # the driver: compiled or loaded, idle
+    idle = np.ones(1, np.int64)  # a taken counter: the driver compiles or loads, steps nothing
+    _kernel(address, held, rec, groups[0], idle, 0, 1)
     announce_done("simulation")
     return address
 
@@ -858,7 +875,21 @@ class Simulation:
         # hold the attributes after resets, set_scenario and steps).
         self._take_groups()
         self._body: int | None = None  # step_formation's entry point (on first call)
+        self._held: Held | None = None  # the groups but run and rec, held (on first call)
+        self._held_no_rec: Held | None = None  # the empty rec group, held
         self.reset(seeds)
+
+    def __getstate__(self) -> dict:
+        # the entry point and the held groups belong to this process; the groups are retaken
+        state = dict(self.__dict__)
+        for k in ("_body", "_held", "_held_no_rec", "_groups", "_groups_no_rec"):
+            state.pop(k, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._take_groups()
+        self._body, self._held, self._held_no_rec = None, None, None
 
     # ---------------------------------------------------------------------------- set-up
 
@@ -1093,11 +1124,16 @@ class Simulation:
             rec_every=record_every,
         )
         # every array is taken by its name (KERNEL_GROUPS): the call cannot misplace one
-        groups = self._kernel_groups(run, rec)
-        if self._body is None:
-            self._body = _body_address(groups)
         batch = self.n_b if active is None else int(np.count_nonzero(act))
-        call_kernel(_kernel, self._body, groups, self.n_b, batch)
+        if self._body is None:
+            self._held = hold(self._groups)
+            self._held_no_rec = hold(_GET_REC(self._no_rec))
+            self._body = _body_address(
+                self._kernel_groups(run, self._no_rec), self._held, self._held_no_rec
+            )
+        # every call of an env: nothing to hold anew; records: their arrays held once per call
+        held_rec = self._held_no_rec if rec is self._no_rec else hold(_GET_REC(rec))
+        call_kernel(_kernel, (self._body, self._held, held_rec, run), self.n_b, batch)
 
     def _take_groups(self) -> None:
         """Take the kernel's array groups by name (once: the arrays change in place only)."""

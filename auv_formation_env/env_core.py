@@ -33,7 +33,8 @@ from .core import A_SAT, MODE_DIRECT, MODE_RESIDUAL, MODES, Simulation
 from .dynamics import IX_PSI, IX_THETA, IX_U, IX_V, IX_X, IX_Z, N_STATE, P_ELL
 from .estimators import EstimatorConfig
 from .faults import F_END, F_KIND, F_START, FK_NONE
-from .formation import TR_POS, TR_VEL
+from .formation import TR_POS, TR_VEL, references
+from .kernel_options import Held, hold
 from .randomize import (  # noqa: F401 - re-exported: the adapters' and users' import path
     BURST_MAX_RATE,
     BURST_P_BAD_GOOD,
@@ -62,9 +63,13 @@ OB_TRIG, OB_U, OB_NU, OB_ERR, OB_UP, OB_LO, OB_W1, OB_UREF = 0, 4, 5, 9, 12, 15,
 OWN = 24
 SL_POS, SL_VEL, SL_AGE, SL_USED = 0, 3, 6, 7
 SLOT = 8
-#: Numbers per AUV in :meth:`FormationCore.state`: the true state, its true errors over the
-#: funnel, and the funnel's two sides.
-STATE_PER_AUV = N_STATE + 3 + 3 * 2
+#: Layout of :meth:`FormationCore.state` (the table in its docstring): the time first, then one
+#: block of ``STATE_PER_AUV`` numbers per AUV, AUV ``k``'s at ``ST_AUV + STATE_PER_AUV * k``
+#: whatever N is; offsets within a block: present flag, true state (positions relative to the
+#: leader), true errors over the funnel, the funnel's half-widths (upper, lower per axis).
+ST_TIME, ST_AUV = 0, 1
+SB_PRESENT, SB_X, SB_ERR, SB_FUN = 0, 1, 1 + N_STATE, 4 + N_STATE
+STATE_PER_AUV = SB_FUN + 3 * 2
 
 
 def obs_slots(obs_dim: int) -> int | None:
@@ -283,6 +288,79 @@ def _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults):
     _active_faults(faults, kb, dt, n_faults)
 
 
+@nb.njit(cache=True)
+def _finish_step(
+    held, sat0, g0l, n_slots, w_e, w_a, w_x, w_abs, n_sub, dt, max_steps, term_on_exit, obs_dim
+):
+    """Everything :meth:`FormationCore.step` reports after the kernel ran, in one compiled call
+    (one dispatch instead of three, no numpy temporaries, and the arrays of ``held.static``,
+    :meth:`FormationCore._held_arrays`, unboxed as one): the step counters ``steps (B,)``
+    advance by one, and it returns new arrays ``obs (B, N, obs_dim)`` float32 (:func:`_observe`),
+    ``reward``, ``cost``, ``prediction_error`` and ``saturation`` ``(B, N)`` (:func:`_rewards`,
+    :func:`_step_stats`), ``faults_active (B,)`` int64, ``terminated``, ``truncated`` and
+    ``diverged (B,)`` bool, and copies of the true error and the funnel's two sides
+    ``(B, N, 3)`` [m]."""
+    (
+        x, seen, fun, w1, uref, age, act, rel, auv_ptr, auv_edges, edge_send, edge_link, err,
+        status, last, est, link_send, link_recv, acc, faults, kb, steps,
+    ) = held.static  # fmt: skip
+    n_b, n_auv = x.shape[0], x.shape[1]
+    obs = np.empty((n_b, n_auv, obs_dim), dtype=np.float32)
+    _observe(
+        x, seen, fun, w1, uref, age, act, rel, auv_ptr, auv_edges, edge_send, edge_link, g0l,
+        n_slots, obs,
+    )  # fmt: skip
+    rew = np.empty((n_b, n_auv))
+    outside = np.empty((n_b, n_auv), dtype=np.bool_)
+    pred = np.empty((n_b, n_auv))
+    _rewards(
+        err, fun, status, last, x, est, link_send, link_recv, w_e, w_a, w_x, w_abs, rew, outside,
+        pred,
+    )  # fmt: skip
+    sat = np.empty((n_b, n_auv))
+    n_faults = np.empty(n_b, dtype=np.int64)
+    _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults)
+    cost = np.empty((n_b, n_auv))
+    terminated = np.empty(n_b, dtype=np.bool_)
+    truncated = np.empty(n_b, dtype=np.bool_)
+    diverged = np.empty(n_b, dtype=np.bool_)
+    te = np.empty((n_b, n_auv, 3))
+    fu = np.empty((n_b, n_auv, 3))
+    fl = np.empty((n_b, n_auv, 3))
+    for b in range(n_b):
+        steps[b] += 1
+        diverged[b] = status[b] >= 0
+        term = diverged[b]
+        for i in range(n_auv):
+            cost[b, i] = 1.0 if outside[b, i] else 0.0
+            if term_on_exit and outside[b, i]:
+                term = True
+            for c in range(3):
+                te[b, i, c] = err[b, i, c]
+                fu[b, i, c] = fun[b, i, c, UP]
+                fl[b, i, c] = fun[b, i, c, LO]
+        terminated[b] = term
+        truncated[b] = steps[b] >= max_steps and not term
+    return obs, rew, cost, pred, sat, n_faults, terminated, truncated, diverged, te, fu, fl
+
+
+@nb.njit(cache=True)
+def _leader_points(lead_tab, off_tab, dist_tab, leadsig, osig, kb, dt, out):
+    """The leader's point of each formation now into ``out (B, 3)`` [m]: the kernel's own
+    reference (:func:`~auv_formation_env.formation.references`) at ``t = kb * dt``."""
+    n_tab = max(lead_tab.shape[0], off_tab.shape[0], dist_tab.shape[0])
+    y0, y0d, offv = np.empty(3), np.empty(3), np.empty((osig.shape[1], 6))
+    for b in range(kb.shape[0]):
+        k = kb[b]
+        references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), k * dt, y0, y0d, offv)
+        for c in range(3):
+            out[b, c] = y0[c]
+
+
+class NonFiniteAction(ValueError):
+    """An action holding NaN or inf (refused before it reaches the state)."""
+
+
 @dataclass
 class StepResult:
     """Arrays of one :meth:`FormationCore.step` (``B`` formations, ``N`` agents)."""
@@ -415,6 +493,7 @@ class FormationCore:
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self._last_action = np.zeros((self.num_envs, self.n_auv, 3))
         self._rngs = [np.random.default_rng(i) for i in range(self.num_envs)]
+        self._held: Held | None = None  # the arrays _finish_step reads (on the first step)
 
     @staticmethod
     def _ptr(sc: Scenario) -> np.ndarray:
@@ -494,7 +573,7 @@ class FormationCore:
             a, mode, self.residual_authority, self.u_max, self._last_action, u_ext,
             self.sim.acc, sat0,
         ):  # fmt: skip
-            raise ValueError("action contains NaN or inf; it is not applied")
+            raise NonFiniteAction("action contains NaN or inf; it is not applied")
 
     def scale_action(self, action: np.ndarray) -> np.ndarray:
         """Validated, clipped action ``(B, N, 3)`` in ``[-1, 1]`` -> force/moment [N, N m]
@@ -511,27 +590,42 @@ class FormationCore:
         # the action goes straight into the simulation's input (validated first)
         self._apply(action, s.u_ext, sat0)
         s._call(self.n_sub, prepare=False, records=None)
-        self.steps += 1
-        obs = self.observe()
-        e = s.o_err
-        diverged = s.status >= 0
         rc = self.reward_config
-        reward = np.empty((nb_, n))
-        outside = np.empty((nb_, n), dtype=np.bool_)
-        pred = np.empty((nb_, n))
-        sat = np.empty((nb_, n))
-        n_faults = np.empty(nb_, dtype=np.int64)
-        _rewards(
-            e, s.o_fun, s.status, self._last_action, s.x, s.o_est, s.link_send, s.link_recv,
-            rc.w_error, rc.w_effort, rc.exit_penalty, rc.w_abs, reward, outside, pred,
+        if self._held is None:
+            self._held = hold(self._held_arrays())
+        obs, reward, cost, pred, sat, n_faults, terminated, truncated, diverged, te, fu, fl = (
+            _finish_step(
+                self._held, sat0, self.controller.g0_large, self.n_slots, rc.w_error,
+                rc.w_effort, rc.exit_penalty, rc.w_abs, self.n_sub, s.dt, self.max_steps,
+                self.terminate_on_exit, self.obs_dim,
+            )
         )  # fmt: skip
-        _step_stats(s.acc, sat0, self.n_sub, s.faults, s.kb, s.dt, sat, n_faults)
-        terminated = diverged.copy()
-        if self.terminate_on_exit:
-            terminated |= outside.any(axis=-1)
-        truncated = (self.steps >= self.max_steps) & ~terminated
-        info = self._info(outside.astype(np.float64), sat, pred, diverged, n_faults)
+        info = {
+            "true_error": te,
+            "funnel_upper": fu,
+            "funnel_lower": fl,
+            "cost": cost,
+            "saturation": sat,
+            "prediction_error": pred,
+            "time": s.times,
+            "diverged": diverged,
+            "faults_active": n_faults,
+        }
         return StepResult(obs, reward, terminated, truncated, info)
+
+    def _held_arrays(self) -> tuple:
+        """The arrays :func:`_finish_step` reads, in its order (all changed in place only)."""
+        s = self.sim
+        return (
+            s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_age, s.act, s.o_rel, s.auv_ptr,
+            s.auv_edges, s.edge_send, s.edge_link, s.o_err, s.status, self._last_action, s.o_est,
+            s.link_send, s.link_recv, s.acc, s.faults, s.kb, self.steps,
+        )  # fmt: skip
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_held"] = None  # compiled, of this process: remade on the next step
+        return state
 
     def _info(self, cost, sat, pred, diverged, n_faults) -> dict[str, np.ndarray]:
         """The info dict (keys :data:`INFO_KEYS`) of the current state and the given arrays."""
@@ -579,27 +673,47 @@ class FormationCore:
         _active_faults(s.faults, s.kb, s.dt, out)
         return out
 
-    def state(self) -> np.ndarray:
-        """Global state ``(B, N * STATE_PER_AUV + 1)`` float32 for centralised critics: true
-        poses and velocities (positions relative to the leader / 100 m; 10 per AUV), true errors
-        over the funnel half-width on their side (3), the funnel's half-widths / ``g0_large``
-        (6), time / horizon."""
+    def state(self, n_max: int | None = None) -> np.ndarray:
+        """Global true state ``(B, 1 + STATE_PER_AUV * n_max)`` float32 for centralised
+        critics (``n_max`` AUV blocks, default N; blocks above N are zero): the same index
+        holds the same quantity of the same AUV for any N.
+
+        | index | quantity |
+        |---|---|
+        | 0 | time / horizon |
+        | 1 + 20k | 1 if AUV k+1 is present, else 0 (all of AUV k+1's block is 0) |
+        | 2 + 20k ... 4 + 20k | true position relative to the leader's / 100 m |
+        | 5 + 20k ... 11 + 20k | pitch, yaw [rad], velocities u, v, w [m/s], rates q, r [rad/s] |
+        | 12 + 20k ... 14 + 20k | true error (19) over the funnel half-width on its side |
+        | 15 + 20k ... 20 + 20k | funnel half-widths (x upper, x lower, y ..., z ...) / g0_large |
+
+        Every entry is clipped to ``[-10, 10]``."""
         s = self.sim
-        lead = np.array([sc.leader(t)[0] for sc, t in zip(s.scenarios, s.times, strict=True)])
-        x = s.x.copy()
+        n_max = self.n_auv if n_max is None else int(n_max)
+        if n_max < self.n_auv:
+            raise ValueError(f"n_max must be >= the formation's N = {self.n_auv}, got {n_max}")
+        lead = np.empty((self.num_envs, 3))
+        _leader_points(s.lead_tab, s.off_tab, s.dist_tab, s.leadsig, s.osig, s.kb, s.dt, lead)
+        blocks = np.zeros((self.num_envs, n_max, STATE_PER_AUV))
+        n = self.n_auv
+        blocks[:, :n, SB_PRESENT] = 1.0
+        x = blocks[:, :n, SB_X : SB_X + N_STATE]
+        x[...] = s.x
         x[..., IX_X : IX_Z + 1] = (x[..., IX_X : IX_Z + 1] - lead[:, None, :]) / 100.0
         e = s.o_err
         rho = np.where(e >= 0.0, s.o_fun[..., UP], s.o_fun[..., LO])
-        parts = [x.reshape(self.num_envs, -1), (e / rho).reshape(self.num_envs, -1)]
-        parts.append(s.o_fun.reshape(self.num_envs, -1) / self.controller.g0_large)
-        parts.append((s.times / self.horizon)[:, None])
-        out = np.concatenate(parts, axis=1)
+        blocks[:, :n, SB_ERR : SB_ERR + 3] = e / rho
+        fun = s.o_fun.reshape(self.num_envs, n, 6) / self.controller.g0_large
+        blocks[:, :n, SB_FUN : SB_FUN + 6] = fun
+        out = np.empty((self.num_envs, ST_AUV + n_max * STATE_PER_AUV))
+        out[:, ST_TIME] = s.times / self.horizon
+        out[:, ST_AUV:] = blocks.reshape(self.num_envs, -1)
         return np.clip(out, -OBS_BOUND, OBS_BOUND).astype(np.float32)
 
     @property
     def state_dim(self) -> int:
-        """Length of :meth:`state`."""
-        return self.n_auv * STATE_PER_AUV + 1
+        """Length of :meth:`state` (``1 + STATE_PER_AUV * N``)."""
+        return ST_AUV + self.n_auv * STATE_PER_AUV
 
 
 def render_data(core: FormationCore, b: int = 0):

@@ -457,7 +457,7 @@ def rsiop_forecast(
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core._kernel)
+# Inside the simulation kernel (inlined into core.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

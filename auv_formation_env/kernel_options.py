@@ -2,7 +2,8 @@
 (:data:`KERNEL_FP`, shared with the phases it calls without inlining them, so that their
 arithmetic is compiled under the same rules) and the intrinsics of its calling convention
 (:func:`borrow`, :func:`carve`, :func:`call_address` with :func:`entry_address`,
-:func:`fetch_add`; the design notes' "one compiled body").
+:func:`fetch_add`; the design notes' "one compiled body"), and :class:`Held`, the arguments of a
+compiled call unboxed once (:func:`hold`).
 
 ``error_model="numpy"``: divisions need no Python ``ZeroDivisionError`` checks (non-finite
 states are caught by the kernel's status check instead). ``fastmath``: only the flags that keep
@@ -12,7 +13,16 @@ IEEE semantics for NaN/inf (the status check needs them) and the order of every 
 
 from __future__ import annotations
 
-__all__ = ["KERNEL_FP", "borrow", "call_address", "carve", "entry_address", "fetch_add"]
+__all__ = [
+    "KERNEL_FP",
+    "Held",
+    "borrow",
+    "call_address",
+    "carve",
+    "entry_address",
+    "fetch_add",
+    "hold",
+]
 
 #: ``nb.njit(**KERNEL_FP)``: the kernel's floating-point options.
 KERNEL_FP = {"error_model": "numpy", "fastmath": {"contract", "arcp", "nsz"}}
@@ -168,3 +178,44 @@ def fetch_add(typingctx, counter, value):
         return builder.atomic_rmw("add", ary.data, v, "seq_cst")
 
     return _types.int64(counter, value), codegen
+
+
+# --------------------------------------------------------------------------------------------
+# Arguments unboxed once
+# --------------------------------------------------------------------------------------------
+
+import numba as _nb  # noqa: E402
+from numba.experimental import structref as _structref  # noqa: E402
+
+
+@_structref.register
+class HeldType(_types.StructRef):
+    """numba's type of a :class:`Held` (one field, ``static``: a tuple of any types)."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, _types.unliteral(typ)) for name, typ in fields)
+
+
+class Held(_structref.StructRefProxy):
+    """A tuple of arrays (and scalars) held in compiled form: ``.static`` inside compiled code.
+
+    Every call of a compiled function types and unboxes each array it is given (about 0.1-0.2 us
+    each, and the kernel takes about 90); a ``Held`` is unboxed as one pointer. Only for arrays
+    that are changed in place, never replaced (the ``Simulation``'s state): it keeps the arrays
+    it was made with alive, and reads them, whatever the Python attributes hold later. Made by
+    :func:`hold`; not picklable (remake it after unpickling).
+    """
+
+    def __reduce__(self):
+        raise TypeError("a Held is a compiled object of this process: hold() the arrays again")
+
+
+_structref.define_boxing(HeldType, Held)
+_structref.define_constructor(Held, HeldType, ["static"])
+
+
+@_nb.njit(cache=True)
+def hold(static: tuple) -> Held:
+    """``static`` (a tuple) held in compiled form (:class:`Held`); compiled once per tuple type
+    and cached."""
+    return Held(static)

@@ -126,7 +126,7 @@ class MetricsConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# Accumulation inside the simulation kernel (inlined into core._kernel)
+# Accumulation inside the simulation kernel (inlined into core.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

@@ -52,6 +52,7 @@ from .env_core import (
     STATE_PER_AUV,
     FormationCore,
     LazyRendering,
+    NonFiniteAction,
     RandomizeSpec,
 )
 from .scenario import generate
@@ -125,8 +126,10 @@ class FormationParallelEnv(ParallelEnv):
     *residual* added to the reference command (PPC + RSIOP, guarded in v1) before the actuator, so
     a zero policy is the reference controller exactly. The observation holds only what the AUV
     knows on board: its own state, its estimates of its neighbours and their messages' ages.
-    `env.state()` gives the global true state (poses relative to the leader / 100 m, velocities,
-    true errors over the funnel, funnel / g0_large, time / horizon) for centralised critics.
+    `env.state()` gives the global true state (time / horizon, then per possible agent a block
+    of 20: present flag, pose relative to the leader / 100 m, velocities, true errors over the
+    funnel, funnel / g0_large; AUV k's block at the same indices for any N: the table in
+    `FormationCore.state`) for centralised critics.
 
     ## Action Space
 
@@ -306,6 +309,7 @@ class FormationParallelEnv(ParallelEnv):
         self.possible_agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
         self._possible = frozenset(self.possible_agents)
         self.agents: list[str] = []
+        self._present: frozenset[str] = frozenset()
         self._obs_space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, shape=(self.core.obs_dim,), dtype=np.float32
         )
@@ -313,7 +317,7 @@ class FormationParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(
             -OBS_BOUND,
             OBS_BOUND,
-            shape=(len(self.possible_agents) * STATE_PER_AUV + 1,),
+            shape=(1 + len(self.possible_agents) * STATE_PER_AUV,),
             dtype=np.float32,
         )
         self._np_random_seed: int | None = None
@@ -384,6 +388,7 @@ class FormationParallelEnv(ParallelEnv):
         self._rebuild = False
         obs = self.core.reset(seeds=[s])
         self.agents = [f"auv_{i + 1}" for i in range(self.core.n_auv)]
+        self._present = frozenset(self.agents)
         self._rendering.reset(self.core)
         obs_d = self._split_obs(obs)
         infos = self._split_info(self.core.reset_info())
@@ -394,76 +399,89 @@ class FormationParallelEnv(ParallelEnv):
         return obs_d, infos
 
     def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        return {a: obs[0, i] for i, a in enumerate(self.agents)}
+        return dict(zip(self.agents, obs[0], strict=False))
 
     def _split_info(self, info: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
         """Per-agent infos (module docstring) from the core's ``(1, N, ...)`` arrays."""
-        te, fu, fl = info["true_error"][0], info["funnel_upper"][0], info["funnel_lower"][0]
-        cost = info["cost"][0].tolist()
-        sat = info["saturation"][0].tolist()
-        pred = info["prediction_error"][0].tolist()
         t, div = float(info["time"][0]), bool(info["diverged"][0])
         nf = int(info["faults_active"][0])
+        rows = zip(
+            self.agents,
+            info["true_error"][0],
+            info["funnel_upper"][0],
+            info["funnel_lower"][0],
+            info["cost"][0].tolist(),
+            info["saturation"][0].tolist(),
+            info["prediction_error"][0].tolist(),
+            strict=False,
+        )
         return {
             a: {
-                "true_error": te[i],
-                "funnel_upper": fu[i],
-                "funnel_lower": fl[i],
-                "cost": cost[i],
-                "saturation": sat[i],
-                "prediction_error": pred[i],
+                "true_error": te,
+                "funnel_upper": fu,
+                "funnel_lower": fl,
+                "cost": cost,
+                "saturation": sat,
+                "prediction_error": pred,
                 "time": t,
                 "diverged": div,
                 "faults_active": nf,
             }
-            for i, a in enumerate(self.agents)
+            for a, te, fu, fl, cost, sat, pred in rows
         }
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        # actions of absent agents (possible, not in this episode) are ignored: toolchains with
-        # one slot per possible agent (TorchRL) send them; other names are an error
-        unknown = actions.keys() - self._possible
-        if unknown:
-            raise ValueError(
-                f"actions for unknown agents {sorted(unknown)}; the agents are {self.agents}"
-            )
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"missing actions for agents {missing}")
-        act = np.zeros((1, self.core.n_auv, 3))
-        for i, a in enumerate(self.agents):
-            v = actions[a]
-            if type(v) is np.ndarray and v.shape == (3,) and v.dtype.kind in "fiu":
-                act[0, i] = v  # the common case, checked for finiteness below, all at once
-            else:
-                act[0, i] = _checked_action(a, v)
-        if not np.isfinite(act).all():
-            for a in self.agents:
-                _checked_action(a, actions[a])  # raises, naming the agent
-        r = self.core.step(act)
-        obs = self._split_obs(r.obs)
-        rewards = dict(zip(self.agents, r.reward[0].tolist(), strict=False))
+        agents = self.agents
+        if actions.keys() != self._present:
+            # actions of absent agents (possible, not in this episode) are ignored: toolchains
+            # with one slot per possible agent (TorchRL) send them; other names are an error
+            unknown = actions.keys() - self._possible
+            if unknown:
+                raise ValueError(
+                    f"actions for unknown agents {sorted(unknown)}; the agents are {agents}"
+                )
+            missing = [a for a in agents if a not in actions]
+            if missing:
+                raise ValueError(f"missing actions for agents {missing}")
+        vals = [actions[a] for a in agents]
+        act = None
+        if all(type(v) is np.ndarray and v.dtype.kind in "fiu" for v in vals):
+            try:  # the common case: numeric arrays, stacked at once (the core checks finiteness)
+                act = np.array(vals, dtype=np.float64)[None]
+            except ValueError:  # ragged shapes
+                act = None
+        if act is None or act.shape != (1, len(agents), 3):
+            act = np.array([_checked_action(a, v) for a, v in zip(agents, vals, strict=True)])
+            act = act[None]
+        try:
+            r = self.core.step(act)  # refuses NaN or inf before anything changes
+        except NonFiniteAction:
+            for a, v in zip(agents, vals, strict=True):
+                _checked_action(a, v)  # raises, naming the agent
+            raise
+        obs = dict(zip(agents, r.obs[0], strict=True))
+        rewards = dict(zip(agents, r.reward[0].tolist(), strict=True))
         term = bool(r.terminated[0])
         trunc = bool(r.truncated[0])
         terminations = dict.fromkeys(self.agents, term)
         truncations = dict.fromkeys(self.agents, trunc)
         infos = self._split_info(r.info)
-        self._rendering.step(self.core)
+        if self._rendering.renderer is not None:
+            self._rendering.step(self.core)
         if self.render_mode == "human":
             self.render()
         if term or trunc:
             self.agents = []
+            self._present = frozenset()
         return obs, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
-        """Global true state for centralised critics, padded to ``possible_agents``."""
-        st = self.core.state()[0]
-        out = np.zeros(self.state_space.shape, dtype=np.float32)
-        out[: st.size - 1] = st[:-1]
-        out[-1] = st[-1]
-        return out
+        """Global true state for centralised critics: one block per possible agent, at the same
+        indices for any N (absent agents' blocks are zero; the table in
+        :meth:`FormationCore.state <auv_formation_env.env_core.FormationCore.state>`)."""
+        return self.core.state(len(self.possible_agents))[0]
 
     def render(self):
         return self._rendering.render(self.core)

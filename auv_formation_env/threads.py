@@ -190,8 +190,8 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_workers.forget)
 
 
-def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int) -> None:
-    """Run ``driver(body, groups, counter, n_b, chunk)`` (compiled beforehand, see
+def call_kernel(driver, args: tuple, n_b: int, batch: int) -> None:
+    """Run ``driver(*args, counter, n_b, chunk)`` (compiled beforehand, see
     ``core._body_address``, which announces the compile) over the formations ``0 .. n_b - 1``
     (``batch`` of them active) under the thread policy (module docstring): on the calling
     thread alone, or on it and ``threads_for(batch) - 1`` worker threads at once, each taking
@@ -200,11 +200,11 @@ def call_kernel(driver, body: int, groups: tuple, n_b: int, batch: int) -> None:
     counter = np.zeros(1, dtype=np.int64)
     n = min(threads_for(batch), n_b)
     if n <= 1:
-        driver(body, groups, counter, n_b, n_b)
+        driver(*args, counter, n_b, n_b)
         return
     chunk = max(1, n_b // (CHUNKS_PER_THREAD * n))
     pool = _workers.get(n - 1)
-    futures = [pool.submit(driver, body, groups, counter, n_b, chunk) for _ in range(n - 1)]
-    driver(body, groups, counter, n_b, chunk)
+    futures = [pool.submit(driver, *args, counter, n_b, chunk) for _ in range(n - 1)]
+    driver(*args, counter, n_b, chunk)
     for f in futures:
         f.result()

@@ -80,9 +80,9 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
     inside = []
     real = threads.call_kernel
 
-    def timed(driver, body, groups, n_b, batch):
+    def timed(driver, args, n_b, batch):
         t0 = time.perf_counter()
-        real(driver, body, groups, n_b, batch)
+        real(driver, args, n_b, batch)
         inside.append(time.perf_counter() - t0)
 
     core.call_kernel = timed
@@ -114,13 +114,20 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
             mode=0,
             rec_every=1,
         )
-        groups = sim._kernel_groups(run, sim._no_rec)
         reps = 2000
         best = float("inf")
         for _ in range(repeat):
             t0 = time.perf_counter()
             for _ in range(reps):
-                core._kernel(sim._body, groups, np.zeros(1, np.int64), sim.n_b, sim.n_b)
+                core._kernel(
+                    sim._body,
+                    sim._held,
+                    sim._held_no_rec,
+                    run,
+                    np.zeros(1, np.int64),
+                    sim.n_b,
+                    sim.n_b,
+                )
             best = min(best, (time.perf_counter() - t0) / reps)
         dispatch = best
     step = 1.0 / best_rate

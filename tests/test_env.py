@@ -13,6 +13,7 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test
 
 import auv_formation_env as afe
+from auv_formation_env import env_core as ec
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import L_MAXDELAY, LossModel
 from auv_formation_env.controllers import ControllerConfig
@@ -881,7 +882,6 @@ def test_one_action_mode_table_and_the_observation_layout():
     """env_core's action modes are the core's table (issue 17); the observation's length gives
     back its number of neighbour slots."""
     from auv_formation_env import core as core_mod
-    from auv_formation_env import env_core as ec
 
     assert ec.ACTION_MODES is core_mod.MODES
     for mode in ("residual", "direct", "reference"):
@@ -894,3 +894,50 @@ def test_one_action_mode_table_and_the_observation_layout():
     c = FormationCore(num_envs=2, **SHORT)
     c.reset(seeds=[1, 2])
     assert c.state().shape == (2, c.state_dim) and c.state_dim == c.n_auv * ec.STATE_PER_AUV + 1
+    assert c.state(6).shape == (2, 1 + 6 * ec.STATE_PER_AUV)
+    with pytest.raises(ValueError, match="n_max must be >= the formation's N"):
+        c.state(3)
+
+
+def test_state_blocks_sit_at_the_same_indices_for_any_n():
+    """AUV k's block of env.state() starts at 1 + 20k for N = 3, 4 and 6 (one env drawing N),
+    holds that AUV's true quantities, and is zero for absent AUVs; the docstring's table
+    names those indices."""
+    from auv_formation_env.controllers import LO, UP
+
+    env = afe.parallel_env(randomize=RandomizeSpec(n_auv=(3, 4, 6)), horizon=1.0)
+    seen = set()
+    for seed in range(40):
+        env.reset(seed=seed)
+        for _ in range(3):
+            env.step({a: np.full(3, 0.3, np.float32) for a in env.agents})
+        core, st = env.core, env.state()
+        n, per = core.n_auv, ec.STATE_PER_AUV
+        assert st.shape == (1 + 6 * per,) and per == 20 and ec.ST_AUV == 1
+        s = core.sim
+        lead = s.scenarios[0].leader(s.times[0])[0]
+        np.testing.assert_allclose(st[ec.ST_TIME], s.times[0] / core.horizon, rtol=1e-6)
+        for k in range(6):
+            blk = st[1 + per * k : 1 + per * (k + 1)]
+            if k >= n:
+                assert not blk.any()
+                continue
+            assert blk[ec.SB_PRESENT] == 1.0
+            pos = (s.x[0, k, :3] - lead) / 100.0
+            np.testing.assert_allclose(blk[ec.SB_X : ec.SB_X + 3], pos, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(blk[ec.SB_X + 3 : ec.SB_X + 10], s.x[0, k, 3:], rtol=1e-5)
+            e, fun = s.o_err[0, k], s.o_fun[0, k]
+            rho = np.where(e >= 0, fun[:, UP], fun[:, LO])
+            np.testing.assert_allclose(blk[ec.SB_ERR : ec.SB_ERR + 3], e / rho, rtol=1e-5)
+            g0l = core.controller.g0_large
+            np.testing.assert_allclose(blk[ec.SB_FUN :], fun.reshape(6) / g0l, rtol=1e-5)
+        seen.add(n)
+        if seen == {3, 4, 6}:
+            break
+    assert seen == {3, 4, 6}
+    doc = ec.FormationCore.state.__doc__
+    for lo, hi in ((ec.SB_X, ec.SB_X + 2), (ec.SB_X + 3, ec.SB_ERR - 1)):
+        assert f"| {1 + lo} + {per}k ... {1 + hi} + {per}k |" in doc
+    assert f"| {1 + ec.SB_PRESENT} + {per}k |" in doc
+    assert f"| {1 + ec.SB_ERR} + {per}k ... {1 + ec.SB_ERR + 2} + {per}k |" in doc
+    assert f"| {1 + ec.SB_FUN} + {per}k ... {per} + {per}k |" in doc
