@@ -255,6 +255,11 @@ class FormationParallelEnv(ParallelEnv):
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
     - `max_cycles`: episode length in control periods (PettingZoo's name; default
       `horizon / control_period`).
+    - `absent_at_reset`: with a variable N, what reset reports for the absent agents:
+      `"zeros"` (default: a zero observation and info for every possible agent, for TorchRL's
+      `PettingZooWrapper`) or `"omit"` (the present agents only, for RLlib's
+      `ParallelPettingZooEnv`). SuperSuit's vector conversion supports no variable N at all
+      (its `MarkovVectorEnv` refuses it): give it a fixed N.
 
     ## Seeding
 
@@ -291,8 +296,20 @@ class FormationParallelEnv(ParallelEnv):
     _reset_all_possible = True
 
     def __init__(
-        self, render_mode: str | None = None, max_cycles: int | None = None, **kwargs: Any
+        self,
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
+        absent_at_reset: str = "zeros",
+        **kwargs: Any,
     ) -> None:
+        if absent_at_reset not in ("zeros", "omit"):
+            raise ValueError(
+                "absent_at_reset must be 'zeros' (reset reports every possible agent: TorchRL's "
+                "PettingZooWrapper) or 'omit' (the present agents only: RLlib's "
+                f"ParallelPettingZooEnv), got {absent_at_reset!r}"
+            )
+        if absent_at_reset == "omit":
+            self._reset_all_possible = False
         self._rendering = LazyRendering(render_mode)
         self.render_mode = render_mode
         kwargs = _episode_kwargs(kwargs, max_cycles)

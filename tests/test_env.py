@@ -941,3 +941,15 @@ def test_state_blocks_sit_at_the_same_indices_for_any_n():
     assert f"| {1 + ec.SB_PRESENT} + {per}k |" in doc
     assert f"| {1 + ec.SB_ERR} + {per}k ... {1 + ec.SB_ERR + 2} + {per}k |" in doc
     assert f"| {1 + ec.SB_FUN} + {per}k ... {per} + {per}k |" in doc
+
+
+def test_absent_at_reset_reports_every_possible_agent_or_the_present_ones():
+    spec = RandomizeSpec(n_auv=(2, 4))
+    for mode, want_all in (("zeros", True), ("omit", False)):
+        env = afe.parallel_env(randomize=spec, horizon=0.5, absent_at_reset=mode)
+        for seed in range(10):
+            obs, infos = env.reset(seed=seed)
+            want = env.possible_agents if want_all else env.agents
+            assert list(obs) == want and list(infos) == want
+    with pytest.raises(ValueError, match="absent_at_reset must be 'zeros'"):
+        afe.parallel_env(absent_at_reset="drop")

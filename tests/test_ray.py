@@ -50,3 +50,27 @@ def test_rllib_ppo_trains_two_iterations_and_evaluate_runs_it(tmp_path, local_ra
     )
     assert len(res["episodes"]) == 2
     assert res["summary"]["iae_total"]["mean"] > 0
+
+
+def test_rllib_wrapper_runs_a_variable_number_of_auvs():
+    """RLlib's ParallelPettingZooEnv with absent_at_reset="omit": both sizes, whole episodes."""
+    import numpy as np
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    import auv_formation_env as afe
+    from auv_formation_env.env_core import RandomizeSpec
+
+    pz = afe.parallel_env(
+        randomize=RandomizeSpec(n_auv=(2, 4)), horizon=0.5, absent_at_reset="omit"
+    )
+    env = ParallelPettingZooEnv(pz)
+    sizes = set()
+    for ep in range(8):
+        obs, _ = env.reset(seed=ep)
+        sizes.add(len(obs))
+        assert sorted(obs) == [f"auv_{i + 1}" for i in range(len(obs))]
+        for _ in range(5):
+            obs, rew, term, trunc, _ = env.step({a: np.zeros(3, np.float32) for a in obs})
+            assert set(rew) == set(pz.agents) or trunc["__all__"]
+        assert trunc["__all__"]
+    assert sizes == {2, 4}
