@@ -30,7 +30,7 @@ import numpy as np
 from .checks import is_nonnegative, is_positive
 from .dynamics import N_STATE
 from .faults import link_faults
-from .metrics import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
+from .layout import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
 from .rng import uniform
 from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 

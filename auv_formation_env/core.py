@@ -102,24 +102,9 @@ from .kernel_options import (
     fetch_add,
     hold,
 )
-from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-exported
-    A_EXIT,
-    A_IAE,
+from .layout import (
     A_LASTV,
-    A_MAXT,
-    A_OUT,
-    A_OUTSS,
-    A_PREVT,
     A_REC,
-    A_SAT,
-    A_SSMAX,
-    A_TV,
-    LK_AGEMAX,
-    LK_AGESUM,
-    LK_DELIV,
-    LK_LOST,
-    LK_OVER,
-    LK_SENT,
     LK_SETP,
     LK_SETV,
     M_BAND_POS,
@@ -129,6 +114,8 @@ from .metrics import (  # noqa: F401 - A_*, LK_* and MetricsConfig are re-export
     N_ACC,
     N_FACC,
     N_LACC,
+)
+from .metrics import (
     MetricsConfig,
     accumulate,
     accumulate_inputs,
@@ -1179,6 +1166,14 @@ class Simulation:
                 raise ValueError("action contains NaN or inf")
             self.u_ext[...] = a
         self._call(int(n_steps), prepare=False, records=records, record_every=record_every)
+
+    def advance_with_u_ext(self, n_steps: int) -> None:
+        """Advance every formation ``n_steps`` steps of ``dt`` with the external input as it
+        stands in ``u_ext (B, N, 3)`` [N, N m, N m] (the envs write it in place, checked, before
+        each control period; :meth:`advance` takes the input as an argument instead)."""
+        if not is_count(n_steps):
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self._call(int(n_steps), prepare=False, records=None)
 
     def check(self) -> None:
         """Raise ``FloatingPointError`` naming the formations whose state became non-finite."""

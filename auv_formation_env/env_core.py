@@ -29,12 +29,13 @@ import numpy as np
 from .actuators import ACT_UMAX
 from .checks import is_count, is_nonnegative, is_positive, is_seed
 from .controllers import LO, UP, ControllerConfig
-from .core import A_SAT, MODE_DIRECT, MODE_RESIDUAL, MODES, Simulation
+from .core import MODE_DIRECT, MODE_RESIDUAL, MODES, Simulation
 from .dynamics import IX_PSI, IX_THETA, IX_U, IX_V, IX_X, IX_Z, N_STATE, P_ELL
 from .estimators import EstimatorConfig
 from .faults import F_END, F_KIND, F_START, FK_NONE
 from .formation import TR_POS, TR_VEL, references
 from .kernel_options import Held, hold
+from .layout import A_SAT
 from .randomize import (  # noqa: F401 - re-exported: the adapters' and users' import path
     BURST_MAX_RATE,
     BURST_P_BAD_GOOD,
@@ -589,7 +590,7 @@ class FormationCore:
         sat0 = np.empty((nb_, n))
         # the action goes straight into the simulation's input (validated first)
         self._apply(action, s.u_ext, sat0)
-        s._call(self.n_sub, prepare=False, records=None)
+        s.advance_with_u_ext(self.n_sub)
         rc = self.reward_config
         if self._held is None:
             self._held = hold(self._held_arrays())

@@ -1,20 +1,54 @@
-"""One-call closed-loop runs: scenario + controller + estimator -> time series and metrics."""
+"""One-call closed-loop runs: scenario + controller + estimator -> time series and metrics.
+
+The readers of a finished :class:`~auv_formation_env.core.Simulation` live here too:
+:func:`summarize` (the metrics dict: keys and units in :mod:`auv_formation_env.metrics`),
+:func:`held_metrics`, :func:`held_exit_steps` and :func:`link_names`.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from .controllers import ControllerConfig
-from .core import MetricsConfig, Records, Simulation
+import numpy as np
+
+from .controllers import C_DECAY, C_GINF, C_START, FS_ZERO, LO, UP, ControllerConfig, funnel
+from .core import Records, Simulation
 from .estimators import EstimatorConfig
-from .metrics import link_names, summarize
+from .layout import (
+    A_EXIT,
+    A_IAE,
+    A_LASTV,
+    A_MAXT,
+    A_OUT,
+    A_OUTSS,
+    A_REC,
+    A_SAT,
+    A_SSMAX,
+    A_TV,
+    FA_MAXSUM,
+    LK_AGEMAX,
+    LK_AGESUM,
+    LK_DELIV,
+    LK_LOST,
+    LK_OVER,
+    LK_SENT,
+    LK_SETP,
+    LK_SETV,
+    M_STEADY_FROM,
+)
+from .metrics import AXES, CHANNELS, SUCCESS_INSIDE, MetricsConfig
 from .scenario import Scenario
 
 __all__ = [
     "RunResult",
     "run",
+    "summarize",
+    "held_metrics",
+    "held_exit_steps",
+    "link_names",
     "MemoryBudgetError",
     "available_memory",
     "record_bytes",
@@ -108,7 +142,7 @@ class RunResult:
 
     Attributes:
         records: the recorded time series (:class:`~auv_formation_env.core.Records`).
-        metrics: the metrics dict of :func:`~auv_formation_env.metrics.summarize`.
+        metrics: the metrics dict of :func:`summarize`.
         params: every setting the run used (scenario, controller, estimator, metrics, seed).
         links: ``"i<-j"`` names of the links, the order of ``records.pred_error``.
         wall_time: seconds spent stepping (compile excluded when warm).
@@ -229,3 +263,150 @@ def _run_to_divergence(
     cut = {f.name: getattr(rec, f.name) for f in dc_fields(rec)}
     cut = {k: (v[:keep] if k == "t" else v[:, :keep]) for k, v in cut.items()}
     return Records(**cut), last * sim.dt
+
+
+# --------------------------------------------------------------------------------------------
+# Readers of a Simulation
+# --------------------------------------------------------------------------------------------
+
+
+def held_exit_steps(sim: Simulation, b: int, err: np.ndarray, horizon: float) -> int:
+    """AUV-steps (of ``sim.dt``) from formation ``b``'s freeze to ``horizon`` [s] in which the
+    true errors ``err (N, 3)`` [m], held, are outside each AUV's funnel (21) as the kernel counts
+    them (``e >= upper`` or ``e <= -lower``), with the funnel's own clock (from ``t = 0``, or from
+    the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
+    funnel had not started by the freeze keeps its initial width)."""
+    dt = sim.dt
+    k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
+    if k1 <= k0:
+        return 0
+    t = np.arange(k0, k1) * dt  # (K,)
+    ctl = sim.ctl
+    fresh = sim.fresh[b]  # (N,) the funnel's start per AUV, < 0 if not started
+    if ctl[C_START] == FS_ZERO:
+        tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
+    else:
+        tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
+    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0m (N, 3, 2)
+    width, _ = funnel(tf[:, :, None, None], sim.g0m[b][None], ctl[C_GINF], ctl[C_DECAY])
+    e = err[None]
+    return int(np.count_nonzero((e >= width[..., UP]) | (e <= -width[..., LO])))
+
+
+def held_metrics(
+    sim: Simulation, b: int, m: dict[str, Any], last_err: np.ndarray, horizon: float
+) -> dict[str, Any]:
+    """The held metrics of formation ``b`` to ``horizon`` [s], from its :func:`summarize` dict
+    ``m`` and the last finite true errors ``last_err (N, 3)`` [m] before it froze:
+    ``iae_held`` (per axis, the IAE with that error held from the divergence to the horizon;
+    ``iae`` when nothing diverged) and ``funnel_exit_steps_held`` (the funnel exit steps plus
+    the remaining AUV-steps in which the held error is outside the still-shrinking funnel,
+    :func:`held_exit_steps`). Diverging episodes so rank below bad but finished ones."""
+    iae = dict(m["iae"])
+    exits = m["funnel_exit_steps_total"]
+    if m["diverged"]:
+        rest = max(0.0, horizon - m["duration"])
+        for c, ax in enumerate(AXES):
+            iae[ax] += rest * float(np.abs(last_err[:, c]).sum())
+        exits += held_exit_steps(sim, b, last_err, horizon)
+    return {"iae_held": iae, "funnel_exit_steps_held": exits}
+
+
+def link_names(sim: Simulation) -> list[str]:
+    """``"i<-j"`` names of the AUV-to-AUV links, in the core's link order."""
+    return [f"{i + 1}<-{j + 1}" for i, j in zip(sim.link_recv, sim.link_send, strict=True)]
+
+
+def _settle(last: float, t_end: float, dt: float) -> float | None:
+    if last >= t_end - 1.5 * dt:
+        return None
+    return round(max(0.0, last + dt), 10)
+
+
+def _axes(values) -> dict[str, float]:
+    return {ax: float(v) for ax, v in zip(AXES, values, strict=True)}
+
+
+def _channels(values) -> dict[str, float]:
+    return {ch: float(v) for ch, v in zip(CHANNELS, values, strict=True)}
+
+
+def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
+    """The metrics of formation ``b`` of ``sim`` since its last reset (see the module docstring).
+
+    Args:
+        sim: a simulation that has been advanced at least one step.
+        b: index of the formation in the batch.
+
+    Returns:
+        A JSON-serialisable dict with the keys of the module docstring, plus ``duration`` [s]
+        and ``steps``.
+    """
+    if not 0 <= b < sim.n_b:
+        raise IndexError(f"formation index {b} outside the batch of {sim.n_b}")
+    steps = int(sim.kb[b])  # this formation's own steps (a diverged one stopped early)
+    if steps < 1:
+        raise ValueError("summarize needs a simulation advanced by at least one step")
+    dt = sim.dt
+    t_end = steps * dt
+    acc, lacc = sim.acc[b], sim.lacc[b]
+    n_samples = steps * sim.n_auv
+    last = acc[:, A_LASTV : A_LASTV + 3].max(axis=0)
+    out: dict[str, Any] = {
+        "duration": t_end,
+        "steps": steps,
+        "iae": _axes(acc[:, A_IAE : A_IAE + 3].sum(axis=0)),
+        "max_sum_abs_error": _axes(sim.facc[b, FA_MAXSUM : FA_MAXSUM + 3]),
+        "settling_time": {ax: _settle(v, t_end, dt) for ax, v in zip(AXES, last, strict=True)},
+        "steady_state_max_abs_error": _axes(acc[:, A_SSMAX : A_SSMAX + 3].max(axis=0)),
+        "steady_state_from": float(sim.mpar[M_STEADY_FROM]),
+        "funnel_exit_steps": {
+            ax: int(v) for ax, v in zip(AXES, acc[:, A_EXIT : A_EXIT + 3].sum(axis=0), strict=True)
+        },
+        "max_abs_input": _channels(acc[:, A_MAXT : A_MAXT + 3].max(axis=0)),
+        "saturated_fraction": _channels(acc[:, A_SAT : A_SAT + 3].sum(axis=0) / n_samples),
+        "input_total_variation": _channels(acc[:, A_TV : A_TV + 3].sum(axis=0)),
+    }
+    out["funnel_exit_steps_total"] = int(sum(out["funnel_exit_steps"].values()))
+    # steps k < steps with k dt >= steady_from (as the kernel counts them)
+    k_ss = max(0, steps - math.ceil((float(sim.mpar[M_STEADY_FROM]) - 1e-9) / dt))
+    out["inside_funnel_fraction"] = float(1.0 - acc[:, A_OUT].sum() / n_samples)
+    steady = float(1.0 - acc[:, A_OUTSS].max() / k_ss) if k_ss > 0 else 1.0
+    out["inside_funnel_fraction_steady"] = steady
+    out["funnel_recoveries"] = int(acc[:, A_REC].sum())
+    out["diverged"] = bool(sim.status[b] >= 0)
+    out["success"] = bool(not out["diverged"] and steady >= SUCCESS_INSIDE)
+    pred, links = {}, {}
+    # phase A runs at steps 0..k, so k + 1 age samples
+    n_obs = steps + 1
+    for lk, name in enumerate(link_names(sim)):
+        sp, sv = _settle(lacc[lk, LK_SETP], t_end, dt), _settle(lacc[lk, LK_SETV], t_end, dt)
+        pred[name] = {
+            "position": sp,
+            "velocity": sv,
+            "both": None if sp is None or sv is None else max(sp, sv),
+        }
+        links[name] = {
+            "sent": int(lacc[lk, LK_SENT]),
+            "lost": int(lacc[lk, LK_LOST]),
+            "delivered": int(lacc[lk, LK_DELIV]),
+            "overflow": int(lacc[lk, LK_OVER]),
+            "mean_age": float(lacc[lk, LK_AGESUM] / n_obs),
+            "max_age": float(lacc[lk, LK_AGEMAX]),
+        }
+    out["prediction_settling_time"] = pred
+    out["links"] = links
+    return _finite(out)
+
+
+def _finite(obj):
+    """Replace non-finite floats by ``None`` so that the dict is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj

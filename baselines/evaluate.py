@@ -27,7 +27,7 @@ from auv_formation_env.cli import nonnegative_int
 from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import OWN, SLOT, FormationCore, RandomizeSpec, obs_slots
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.metrics import held_exit_steps, held_metrics, summarize
+from auv_formation_env.runner import held_exit_steps, held_metrics, summarize
 
 from .config import TrainConfig
 
@@ -225,7 +225,7 @@ def evaluate(
     held from the divergence on (equal to ``iae`` when nothing diverged), so that diverging
     early does not score better than staying in formation badly; likewise
     ``funnel_exit_steps_held`` adds the remaining AUV-steps in which that held error is outside
-    the still-shrinking funnel (:func:`auv_formation_env.metrics.held_exit_steps`).
+    the still-shrinking funnel (:func:`auv_formation_env.runner.held_exit_steps`).
 
     Returns:
         ``{"policy", "episodes": [metrics + iae_held + mean_return + cost + diverged],

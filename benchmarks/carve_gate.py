@@ -165,7 +165,7 @@ def _cases():
 def digests() -> dict[str, str]:
     """The digest of every case of :func:`_cases` (and of the RL core)."""
     from auv_formation_env.core import Simulation
-    from auv_formation_env.metrics import summarize
+    from auv_formation_env.runner import summarize
 
     out = {}
     for name, (sc, ctl, est, mode, n, scale) in _cases().items():

@@ -33,7 +33,7 @@ CONTROLLER_VARIANTS = {
 def run_tier(tier, ctl, episodes: int, horizon: float, estimator: str = "rsiop") -> dict:
     from auv_formation_env.env_core import FormationCore
     from auv_formation_env.estimators import EstimatorConfig
-    from auv_formation_env.metrics import summarize
+    from auv_formation_env.runner import summarize
     from baselines.config import TEST_SEED_BASE
     from baselines.stats import iqm
 

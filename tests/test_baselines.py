@@ -164,7 +164,7 @@ def test_held_exit_steps_match_the_kernels_count_for_a_held_error(start):
     # they were, so the kernel's own exit count after step k must equal the held count from k
     from auv_formation_env.controllers import ControllerConfig
     from auv_formation_env.core import Simulation
-    from auv_formation_env.metrics import summarize
+    from auv_formation_env.runner import summarize
     from baselines.evaluate import held_exit_steps
 
     d = scn.tomllib.loads(scn.paper().to_toml())

@@ -14,7 +14,7 @@ from auv_formation_env.core import Simulation
 from auv_formation_env.disturbances import Disturbance
 from auv_formation_env.dynamics import IX_Q, IX_R, IX_U, P_ELL, P_M
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.metrics import A_EXIT, A_MAXT
+from auv_formation_env.layout import A_EXIT, A_MAXT
 from auv_formation_env.virtual_point import j1_star
 
 PAPER = scn.paper()

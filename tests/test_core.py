@@ -15,7 +15,7 @@ from auv_formation_env.core import Records, Simulation
 from auv_formation_env.disturbances import Disturbance
 from auv_formation_env.dynamics import P_ELL
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.metrics import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
+from auv_formation_env.layout import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
 
 PAPER = scn.paper()
 
@@ -374,7 +374,7 @@ def test_atomic_writes_leave_no_partial_file(tmp_path, monkeypatch):
 
 
 def test_metrics_of_a_diverged_formation_do_not_depend_on_the_batch():
-    from auv_formation_env.metrics import summarize
+    from auv_formation_env.runner import summarize
 
     sim = Simulation(PAPER, batch=2, mode="direct", controller=ControllerConfig(kind="none"))
     action = np.zeros((2, 4, 3))
@@ -483,3 +483,16 @@ def test_kernel_groups_hold_the_simulation_arrays():
     sim.set_scenario(0, lossy(seed=4))
     sim.reset()
     check(sim)
+
+
+def test_advance_with_u_ext_is_advance_with_that_input():
+    """The envs' public entry (inputs written in place first) gives advance's bits."""
+    a, b = Simulation(lossy(), batch=2), Simulation(lossy(), batch=2)
+    u = np.random.default_rng(3).uniform(-20, 20, (2, 4, 3))
+    a.advance(7, action=u)
+    b.u_ext[...] = u
+    b.advance_with_u_ext(7)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.x.tobytes() == b.x.tobytes()
+    with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
+        b.advance_with_u_ext(0)

@@ -10,7 +10,7 @@ from auv_formation_env.core import Simulation
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.fault_report import recovery_time
 from auv_formation_env.faults import Fault
-from auv_formation_env.metrics import LK_LOST, LK_SENT
+from auv_formation_env.layout import LK_LOST, LK_SENT
 
 PAPER = scn.paper()
 

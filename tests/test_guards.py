@@ -18,8 +18,7 @@ from auv_formation_env.controllers import (
 )
 from auv_formation_env.core import Simulation
 from auv_formation_env.estimators import EstimatorConfig
-from auv_formation_env.metrics import summarize
-from auv_formation_env.runner import run
+from auv_formation_env.runner import run, summarize
 from auv_formation_env.scenario import paper
 
 ORACLE = EstimatorConfig(kind="oracle")

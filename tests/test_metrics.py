@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from auv_formation_env import layout, runner
 from auv_formation_env import metrics as mt
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.core import Simulation
 from auv_formation_env.dynamics import IX_U, IX_W, IX_X, IX_Z
-from auv_formation_env.metrics import MetricsConfig, summarize
+from auv_formation_env.metrics import MetricsConfig
+from auv_formation_env.runner import summarize
 
 
 def test_accumulators_equal_numpy_on_the_records():
@@ -66,24 +68,24 @@ def test_accumulators_equal_numpy_on_the_records():
 def test_metrics_config_packs_by_name():
     cfg = MetricsConfig(settle_band=0.2, steady_from=100.0, pred_band_pos=0.3, pred_band_vel=0.4)
     row = cfg.to_array(horizon=150.0)
-    assert row.shape == (mt.N_MPAR,)
-    assert row[mt.M_SETTLE_BAND] == 0.2 and row[mt.M_STEADY_FROM] == 75.0
-    assert row[mt.M_BAND_POS] == 0.3 and row[mt.M_BAND_VEL] == 0.4
+    assert row.shape == (layout.N_MPAR,)
+    assert row[layout.M_SETTLE_BAND] == 0.2 and row[layout.M_STEADY_FROM] == 75.0
+    assert row[layout.M_BAND_POS] == 0.3 and row[layout.M_BAND_VEL] == 0.4
 
 
 def test_held_metrics_equal_the_plain_ones_without_a_divergence_and_charge_one_otherwise():
     sim = Simulation(scn.paper())
     sim.advance(200)
     m = summarize(sim)
-    held = mt.held_metrics(sim, 0, m, sim.o_err[0], 10.0)
+    held = runner.held_metrics(sim, 0, m, sim.o_err[0], 10.0)
     assert held == {"iae_held": m["iae"], "funnel_exit_steps_held": m["funnel_exit_steps_total"]}
     # as if it had frozen at 2 s with a 100 m error on x: charged to the 10 s horizon, outside
     # the funnel at each of the 800 remaining steps of every AUV; a zero error never is
     err = np.zeros((sim.n_auv, 3))
     err[:, 0] = 100.0
-    held = mt.held_metrics(sim, 0, {**m, "diverged": True}, err, 10.0)
+    held = runner.held_metrics(sim, 0, {**m, "diverged": True}, err, 10.0)
     assert held["iae_held"]["x"] == pytest.approx(m["iae"]["x"] + 800.0 * sim.n_auv)
     assert held["iae_held"]["y"] == m["iae"]["y"]
     assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"] + 800 * sim.n_auv
-    held = mt.held_metrics(sim, 0, {**m, "diverged": True}, 0.0 * err, 10.0)
+    held = runner.held_metrics(sim, 0, {**m, "diverged": True}, 0.0 * err, 10.0)
     assert held["funnel_exit_steps_held"] == m["funnel_exit_steps_total"]

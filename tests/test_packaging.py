@@ -78,3 +78,44 @@ def test_randomize_spec_is_importable_from_the_top_level():
     from auv_formation_env import RandomizeSpec as again  # noqa: F401 - the form users write
 
     assert again is RandomizeSpec
+
+
+def _import_graph(pkg: str) -> dict[str, set[str]]:
+    """Module -> the package's modules it imports (any import statement: module level,
+    function level or under TYPE_CHECKING), from the sources."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / pkg
+    mods = {f.stem for f in root.glob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for f in root.glob("*.py"):
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level == 1:
+                    deps |= (
+                        {node.module.split(".")[0]} if node.module else {a.name for a in node.names}
+                    )
+                elif node.module and node.module.split(".")[0] == pkg:
+                    parts = node.module.split(".")
+                    deps |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith(pkg + ".")}
+        graph[f.stem] = {d for d in deps if d in mods and d != f.stem}
+    return graph
+
+
+def test_the_package_has_no_import_circle():
+    """No module of auv_formation_env reaches itself through the package's imports (issue 26):
+    the physics phases do not import the metrics, the metrics do not import the core."""
+    graph = _import_graph("auv_formation_env")
+    for start in graph:
+        seen, todo = set(), list(graph[start])
+        while todo:
+            m = todo.pop()
+            assert m != start, f"import circle through {start}"
+            if m not in seen:
+                seen.add(m)
+                todo.extend(graph[m])
+    assert "metrics" not in graph["communication"] and "core" not in graph["metrics"]
