@@ -276,7 +276,10 @@ class FormationParallelEnv(ParallelEnv):
       Since 0.2.0 the simulation is one serially compiled body (design notes, issue 29): the
       same seed still gives the same bits (alone, in any batch, on any thread), but not those of
       0.1.0, which differ in the last digits (diverging episodes of the paper's controller can
-      diverge at other times).
+      diverge at other times). Also since 0.2.0, `state()` starts with the time and gives each
+      possible agent a block of 20 numbers (a present flag first) at the same indices for any N
+      (it was packed quantity by quantity and padded at the end), and `absent_at_reset="omit"`
+      serves RLlib with a variable N.
     - v0: the residual rides on the paper's PPC + RSIOP (`controller=ControllerConfig()`). Since
       0.1.0 the Gymnasium ids carry no `max_episode_steps` (the env truncates itself at its
       horizon, so `horizon` and `control_period` decide the episode length), and reset infos carry

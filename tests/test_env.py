@@ -953,3 +953,25 @@ def test_absent_at_reset_reports_every_possible_agent_or_the_present_ones():
             assert list(obs) == want and list(infos) == want
     with pytest.raises(ValueError, match="absent_at_reset must be 'zeros'"):
         afe.parallel_env(absent_at_reset="drop")
+
+
+def test_a_pickled_env_steps_in_another_process(tmp_path):
+    """The compiled entry point and holders belong to one process: a pickle carries neither, so
+    a fresh interpreter steps the unpickled env to the same bits (it used to carry an address)."""
+    env = afe.parallel_env(**SHORT)
+    env.reset(seed=2)
+    act = {a: np.full(3, 0.2, dtype=np.float32) for a in env.agents}
+    env.step(act)
+    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
+    want = np.stack(list(env.step(act)[0].values()))
+    code = (
+        "import pickle, sys, numpy as np\n"
+        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "act = {a: np.full(3, 0.2, dtype=np.float32) for a in env.agents}\n"
+        "np.save(sys.argv[2], np.stack(list(env.step(act)[0].values())))\n"
+    )
+    out = tmp_path / "obs.npy"
+    subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "env.pkl"), str(out)], check=True, timeout=600
+    )
+    assert np.load(out).tobytes() == want.tobytes()
