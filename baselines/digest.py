@@ -20,12 +20,33 @@ __all__ = ["sha256_file", "code_digest", "scenario_digest", "policy_digest", "ke
 
 
 def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """Hex SHA-256 of a regular file's bytes (read in 1 MiB blocks). ``ValueError`` naming the
+    file and what it is when it is not a regular file after symlinks (a FIFO or a device such
+    as ``/dev/zero`` would block or never end): checked before any byte is read."""
+    import os
+    import stat
+
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = (
+                "a FIFO"
+                if stat.S_ISFIFO(mode)
+                else "a device"
+                if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a directory"
+                if stat.S_ISDIR(mode)
+                else "not a regular file"
+            )
+            raise ValueError(f"{str(path)!r} is {kind}; only regular files are read")
+        h = hashlib.sha256()
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        return h.hexdigest()
+    finally:
+        os.close(fd)
 
 
 def _tree_digest(root: Path, patterns: tuple[str, ...]) -> str:

@@ -296,3 +296,48 @@ def test_a_huge_record_stride_is_refused_with_one_line(tmp_path, capsys, command
     err = capsys.readouterr().err
     assert "--record-every" in err and "must be from 1 to 2147483647" in err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device", "link to a device in a group"])
+def test_a_policy_that_is_no_regular_file_is_refused_without_hanging(tmp_path, kind):
+    """Issue 27, item 6: a FIFO or a device as the policy (or a group's seed linking to one) is
+    refused with one line and exit 2; it used to hang in the digest, which read it first."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("stable_baselines3")
+    if kind == "fifo":
+        policy = tmp_path / "fifo"
+        os.mkfifo(policy)
+        cmd = ["evaluate", "--policy", str(policy), "--episodes", "1", "--horizon", "1"]
+    elif kind == "device":
+        policy = "/dev/zero"
+        cmd = ["evaluate", "--policy", policy, "--episodes", "1", "--horizon", "1"]
+    else:
+        (tmp_path / "grp" / "seed_0").mkdir(parents=True)
+        (tmp_path / "grp" / "seed_0" / "model.zip").symlink_to("/dev/zero")
+        cmd = ["benchmark", "--policy", str(tmp_path / "grp"), "--suite", "quick"]
+        cmd += ["--episodes", "1", "--horizon", "1"]
+    p = subprocess.run(
+        [sys.executable, "-m", "auv_formation_env.cli", *cmd, "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert p.returncode == 2, p.stderr[-2000:]
+    last = p.stderr.strip().splitlines()[-1]
+    assert "only regular files are read" in last and ("FIFO" in last or "device" in last)
+    assert "Traceback" not in p.stderr
+
+
+def test_sha256_file_refuses_a_fifo_before_reading(tmp_path):
+    import os
+
+    from baselines.digest import sha256_file
+
+    os.mkfifo(tmp_path / "f")
+    with pytest.raises(ValueError, match="is a FIFO; only regular files are read"):
+        sha256_file(tmp_path / "f")
+    (tmp_path / "g").write_bytes(b"abc")
+    assert sha256_file(tmp_path / "g").startswith("ba7816bf")  # SHA-256 of "abc"
