@@ -119,6 +119,60 @@ def _literal_list(text: Any, what: str) -> list[float]:
         raise ValueError(f"{what} is not a list of numbers: {text[:60]!r}") from exc
 
 
+#: At most this many numbers in a stored space, and this many network parameters (200 MB of
+#: float32) in a policy loaded from a file: checked from the file's settings before anything is
+#: allocated (a crafted 190 KB zip asked for 14 GB).
+MAX_SPACE_SIZE = 1_000_000
+MAX_POLICY_PARAMETERS = 50_000_000
+
+
+def _arch_lists(arch: Any, what: str) -> list[list[int]]:
+    """The layer widths of each network of an SB3 ``net_arch`` (a list: shared by the actor and
+    the critic; a dict of lists: one per network)."""
+    nets = [list(arch), list(arch)] if isinstance(arch, (list, tuple)) else None
+    if isinstance(arch, dict):
+        nets = [list(v) for v in arch.values() if isinstance(v, (list, tuple))]
+    if nets is None:
+        raise ValueError(f"{what}'s net_arch must be a list or a dict of lists, got {arch!r}")
+    for net in nets:
+        if not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in net):
+            raise ValueError(f"{what}'s net_arch must hold integers >= 1, got {arch!r}")
+    return nets
+
+
+def parameter_count(data: dict[str, Any], what: str) -> int:
+    """An upper estimate of the network parameters a stored SB3 model's settings (``data``)
+    make: every network of its ``net_arch`` from the observation (and action, for critics) to
+    one output of the action's or one value; SAC's two critics counted twice."""
+
+    def size(key: str) -> int:
+        entry = data.get(key)
+        shape = entry.get("_shape") if isinstance(entry, dict) else None
+        dims = _literal_list(shape, f"{what} {key} shape") if shape is not None else [1.0]
+        n = 1
+        for d in dims:
+            n *= max(int(d), 0)
+        if n > MAX_SPACE_SIZE:
+            raise ValueError(f"{what}'s {key} has {n:,} numbers; at most {MAX_SPACE_SIZE:,}")
+        return n
+
+    obs, act = size("observation_space"), size("action_space")
+    kwargs = data.get("policy_kwargs")
+    arch = kwargs.get("net_arch", [64, 64]) if isinstance(kwargs, dict) else [64, 64]
+    if isinstance(kwargs, dict) and ":serialized:" in kwargs:
+        arch = [64, 64]  # unreadable without unpickling: refused elsewhere unless trusted
+    total = 0
+    for net in (
+        _arch_lists(arch, what) * 2
+    ):  # (SAC: two critics; PPO: counted twice, an upper bound)
+        prev = obs + act
+        for w in net:
+            total += (prev + 1) * w
+            prev = w
+        total += (prev + 1) * max(act, 1)
+    return total
+
+
 def _box(entry: dict[str, Any], what: str, env_space: Any = None):
     """A Box rebuilt from a pickled space's plain fields (``_shape``, ``dtype``, ``low``,
     ``high``); the environment's own space when given (its shape must match)."""
@@ -127,6 +181,8 @@ def _box(entry: dict[str, Any], what: str, env_space: Any = None):
     if ":type:" in entry and "spaces.box.Box" not in str(entry[":type:"]):
         raise ValueError(f"{what} is a {entry[':type:']}, not a Box")
     shape = tuple(int(v) for v in _literal_list(entry.get("_shape"), f"{what} shape"))
+    if any(d < 0 for d in shape) or int(np.prod(shape, dtype=object)) > MAX_SPACE_SIZE:
+        raise ValueError(f"{what} has shape {shape}; at most {MAX_SPACE_SIZE:,} numbers")
     if env_space is not None:
         if tuple(env_space.shape) != shape:
             raise ValueError(f"{what} has shape {shape}; the environment's is {env_space.shape}")
@@ -225,6 +281,12 @@ def load_sb3(
     if algo is not None and algo != stored:
         raise ValueError(f"{str(path)!r} is a {stored} model, not {algo}")
     cls = {"ppo": PPO, "sac": SAC}[stored]
+    n = parameter_count(data, repr(str(path)))
+    if n > MAX_POLICY_PARAMETERS:
+        raise ValueError(
+            f"{str(path)!r} would allocate about {n:,} network parameters "
+            f"({4 * n / 2**30:.1f} GiB); at most {MAX_POLICY_PARAMETERS:,} are loaded"
+        )
     custom = None
     if not allow_pickle:
         try:

@@ -341,3 +341,57 @@ def test_sha256_file_refuses_a_fifo_before_reading(tmp_path):
         sha256_file(tmp_path / "f")
     (tmp_path / "g").write_bytes(b"abc")
     assert sha256_file(tmp_path / "g").startswith("ba7816bf")  # SHA-256 of "abc"
+
+
+def _crafted_policy(tmp_path, edit):
+    """The shipped seed-0 model with its stored settings changed by ``edit(data)``."""
+    import json
+    import zipfile
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "baselines/policies/ppo_guarded/seed_0/model.zip"
+    out = tmp_path / "crafted.zip"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(raw)
+                edit(data)
+                raw = json.dumps(data).encode()
+            zout.writestr(item, raw)
+    return out
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda d: d["policy_kwargs"].update(net_arch=[60000, 60000]), "network parameters"),
+        (lambda d: d["observation_space"].update(_shape=[2000000000]), "at most 1,000,000"),
+        (lambda d: d["policy_kwargs"].update(net_arch=[-3]), "integers >= 1"),
+    ],
+)
+def test_a_policy_asking_for_huge_networks_is_refused_before_allocating(tmp_path, edit, match):
+    """Issue 27, item 7: the stored settings bound what is allocated, with the numbers (a
+    190 KB zip with net_arch=[60000, 60000] used to allocate 14.4 GB)."""
+    pytest.importorskip("stable_baselines3")
+    from baselines.policy_io import load_sb3
+
+    with pytest.raises(ValueError, match=match):
+        load_sb3(_crafted_policy(tmp_path, edit))
+
+
+def test_the_parameter_bound_admits_the_shipped_policies():
+    import json
+    import zipfile
+    from pathlib import Path
+
+    from baselines.policy_io import MAX_POLICY_PARAMETERS, parameter_count
+
+    root = Path(__file__).resolve().parents[1] / "baselines/policies"
+    zips = sorted(root.rglob("model.zip"))
+    assert zips
+    for z in zips:
+        data = json.loads(zipfile.ZipFile(z).read("data"))
+        n = parameter_count(data, str(z))
+        # 40 -> 64 -> 64 -> 3 (and the value head) is about 7.5k parameters per network
+        assert 5_000 < n < MAX_POLICY_PARAMETERS
