@@ -1,5 +1,13 @@
 """Shared test hooks.
 
+Markers for the slow families, set here by module (and for the fresh-cache test by name), so
+that a contributor can run the fast suite:
+``pytest -m "not slow and not compile and not docs and not rl"`` (a given ``-m`` replaces
+``pyproject.toml``'s ``-m "not slow"``).
+CI runs everything. ``compile``: compiles the kernels from an empty cache in a subprocess;
+``docs``: builds or executes the documentation; ``rl``: needs an RL extra (SB3,
+Ray/RLlib, TorchRL).
+
 The cross-process determinism test compiles the kernel from scratch in a subprocess (an empty
 numba cache), which takes minutes on a slow machine. It is started as soon as collection ends,
 so that its compile overlaps the rest of the suite, and is stopped at the end of the session if
@@ -12,6 +20,32 @@ import shutil
 import tempfile
 
 FRESH_TEST = "test_same_seed_same_bits_across_processes_and_caches"
+
+#: Test modules per slow family (see the module docstring).
+FAMILIES = {
+    "compile": ("test_cache",),
+    "docs": ("test_docs", "test_examples"),
+    "rl": (
+        "test_baselines",
+        "test_benchmark_seeds",
+        "test_ray",
+        "test_stats",
+        "test_torchrl",
+        "test_torchrl_env",
+    ),
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        for family, modules in FAMILIES.items():
+            if module in modules:
+                item.add_marker(getattr(pytest.mark, family))
+        if item.name == FRESH_TEST:
+            item.add_marker(pytest.mark.compile)
 
 
 def pytest_collection_finish(session):
