@@ -389,7 +389,8 @@ class FormationCore:
         terminate_on_exit: end an episode when any AUV's true error leaves the funnel.
         randomize: ``None``/``False``, ``True`` (defaults of :class:`RandomizeSpec`) or a spec.
         horizon: episode length [s] (default the scenario's); episodes truncate there.
-        max_neighbours: neighbour slots ``K`` in the observation (default: the graph's largest
+        max_neighbours: neighbour slots ``K`` in the observation, at least the graph's largest
+            in-degree (fewer is a ``ValueError``: no neighbour is left out; default: the largest
             in-degree).
         faults: extra :class:`~auv_formation_env.faults.Fault` injections (objects or dicts of
             their fields, as in a scenario file's ``[[faults]]``), added to the scenario's.
@@ -471,6 +472,15 @@ class FormationCore:
         degree = int(np.max(np.diff(self._ptr(base)))) if base.n_auv else 1
         if max_neighbours is not None and not is_count(max_neighbours):
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
+        if max_neighbours is not None and int(max_neighbours) < degree:
+            counts = np.diff(self._ptr(base))
+            i = int(np.argmax(counts))
+            raise ValueError(
+                f"max_neighbours={max_neighbours}, but AUV {i + 1} hears {int(counts[i])} "
+                f"neighbours in this scenario's graph: its observation would leave some out; give "
+                f"max_neighbours >= {degree} (a policy trained with fewer neighbour slots does "
+                "not fit this scenario)"
+            )
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
         self.obs_dim = OWN + SLOT * self.n_slots
         mode = action_mode

@@ -359,7 +359,8 @@ class FormationEnv(_GymBase):
     - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
       `RandomizeSpec`.
     - `horizon`: episode length [s] (default the scenario's, 300 s).
-    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree; fewer is
+      an error: no neighbour is left out).
     - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
       `[[faults]]`), added to the scenario's.
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
@@ -535,7 +536,8 @@ class FormationSingleEnv(_GymBase):
     - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
       `RandomizeSpec`.
     - `horizon`: episode length [s] (default the scenario's, 300 s).
-    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree; fewer is
+      an error: no neighbour is left out).
     - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
       `[[faults]]`), added to the scenario's.
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).

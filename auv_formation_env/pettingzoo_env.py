@@ -249,7 +249,8 @@ class FormationParallelEnv(ParallelEnv):
     - `randomize`: `False` (default), `True` (the defaults of `RandomizeSpec`) or a
       `RandomizeSpec`.
     - `horizon`: episode length [s] (default the scenario's, 300 s).
-    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree).
+    - `max_neighbours`: neighbour slots `K` (default the graph's largest in-degree; fewer is
+      an error: no neighbour is left out).
     - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
       `[[faults]]`), added to the scenario's.
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).

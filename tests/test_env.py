@@ -975,3 +975,13 @@ def test_a_pickled_env_steps_in_another_process(tmp_path):
         [sys.executable, "-c", code, str(tmp_path / "env.pkl"), str(out)], check=True, timeout=600
     )
     assert np.load(out).tobytes() == want.tobytes()
+
+
+def test_fewer_neighbour_slots_than_an_auv_hears_is_an_error_naming_it():
+    """Issue 27, item 11: max_neighbours below an AUV's in-degree used to drop neighbours from
+    its observation silently (the paper's AUV4 hears AUV2 and AUV3)."""
+    with pytest.raises(ValueError, match=r"max_neighbours=1, but AUV 4 hears 2 neighbours"):
+        FormationCore(max_neighbours=1, **SHORT)
+    with pytest.raises(ValueError, match="give max_neighbours >= 2"):
+        afe.parallel_env(max_neighbours=1)
+    assert FormationCore(max_neighbours=3, **SHORT).n_slots == 3  # more slots: padded, allowed
