@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -55,6 +56,34 @@ def fleet_scenario(n: int):
 #: TEST_SEED_BASE, so the split is fixed and training never sees a test scenario.
 TRAIN_SEED_BASE = 0
 TEST_SEED_BASE = 1_000_000_000
+
+
+#: Bounds of the integer settings (name, lowest, highest): checked before anything is written.
+#: ``batch_size`` >= 2 (PPO normalises advantages over a minibatch); ``seed`` < 2**32 (numpy's
+#: legacy seeding in SB3); ``threads`` at most 256 (torch crashed at 100,000).
+_INT_RANGES = (
+    ("steps", 1, 10**12),
+    ("num_formations", 1, 1 << 16),
+    ("checkpoint_every", 1, 10**12),
+    ("threads", 1, 256),
+    ("n_steps", 1, 1 << 24),
+    ("batch_size", 2, 1 << 24),
+    ("n_epochs", 1, 10_000),
+    ("buffer_size", 1, 1 << 31),
+    ("learning_starts", 0, 10**12),
+    ("train_freq", 1, 1 << 24),
+    ("seed", 0, 2**32 - 1),
+)
+#: Bounds of the real settings (name, lowest, highest, lowest excluded).
+_REAL_RANGES = (
+    ("horizon", 0.0, 1e7, True),
+    ("control_period", 0.0, 1e4, True),
+    ("residual_authority", 0.0, 1.0, True),
+    ("learning_rate", 0.0, 1.0, True),
+    ("gamma", 0.0, 1.0, True),
+    ("log_std_init", -20.0, 5.0, False),
+)
+MAX_LAYERS, MAX_WIDTH = 16, 4096
 
 
 @dataclass
@@ -147,14 +176,27 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
-        for name in ("steps", "num_formations", "checkpoint_every", "threads", "n_steps"):
+        for name, lo, hi in _INT_RANGES:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-        if not self.horizon > 0:
-            raise ValueError(f"horizon must be > 0 [s], got {self.horizon}")
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        for name, lo, hi, lo_open in _REAL_RANGES:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or v > hi or v < lo or (lo_open and v == lo):
+                side = "(" if lo_open else "["
+                raise ValueError(f"{name} must be a finite number in {side}{lo}, {hi}], got {v!r}")
+        arch = self.net_arch
+        if (
+            not isinstance(arch, (list, tuple))
+            or not 1 <= len(arch) <= MAX_LAYERS
+            or not all(is_count(w) and w <= MAX_WIDTH for w in arch)
+        ):
+            raise ValueError(
+                f"net_arch must be 1 to {MAX_LAYERS} layer widths, integers in [1, {MAX_WIDTH}], "
+                f"got {arch!r}"
+            )
+        self.net_arch = [int(w) for w in arch]
         if self.reference not in REFERENCES:
             raise ValueError(
                 f"reference must be one of {sorted(REFERENCES)}, got {self.reference!r}"

@@ -395,3 +395,30 @@ def test_the_parameter_bound_admits_the_shipped_policies():
         n = parameter_count(data, str(z))
         # 40 -> 64 -> 64 -> 3 (and the value head) is about 7.5k parameters per network
         assert 5_000 < n < MAX_POLICY_PARAMETERS
+
+
+@pytest.mark.parametrize(
+    "args, name",
+    [
+        (["--n-epochs", "0"], "n_epochs"),
+        (["--batch-size", "1"], "batch_size"),
+        (["--net-arch", "-3"], "net_arch"),
+        (["--net-arch", "0"], "net_arch"),
+        (["--threads", "100000"], "threads"),
+        (["--gamma", "5"], "gamma"),
+        (["--gamma", "nan"], "gamma"),
+        (["--log-std-init", "nan"], "log_std_init"),
+        (["--seed", "12345678901234567890"], "seed"),
+    ],
+)
+def test_bad_training_settings_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, args, name):
+    """Issue 27, item 10: each used to give a traceback (exit 1), a segfault (threads) or be
+    accepted (gamma 5, net_arch 0), and left a config.json that refused the corrected rerun."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_:  # argparse's error: usage, then one line
+        cli(["train", "--steps", "1000", *args, "--out", str(out)])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert f"{name} must be" in err[-1] and "Traceback" not in "\n".join(err)
+    assert not out.exists() or not any(out.iterdir())
