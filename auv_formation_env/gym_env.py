@@ -176,6 +176,7 @@ class _GymBase(gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=self.view.act_shape, dtype=np.float32)
         self._seeded = False
+        self._over: bool | None = None  # None before the first reset, True after an episode end
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         # checked before anything changes (the env's generator included): a refused reset
@@ -197,18 +198,26 @@ class _GymBase(gym.Env):
             seeds = None
         self._seeded = True
         obs = self.core.reset(seeds=seeds)
+        self._over = False
         self._rendering.reset(self.core)
         if self.render_mode == "human":  # Gymnasium's convention: human frames come by themselves
             self.render()
         return self.view.obs(obs)[0], self.view.single_info(self.core.reset_info())
 
     def step(self, action):
+        if self._over is None:
+            raise RuntimeError("step() before reset(): call reset() first")
+        if self._over:
+            raise RuntimeError(
+                "step() called on a finished episode (terminated or truncated); call reset()"
+            )
         r = self.core.step(self.view.action(np.asarray(action)[None]))
         self._rendering.step(self.core)
         if self.render_mode == "human":
             self.render()
         terminated = bool(r.terminated[0])
         truncated = not terminated and int(self.core.steps[0]) >= self.max_episode_steps
+        self._over = terminated or truncated
         return (
             self.view.obs(r.obs)[0],
             float(self.view.reward(r.reward)[0]),
@@ -340,7 +349,8 @@ class FormationEnv(_GymBase):
 
     `max_episode_steps=N` (Gymnasium's `TimeLimit`, or this class's argument) can only end
     episodes earlier; pass `horizon` for longer ones. The vector env autoresets on the next step,
-    as `SyncVectorEnv` does.
+    as `SyncVectorEnv` does; the single env raises `RuntimeError` on a step before `reset()` or
+    after the episode ended (also without Gymnasium's wrappers).
 
     ## Arguments
 
@@ -516,7 +526,8 @@ class FormationSingleEnv(_GymBase):
 
     `max_episode_steps=N` (Gymnasium's `TimeLimit`, or this class's argument) can only end
     episodes earlier; pass `horizon` for longer ones. The vector env autoresets on the next step,
-    as `SyncVectorEnv` does.
+    as `SyncVectorEnv` does; the single env raises `RuntimeError` on a step before `reset()` or
+    after the episode ended (also without Gymnasium's wrappers).
 
     ## Arguments
 

@@ -985,3 +985,22 @@ def test_fewer_neighbour_slots_than_an_auv_hears_is_an_error_naming_it():
     with pytest.raises(ValueError, match="give max_neighbours >= 2"):
         afe.parallel_env(max_neighbours=1)
     assert FormationCore(max_neighbours=3, **SHORT).n_slots == 3  # more slots: padded, allowed
+
+
+@pytest.mark.parametrize("cls", ["FormationEnv", "FormationSingleEnv"])
+def test_a_raw_gym_env_refuses_steps_before_reset_and_after_the_end(cls):
+    """Issue 27, item 14: the raw classes (no Gymnasium wrappers) used to step before reset()
+    and past truncation."""
+    from auv_formation_env import gym_env
+
+    env = getattr(gym_env, cls)(horizon=0.3)
+    a = np.zeros(env.action_space.shape, np.float32)
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(a)
+    env.reset(seed=0)
+    ends = [env.step(a)[3] for _ in range(3)]
+    assert ends == [False, False, True]
+    with pytest.raises(RuntimeError, match="finished episode"):
+        env.step(a)
+    env.reset()
+    env.step(a)  # a new episode steps again
