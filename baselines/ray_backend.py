@@ -20,9 +20,21 @@ from .evaluate import evaluate, summarize_episodes
 __all__ = ["evaluate_ray", "init"]
 
 
+def _ray():
+    """The ``ray`` module; ``ValueError`` saying which extra brings it when it is missing."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ValueError(
+            f"--backend ray needs the distributed extra ({exc.name or 'ray'} is missing): "
+            "pip install -e '.[distributed]', or use --backend local"
+        ) from None
+    return ray
+
+
 def init(address: str | None = None, num_cpus: int | None = None) -> None:
     """Start or join Ray once per process."""
-    import ray
+    ray = _ray()
 
     if not ray.is_initialized():
         if address:
@@ -55,8 +67,8 @@ def evaluate_ray(
     same settings recorded), or per chunk of ``episodes_per_task`` episodes, batched in one
     core (less per-task overhead)."""
     import numpy as np
-    import ray
 
+    ray = _ray()
     trust = {"allow_pickle": allow_pickle, "accept_default_settings": accept_default_settings}
     init(address)
     task = ray.remote(_chunk)

@@ -422,3 +422,22 @@ def test_bad_training_settings_exit_2_with_one_line_and_write_nothing(tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert f"{name} must be" in err[-1] and "Traceback" not in "\n".join(err)
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_backend_ray_without_the_extra_names_it(monkeypatch):
+    """Issue 27, item 14: --backend ray without Ray gave a ModuleNotFoundError traceback."""
+    import builtins
+
+    pytest.importorskip("stable_baselines3")
+    from baselines import ray_backend
+
+    real = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray" or name.startswith("ray."):
+            raise ModuleNotFoundError("No module named 'ray'", name="ray")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(ValueError, match=r"needs the distributed extra \(ray is missing\)"):
+        ray_backend.evaluate_ray("reference", episodes=1, horizon=1.0)
