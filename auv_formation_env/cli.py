@@ -512,9 +512,12 @@ def _main(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     out = args.out if args.command in ("reproduce", "simulate", "faults") else None  # dirs
-    if out is not None and Path(out).exists() and not Path(out).is_dir():
+    try:
         # before any run: the results could not be written there
-        parser.error(f"--out {str(out)!r} is a file, not a directory")
+        if out is not None and Path(out).exists() and not Path(out).is_dir():
+            parser.error(f"--out {str(out)!r} is a file, not a directory")
+    except OSError as exc:  # a name too long for the file system, a path through a file, ...
+        parser.error(f"--out {str(out)!r}: {exc.strerror or exc}")
     try:
         if args.command == "reproduce":
             return _cmd_reproduce(args)

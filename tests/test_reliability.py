@@ -441,3 +441,14 @@ def test_backend_ray_without_the_extra_names_it(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(ValueError, match=r"needs the distributed extra \(ray is missing\)"):
         ray_backend.evaluate_ray("reference", episodes=1, horizon=1.0)
+
+
+def test_an_out_name_too_long_is_refused_with_one_line(tmp_path, capsys):
+    """Issue 27, item 14: a 300-character --out gave an OSError traceback (simulate)."""
+    out = tmp_path / ("x" * 300)
+    with pytest.raises(SystemExit) as exit_:
+        cli(
+            ["simulate", "--scenario", "paper", "--horizon", "1", "--no-figures", "--out", str(out)]
+        )
+    assert exit_.value.code == 2
+    assert "File name too long" in capsys.readouterr().err.strip().splitlines()[-1]
