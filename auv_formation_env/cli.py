@@ -290,7 +290,8 @@ def _diverged_error(command: str, out: Path, gone: list[str], what: str) -> int:
     """The error line of a run set in which runs diverged (their results are written); 1."""
     print(
         f"auv-formation {command}: error: {', '.join(gone)} diverged (non-finite state or "
-        f"pitch at +-90 deg); {what} in {out} cover each diverged run up to its divergence, "
+        f"metric, or pitch at +-90 deg); {what} in {out} cover each diverged run up to its "
+        "divergence, "
         'marked "diverged"',
         file=sys.stderr,
     )
@@ -376,7 +377,7 @@ def _cmd_simulate(args) -> int:
     m = res.metrics
     print(
         f"wrote {out}/metrics.json: IAE (x, y, z) = "
-        + ", ".join(f"{m['iae'][a]:.2f}" for a in "xyz")
+        + ", ".join("n/a" if m["iae"][a] is None else f"{m['iae'][a]:.2f}" for a in "xyz")
         + f" m s, funnel exits {m['funnel_exit_steps_total']}"
     )
     if res.diverged:

@@ -148,7 +148,9 @@ class RunResult:
         wall_time: seconds spent stepping (compile excluded when warm).
         diverged_at: time [s] of the last finite step when the run diverged (a non-finite
             state or a pitch at +-90 deg: it stopped there, ``records`` and ``metrics`` cover
-            it up to there and ``metrics["diverged"]`` is True); None if it did not.
+            it up to there and ``metrics["diverged"]`` is True), or the end time when the states
+            stayed finite but a metric did not (``metrics["nonfinite_metrics"]`` names them);
+            None if it did not.
     """
 
     records: Records
@@ -224,6 +226,8 @@ def run(
         "record_every": record_every,
     }
     m = summarize(sim)
+    if diverged_at is None and m.get("nonfinite_metrics"):
+        diverged_at = float(sim.kb[0] * sim.dt)  # finite states, non-finite metrics: marked
     m["diverged"] = diverged_at is not None
     m["diverged_at"] = diverged_at
     return RunResult(records, m, params, link_names(sim), wall, diverged_at)
@@ -396,7 +400,22 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
         }
     out["prediction_settling_time"] = pred
     out["links"] = links
+    bad = _nonfinite(out)
+    if bad:
+        # finite inputs, non-finite results (a huge offset or leader slope overflowed the IAE):
+        # a divergence, never nulls beside "diverged": false
+        out["diverged"], out["success"] = True, False
+        out["nonfinite_metrics"] = bad
     return _finite(out)
+
+
+def _nonfinite(obj, key: str = "") -> list[str]:
+    """The dotted keys of ``obj``'s non-finite floats."""
+    if isinstance(obj, dict):
+        return [k for kk, v in obj.items() for k in _nonfinite(v, f"{key}.{kk}" if key else kk)]
+    if isinstance(obj, (float, np.floating)) and not math.isfinite(float(obj)):
+        return [key]
+    return []
 
 
 def _finite(obj):

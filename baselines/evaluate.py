@@ -308,6 +308,13 @@ def evaluate(
     horizon_s = core.max_steps * core.control_period
     for k in range(b):
         m = summarize(core.sim, k)
+        if m.get("nonfinite_metrics"):
+            raise ValueError(
+                f"episode {k} (seed {seed + k}) has non-finite metrics "
+                f"({', '.join(m['nonfinite_metrics'])}) from finite inputs: the scenario's "
+                "values overflow them (a huge offset or leader term?); evaluate scores episodes "
+                "whose metrics are finite"
+            )
         m["mean_return"] = float(returns[k])
         m["cost"] = float(cost[k])
         m["diverged"] = bool(core.sim.status[k] >= 0)

@@ -452,3 +452,43 @@ def test_an_out_name_too_long_is_refused_with_one_line(tmp_path, capsys):
         )
     assert exit_.value.code == 2
     assert "File name too long" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_non_finite_metrics_from_finite_inputs_are_a_marked_divergence(tmp_path, capsys):
+    """Issue 27, item 8: an offset of 1e308 overflowed the IAE; simulate wrote IAE null beside
+    "diverged": false and a complete manifest, then crashed with a TypeError."""
+    import json
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "examples/scenarios/wedge6.toml"
+    text = src.read_text().replace(
+        "offset = { x = -8.0, y = 8.0, z = 0.0 }", "offset = { x = 1e308, y = 8.0, z = 0.0 }", 1
+    )
+    (tmp_path / "huge.toml").write_text(text)
+    out = tmp_path / "o"
+    args = ["simulate", "--scenario", str(tmp_path / "huge.toml"), "--horizon", "3"]
+    assert cli([*args, "--no-figures", "--quiet", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0]
+    m = json.loads((out / "metrics.json").read_text())["run"]
+    assert m["diverged"] is True and m["success"] is False
+    assert "iae.x" in m["nonfinite_metrics"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["diverged"] == ["run"]
+
+
+def test_evaluate_refuses_episodes_with_non_finite_metrics_with_one_line(tmp_path, capsys):
+    """Issue 27, item 8: evaluate crashed with a TypeError on the overflowed IAE."""
+    from pathlib import Path
+
+    pytest.importorskip("stable_baselines3")
+    src = Path(__file__).resolve().parents[1] / "examples/scenarios/wedge6.toml"
+    text = src.read_text().replace(
+        "offset = { x = -8.0, y = 8.0, z = 0.0 }", "offset = { x = 1e308, y = 8.0, z = 0.0 }", 1
+    )
+    (tmp_path / "huge.toml").write_text(text)
+    args = ["evaluate", "--policy", "reference", "--scenario", str(tmp_path / "huge.toml")]
+    args += ["--episodes", "1", "--horizon", "3", "--out", str(tmp_path / "o")]
+    assert cli(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "non-finite metrics (iae.x" in err[-1] and "Traceback" not in "\n".join(err)
