@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 import time
@@ -223,11 +224,19 @@ def _occupied(out: Path) -> bool:
     return out.exists() and any(out.iterdir())
 
 
+#: What a run writes into ``checkpoints/`` (SB3's CheckpointCallback: the model, its
+#: normalisation statistics and replay buffer per checkpoint) and into ``tb/`` (TensorBoard's
+#: event files): the only files ``--overwrite`` deletes there.
+_RUN_CHECKPOINT = re.compile(
+    r"(ppo|sac)_(?:(?:vecnormalize|replay_buffer)_)?\d+_steps(?:\.zip|\.json|\.npz|\.pkl)"
+)
+_RUN_EVENTS = re.compile(r"events\.out\.tfevents\..+")
+
+
 def _clear_run(out: Path) -> None:
     """``--overwrite``: delete the files of the run in ``out`` (model, statistics, checkpoints,
-    TensorBoard logs); other files are left alone."""
-    import shutil
-
+    TensorBoard event files), by their names; any other file, also inside ``checkpoints/`` and
+    ``tb/``, is left alone (a folder is removed only when that leaves it empty)."""
     for name in (
         "model.zip",
         "model.vecnormalize.pkl",
@@ -237,9 +246,18 @@ def _clear_run(out: Path) -> None:
         "config.json",
     ):
         (out / name).unlink(missing_ok=True)
-    for sub in ("checkpoints", "tb"):
-        if (out / sub).is_dir():
-            shutil.rmtree(out / sub)
+    for sub, pattern in (("checkpoints", _RUN_CHECKPOINT), ("tb", _RUN_EVENTS)):
+        root = out / sub
+        if not root.is_dir() or root.is_symlink():
+            continue
+        for p in sorted(root.rglob("*"), reverse=True):  # files before their folders
+            if p.is_symlink() or p.is_file():
+                if pattern.fullmatch(p.name) and not p.is_symlink():
+                    p.unlink()
+            elif p.is_dir() and not any(p.iterdir()):
+                p.rmdir()
+        if not any(root.iterdir()):
+            root.rmdir()
 
 
 def resume_candidates(cfg: TrainConfig, out: Path, run_id: str | None) -> list[Path]:
@@ -293,6 +311,11 @@ def _claim_run(cfg: TrainConfig, out: Path, overwrite: bool) -> tuple[str, list[
     )
     if cfg.resume is None:
         if _occupied(out):
+            if existing is None:  # nothing of ours to replace: --overwrite deletes nothing here
+                raise RunDirectoryError(
+                    f"--out {str(out)!r} holds files but no run (no config.json); choose a new "
+                    "or empty directory (--overwrite replaces a run, never other files)"
+                )
             if not overwrite:
                 raise RunDirectoryError(
                     f"--out {str(out)!r} already holds {what}; continue it with --resume auto, "

@@ -788,3 +788,32 @@ def test_benchmark_figure_takes_an_interval_that_misses_its_estimate(tmp_path):
 
     benchmark._figure([row("a", 10.0, 11.0, 12.0), row("b", 5.0, 4.0, 6.0)], tmp_path / "f.png")
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_overwrite_deletes_only_what_a_run_wrote(tmp_path):
+    """Issue 27, item 3: --overwrite on a folder holding no run deleted all of checkpoints/ and
+    tb/ (a user's checkpoints/resnet_epoch90.pt too)."""
+    from baselines.train import RunDirectoryError
+
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "tb").mkdir()
+    mine = [out / "checkpoints" / "resnet_epoch90.pt", out / "tb" / "notes.txt"]
+    for f in mine:
+        f.write_text("a user's file")
+    with pytest.raises(RunDirectoryError, match="holds files but no run"):
+        train(_tiny(out), progress=False, overwrite=True)
+    assert all(f.read_text() == "a user's file" for f in mine)
+    # beside a real run: the run's files go, the user's stay
+    for f in mine:
+        f.unlink()
+        f.parent.rmdir()
+    train(_tiny(out), progress=False)
+    (out / "tb").mkdir(exist_ok=True)
+    for f in mine:
+        f.write_text("a user's file")
+    assert (out / "checkpoints" / "ppo_256_steps.zip").exists()
+    train(_tiny(out, steps=128, seed=4), progress=False, overwrite=True)
+    assert all(f.read_text() == "a user's file" for f in mine)
+    assert not (out / "checkpoints" / "ppo_256_steps.zip").exists()
+    assert (out / "checkpoints" / "ppo_128_steps.zip").exists()
