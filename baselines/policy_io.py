@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import re
 import zipfile
 from pathlib import Path
@@ -308,6 +309,7 @@ def save_vecnormalize(env: Any, path: str | Path) -> Path:
     from auv_formation_env import atomic
 
     rms = env.ret_rms
+    _check_statistics(rms.mean, rms.var, rms.count, f"the statistics to save to {str(path)!r}")
     doc = {
         "format": "auv-formation-vecnormalize-1",
         "norm_obs": bool(env.norm_obs),
@@ -324,6 +326,19 @@ def save_vecnormalize(env: Any, path: str | Path) -> Path:
         "returns": np.asarray(env.returns).tolist(),
     }
     return atomic.write_text(path, json.dumps(doc))
+
+
+def _check_statistics(mean: Any, var: Any, count: Any, what: str) -> None:
+    """``ValueError`` unless the return statistics are finite, the variance >= 0 and the count
+    > 0 (a NaN variance made torch fail obscurely later; an infinite one was saved as is)."""
+    m, v, c = np.asarray(mean, float), np.asarray(var, float), float(count)
+    if not (np.isfinite(m).all() and np.isfinite(v).all() and (v >= 0).all()):
+        raise ValueError(
+            f"{what}: the reward statistics are not finite (mean {m.tolist()}, var {v.tolist()}): "
+            "the rewards overflowed; lower the reward weights or the learning rate"
+        )
+    if not (math.isfinite(c) and c > 0):
+        raise ValueError(f"{what}: the reward statistics' count must be finite and > 0, got {c}")
 
 
 def _pickle_allowed(path: Path, what: str, allow_pickle: bool) -> bool:
@@ -350,6 +365,8 @@ def load_vecnormalize(path: str | Path, venv: Any, allow_pickle: bool = False):
         doc = json.loads(path.read_text())
         if doc.get("format") != "auv-formation-vecnormalize-1":
             raise ValueError("not a statistics file of baselines.train")
+        r = doc["ret_rms"]
+        _check_statistics(r["mean"], r["var"], r["count"], "the file")
         env = VecNormalize(
             venv,
             norm_obs=doc["norm_obs"],

@@ -492,3 +492,26 @@ def test_evaluate_refuses_episodes_with_non_finite_metrics_with_one_line(tmp_pat
     assert cli(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "non-finite metrics (iae.x" in err[-1] and "Traceback" not in "\n".join(err)
+
+
+def test_non_finite_normalisation_statistics_are_refused(tmp_path):
+    """Issue 27, item 13: a NaN variance was accepted (an obscure torch crash later) and an
+    infinite one saved in a checkpoint as "var": Infinity."""
+    import json
+    from types import SimpleNamespace
+
+    pytest.importorskip("stable_baselines3")
+    from baselines.policy_io import load_vecnormalize, save_vecnormalize
+
+    env = SimpleNamespace(ret_rms=SimpleNamespace(mean=0.0, var=float("inf"), count=10.0))
+    with pytest.raises(ValueError, match="reward statistics are not finite"):
+        save_vecnormalize(env, tmp_path / "s.json")
+    assert not (tmp_path / "s.json").exists()
+    doc = {
+        "format": "auv-formation-vecnormalize-1", "norm_obs": False, "norm_reward": True,
+        "clip_obs": 10.0, "clip_reward": 10.0, "gamma": 0.99, "epsilon": 1e-8,
+        "ret_rms": {"mean": 0.0, "var": float("nan"), "count": 5.0}, "returns": [0.0],
+    }  # fmt: skip
+    (tmp_path / "nan.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="reward statistics are not finite"):
+        load_vecnormalize(tmp_path / "nan.json", venv=None)
