@@ -220,8 +220,67 @@ def _existing_run(out: Path) -> TrainConfig | None:
     return TrainConfig.load(path)
 
 
+#: The lock file of a training in its run folder (one writer per folder).
+LOCK_NAME = ".training.lock"
+
+
 def _occupied(out: Path) -> bool:
-    return out.exists() and any(out.iterdir())
+    return out.exists() and any(p.name != LOCK_NAME for p in out.iterdir())
+
+
+def _pid_alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _take_lock(out: Path) -> Path:
+    """Claim ``out`` for this process: a lock file holding its pid and host, made atomically.
+    ``RunDirectoryError`` naming the other writer when the folder is in use, or the lock and
+    how to clear it when that writer is not running any more (two trainings in one folder
+    overwrote each other's checkpoints)."""
+    import os
+    import socket
+
+    lock = out / LOCK_NAME
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        try:
+            other = json.loads(lock.read_text())
+        except (OSError, ValueError):
+            other = {}
+        pid, host = other.get("pid"), other.get("host")
+        if host == me["host"] and isinstance(pid, int) and not _pid_alive(pid):
+            raise RunDirectoryError(
+                f"--out {str(out)!r} holds the lock of a training that is not running (pid "
+                f"{pid} on {host}): it stopped without cleaning up; delete {str(lock)!r} and run "
+                "again"
+            ) from None
+        raise RunDirectoryError(
+            f"--out {str(out)!r} is in use by another training (pid {pid} on {host}); wait for "
+            f"it to end or choose another directory (if it is not running, delete {str(lock)!r})"
+        ) from None
+    with os.fdopen(fd, "w") as fh:
+        json.dump(me, fh)
+    return lock
+
+
+def _drop_lock(lock: Path) -> None:
+    import os
+
+    try:
+        if json.loads(lock.read_text()).get("pid") == os.getpid():
+            lock.unlink()
+    except (OSError, ValueError):
+        pass
 
 
 #: What a run writes into ``checkpoints/`` (SB3's CheckpointCallback: the model, its
@@ -487,18 +546,37 @@ def train(
     Checkpoints load without unpickling; ``allow_pickle`` also loads the ``.pkl`` statistics
     and replay buffers of older runs (trusted files only).
 
+    One writer per folder: the training holds a lock file in ``cfg.out`` (its pid and host)
+    while it runs; a second training into the same folder is refused, naming the first, and
+    a lock left by a training that is no longer running is reported with how to clear it.
+
     Raises:
-        RunDirectoryError: ``cfg.out`` holds another run.
+        RunDirectoryError: ``cfg.out`` holds another run, or another training is using it.
         TrainingInterrupted: SIGINT or SIGTERM stopped it (a checkpoint was saved first).
     """
     set_threads(cfg.threads)
-    from stable_baselines3.common.callbacks import CallbackList
 
     out = Path(cfg.out)
+    made = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    lock = _take_lock(out)
+    try:
+        return _train_locked(cfg, out, progress, overwrite, allow_pickle)
+    finally:
+        _drop_lock(lock)
+        if made and not any(out.iterdir()):
+            out.rmdir()  # refused before anything was written: leave no empty folder
+
+
+def _train_locked(
+    cfg: TrainConfig, out: Path, progress: bool, overwrite: bool, allow_pickle: bool
+) -> Path:
+    """:func:`train` once this process holds ``out``'s lock."""
+    from stable_baselines3.common.callbacks import CallbackList
+
     had_run = (out / "config.json").is_file()
     run_id, candidates = _claim_run(cfg, out, overwrite)
     cfg.run_id = run_id
-    out.mkdir(parents=True, exist_ok=True)
     print("training config:\n" + json.dumps(cfg.to_dict(), indent=1))
     cfg.save(out / "config.json")
     env = normalize(cfg, make_env(cfg))

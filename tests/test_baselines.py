@@ -817,3 +817,31 @@ def test_overwrite_deletes_only_what_a_run_wrote(tmp_path):
     assert all(f.read_text() == "a user's file" for f in mine)
     assert not (out / "checkpoints" / "ppo_256_steps.zip").exists()
     assert (out / "checkpoints" / "ppo_128_steps.zip").exists()
+
+
+def test_one_training_per_run_folder(tmp_path):
+    """Issue 27, item 5: two processes trained into one folder at once (one run id, each
+    overwriting the other's checkpoints, both exit 0)."""
+    import json
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from baselines.train import LOCK_NAME, RunDirectoryError
+
+    out = tmp_path / "run"
+    out.mkdir()
+    host = socket.gethostname()
+    (out / LOCK_NAME).write_text(json.dumps({"pid": os.getpid(), "host": host}))  # alive
+    with pytest.raises(RunDirectoryError, match=f"in use by another training \\(pid {os.getpid()}"):
+        train(_tiny(out), progress=False)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    (out / LOCK_NAME).write_text(json.dumps({"pid": int(dead), "host": host}))
+    with pytest.raises(RunDirectoryError, match="not running .* delete"):
+        train(_tiny(out), progress=False)
+    assert not (out / "config.json").exists()  # refused before anything was written
+    (out / LOCK_NAME).unlink()
+    train(_tiny(out), progress=False)
+    assert not (out / LOCK_NAME).exists()  # released at the end
