@@ -383,6 +383,8 @@ def _claim_run(cfg: TrainConfig, out: Path, overwrite: bool) -> tuple[str, list[
                 )
             _clear_run(out)
         return uuid.uuid4().hex, []
+    if existing is not None:
+        _check_resume_settings(cfg, existing, out)
     if cfg.resume == "auto":
         if existing is None:
             if _occupied(out) and not overwrite:
@@ -423,6 +425,45 @@ def _claim_run(cfg: TrainConfig, out: Path, overwrite: bool) -> tuple[str, list[
             f"--out {str(out)!r} holds files but no run; choose a new directory or --overwrite"
         )
     return theirs or here or uuid.uuid4().hex, [path]
+
+
+#: The settings a resume may change (how long, how often to checkpoint, how many threads, the
+#: logs); every other setting shapes the run's policy or its data and is the run's own.
+RESUMABLE = frozenset({"steps", "checkpoint_every", "threads", "tensorboard", "resume", "out"})
+
+
+def _check_resume_settings(cfg: TrainConfig, run: TrainConfig, out: Path) -> None:
+    """``RunDirectoryError`` naming every setting of a resume (``cfg.resume`` set) that differs
+    from the run's in ``out`` and is not :data:`RESUMABLE` (a resume at another residual
+    authority continued at it and rewrote the run's config; a new learning rate was written but
+    not applied)."""
+    if cfg.resume is None:
+        return
+    mine, theirs = cfg.to_dict(), run.to_dict()
+    diff = [
+        f"{k} {mine[k]!r} (the run's: {theirs[k]!r})"
+        for k in sorted(mine)
+        if k not in RESUMABLE and k != "run_id" and mine[k] != theirs[k]
+    ]
+    if diff:
+        raise RunDirectoryError(
+            f"--resume: the run in {str(out)!r} was trained with other settings: "
+            + "; ".join(diff)
+            + f". A resume keeps the run's settings (it may change only {sorted(RESUMABLE)}): "
+            "drop those options, or start a new run in another directory"
+        )
+
+
+def resume_settings(given: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The settings of a resume from the command line: the run's own (``config.json`` in
+    ``out``) with the options the user gave (``given``) on top; the options not given keep
+    the run's values instead of taking the defaults. Without a run in ``out``: ``given``."""
+    run = _existing_run(out) if (out / "config.json").is_file() else None
+    if run is None:
+        return dict(given)
+    merged = {k: v for k, v in run.to_dict().items() if k != "run_id"}
+    merged.update(given)
+    return merged
 
 
 def _stamp(path: Path, meta: dict[str, Any]) -> None:
@@ -703,6 +744,18 @@ def main(argv=None, prog: str = "train") -> int:
     quiet = args.pop("quiet")
     overwrite = args.pop("overwrite")
     allow_pickle = args.pop("allow_pickle")
+    if args.get("resume") is not None:
+        # a resume keeps the run's settings: only the options given on the command line count
+        explicit = build_parser(prog)
+        for action in explicit._actions:
+            action.default = argparse.SUPPRESS
+        given = vars(explicit.parse_args(argv))
+        for k in ("quiet", "overwrite", "allow_pickle"):
+            given.pop(k, None)
+        try:
+            args = resume_settings({**given, "out": args["out"]}, Path(args["out"]))
+        except ValueError as exc:
+            parser.error(str(exc))
     try:
         cfg = TrainConfig(**args)
     except ValueError as exc:

@@ -845,3 +845,27 @@ def test_one_training_per_run_folder(tmp_path):
     (out / LOCK_NAME).unlink()
     train(_tiny(out), progress=False)
     assert not (out / LOCK_NAME).exists()  # released at the end
+
+
+def test_a_resume_keeps_the_runs_settings(tmp_path, capsys):
+    """Issue 27, item 4: a run trained at residual authority 0.5, resumed without the flag,
+    continued at 0.2 and rewrote config.json; a changed learning rate was written, not used."""
+    from baselines.train import RunDirectoryError
+
+    out = tmp_path / "run"
+    train(_tiny(out, residual_authority=0.5), progress=False)
+    before = json.loads((out / "config.json").read_text())
+    # the command line without the flag: the run's 0.5 is kept (not the default 0.2)
+    assert cli(["train", "--resume", "auto", "--steps", "384", "--out", str(out), "--quiet"]) == 0
+    after = json.loads((out / "config.json").read_text())
+    assert after["residual_authority"] == 0.5 and after["steps"] == 384
+    assert {k: v for k, v in after.items() if k not in ("steps", "resume")} == {
+        k: v for k, v in before.items() if k not in ("steps", "resume")
+    }
+    # a changed setting is refused, naming it, and nothing is rewritten
+    assert cli(["train", "--resume", "auto", "--residual-authority", "0.9", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "residual_authority 0.9 (the run's: 0.5)" in err
+    assert json.loads((out / "config.json").read_text()) == after
+    with pytest.raises(RunDirectoryError, match=r"learning_rate 0.01 \(the run's: 0.0003\)"):
+        train(_tiny(out, residual_authority=0.5, resume="auto", learning_rate=0.01))
