@@ -154,7 +154,28 @@ def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict
             cfg = TrainConfig.load(cand)
         except (OSError, ValueError, TypeError) as exc:
             raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+        _check_same_run(Path(path), cfg, cand)
     return _env_settings(cfg)
+
+
+def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
+    """``ValueError`` when the model ``path`` and the ``config.json`` found for it (``cand``)
+    carry different run ids: a model copied into another run's folder would act with that
+    run's settings. Models and configs without a run id (older versions) are not compared."""
+    if not path.is_file() or cfg.run_id is None:
+        return
+    from .train import checkpoint_info
+
+    try:
+        model_run = checkpoint_info(path)["run_id"]
+    except ValueError:
+        return  # unreadable: the loader says so
+    if model_run is not None and model_run != cfg.run_id:
+        raise ValueError(
+            f"policy {str(path)!r} is a model of run {model_run}, but the config.json found for "
+            f"it ({str(cand)!r}) is run {cfg.run_id}'s: its settings are not the policy's; put the "
+            "policy's own config.json beside it"
+        )
 
 
 def _env_settings(cfg: Any) -> dict[str, Any]:

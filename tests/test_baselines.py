@@ -869,3 +869,18 @@ def test_a_resume_keeps_the_runs_settings(tmp_path, capsys):
     assert json.loads((out / "config.json").read_text()) == after
     with pytest.raises(RunDirectoryError, match=r"learning_rate 0.01 \(the run's: 0.0003\)"):
         train(_tiny(out, residual_authority=0.5, resume="auto", learning_rate=0.01))
+
+
+def test_a_model_beside_another_runs_config_is_refused(tmp_path):
+    """Issue 27, item 4: evaluate never compared the zip's run id with the config.json beside
+    it, so a model copied into another run's folder was scored with that run's settings."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "baselines/policies/ppo_guarded_iae"
+    shutil.copy(root / "seed_0" / "model.zip", tmp_path / "model.zip")
+    shutil.copy(root / "seed_1" / "config.json", tmp_path / "config.json")
+    with pytest.raises(ValueError, match="is a model of run .* but the config.json found for it"):
+        policy_env_settings(tmp_path / "model.zip")
+    shutil.copy(root / "seed_0" / "config.json", tmp_path / "config.json")
+    assert policy_env_settings(tmp_path / "model.zip")["residual_authority"] > 0
