@@ -389,6 +389,20 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _summary_from_episodes(per_episode: dict[str, list[float]]) -> dict[str, Any]:
+    """A cell's summary rebuilt from its per-episode values: what :func:`_with_aggregates`
+    gives for the same episodes (a cached cell is checked against it)."""
+    from .evaluate import _ci95
+
+    out: dict[str, Any] = {}
+    for k, v in per_episode.items():
+        arr = np.asarray(v, dtype=float)
+        out[k] = {"mean": float(np.mean(arr)), "ci95": _ci95(arr)}
+    for key in AGGREGATED:
+        out[key].update(_aggregate_fields(np.asarray(per_episode[key], dtype=float)))
+    return out
+
+
 def _aggregate_fields(scores: np.ndarray) -> dict[str, Any]:
     """``median``, ``iqm`` and the 95 % intervals ``mean_ci95``, ``median_ci95``, ``iqm_ci95``
     of ``scores`` (``(runs,)`` or ``(runs, strata)``, :func:`baselines.stats.aggregate`)."""
@@ -454,6 +468,14 @@ def _load_cell(path: Path, key: dict) -> dict | None:
         row = doc["row"]
         if not (isinstance(row, dict) and isinstance(row["summary"]["iae_total"]["mean"], float)):
             raise ValueError("no summary")
+        per = row["per_episode"]
+        missing = sorted({*AGGREGATED, "success", "diverged"} - set(per))
+        if missing:
+            raise ValueError(f"no episodes of {missing}")
+        want = json.loads(json.dumps(_summary_from_episodes(per)))
+        if row["summary"] != want:
+            bad = sorted(k for k in want if row["summary"].get(k) != want[k])
+            raise ValueError(f"its summary of {bad[:4]} does not match its episodes")
         return row
     except (OSError, ValueError, AttributeError, KeyError, TypeError) as exc:
         print(f"benchmark: ignoring the unreadable cell {path} ({exc!r}); recomputing it")

@@ -884,3 +884,21 @@ def test_a_model_beside_another_runs_config_is_refused(tmp_path):
         policy_env_settings(tmp_path / "model.zip")
     shutil.copy(root / "seed_0" / "config.json", tmp_path / "config.json")
     assert policy_env_settings(tmp_path / "model.zip")["residual_authority"] > 0
+
+
+def test_a_cached_cell_must_agree_with_its_episodes(tmp_path, capsys):
+    """Issue 27, item 14: a cell missing summary.success crashed with a KeyError, and a
+    hand-edited IQM of -5 was accepted; both are recomputed now, saying so."""
+    kw = dict(policies=["reference"], out=tmp_path, episodes=2, horizon=1.0)
+    first = run_benchmark("quick", **kw)
+    a, b = sorted((tmp_path / "cells").glob("*.json"))
+    doc = json.loads(a.read_text())
+    del doc["row"]["summary"]["success"]
+    a.write_text(json.dumps(doc))
+    doc = json.loads(b.read_text())
+    doc["row"]["summary"]["iae_held_total"]["iqm"] = -5.0
+    b.write_text(json.dumps(doc))
+    again = run_benchmark("quick", **kw)
+    out = capsys.readouterr().out
+    assert out.count("ignoring the unreadable cell") == 2 and "does not match its episodes" in out
+    assert [r["summary"] for r in again] == [r["summary"] for r in first]
