@@ -32,7 +32,11 @@ def _best(fn, repeat: int) -> float:
 
 
 def run_benchmark(quick: bool = False, repeat: int = 3, out: Path | None = None) -> dict:
-    """Measure and print: first call, a 300 s paper run, batched throughput, N scaling."""
+    """Measure and print: first call, a 300 s paper run, batched throughput, N scaling.
+    ``out`` (a JSON file) is checked before anything runs: ``ValueError`` when it could not be
+    written there."""
+    if out is not None:
+        _check_writable(Path(out))
     res: dict = {"threads": numba.get_num_threads(), "cpus": os.cpu_count()}
     sc = paper()
     est = EstimatorConfig(kind="rsiop")
@@ -126,3 +130,19 @@ def _bench_envs(quick: bool) -> dict:
     out["vector_env_steps_per_s_b4096"] = rate
     print(f"vector env B = 4096 (Formation-v1): {rate:8.0f} env-steps/s")
     return out
+
+
+def _check_writable(out: Path) -> None:
+    """``ValueError`` naming ``out`` unless a file of that name can be made there: its folder
+    exists and is writable, the name fits the file system, and ``out`` is not a folder."""
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise ValueError(f"--out {str(out)!r}: {str(parent)!r} is not a writable directory")
+    try:
+        limit = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(out.name.encode()) > limit:
+        raise ValueError(f"--out {str(out)!r}: the name is longer than {limit} bytes")
+    if out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a directory; bench writes one JSON file")

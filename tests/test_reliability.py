@@ -515,3 +515,19 @@ def test_non_finite_normalisation_statistics_are_refused(tmp_path):
     (tmp_path / "nan.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="reward statistics are not finite"):
         load_vecnormalize(tmp_path / "nan.json", venv=None)
+
+
+@pytest.mark.parametrize("where", ["no folder", "too long", "a folder"])
+def test_bench_checks_its_out_before_running(tmp_path, capsys, monkeypatch, where):
+    """Issue 27, item 14: bench --out was checked only after the whole benchmark ran."""
+    from auv_formation_env import bench
+
+    monkeypatch.setattr(bench, "Simulation", None)  # nothing may run before the check
+    out = {
+        "no folder": tmp_path / "missing" / "b.json",
+        "too long": tmp_path / ("x" * 300),
+        "a folder": tmp_path,
+    }[where]
+    assert cli(["bench", "--quick", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "auv-formation bench: error: --out" in err
