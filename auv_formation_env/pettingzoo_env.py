@@ -30,12 +30,15 @@ TorchRL's ``mask``) tells the present ones, and a step ignores actions given for
 ``[-1, 1]``). The AEC view checks each action at the step of the agent that gives it: a refused
 action is not buffered and the same agent is still to act, so it steps again with a valid one;
 accepted actions are buffered as copies. A seed outside ``[0, 2**62)`` is refused before the
-env changes, so the next reset behaves as on a fresh env.
+env changes, so the next reset behaves as on a fresh env. An env is stepped by one thread at a
+time: a step while another thread's step of the same env runs raises ``RuntimeError`` (it
+used to interleave them: 53 steps in a 50-step episode); separate envs step in parallel.
 """
 
 from __future__ import annotations
 
 import inspect
+import threading
 from typing import Any
 
 import numpy as np
@@ -331,6 +334,7 @@ class FormationParallelEnv(ParallelEnv):
         self._possible = frozenset(self.possible_agents)
         self.agents: list[str] = []
         self._present: frozenset[str] = frozenset()
+        self._busy = threading.Lock()  # one step at a time (module docstring)
         self._obs_space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, shape=(self.core.obs_dim,), dtype=np.float32
         )
@@ -452,6 +456,17 @@ class FormationParallelEnv(ParallelEnv):
         }
 
     def step(self, actions: dict[str, Any]):
+        if not self._busy.acquire(blocking=False):
+            raise RuntimeError(
+                "this env is being stepped by another thread: an env is not thread-safe, give "
+                "each thread its own (several envs may step at once)"
+            )
+        try:
+            return self._step(actions)
+        finally:
+            self._busy.release()
+
+    def _step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
         agents = self.agents
@@ -509,6 +524,15 @@ class FormationParallelEnv(ParallelEnv):
 
     def close(self) -> None:
         self._rendering.close()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_busy", None)  # a lock does not pickle; a copy gets its own
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._busy = threading.Lock()
 
 
 def _absent_info() -> dict[str, Any]:

@@ -1004,3 +1004,34 @@ def test_a_raw_gym_env_refuses_steps_before_reset_and_after_the_end(cls):
         env.step(a)
     env.reset()
     env.step(a)  # a new episode steps again
+
+
+def test_one_env_stepped_from_several_threads_never_overruns_its_episode():
+    """Issue 27, item 14: four threads stepping one env took 53 steps in a 50-step episode."""
+    import threading
+
+    env = afe.parallel_env(max_cycles=50)
+    env.reset(seed=0)
+    act = {a: np.zeros(3, np.float32) for a in env.possible_agents}
+    env._busy.acquire()  # another thread's step is running
+    with pytest.raises(RuntimeError, match="being stepped by another thread"):
+        env.step(act)
+    env._busy.release()
+    done = []
+
+    def worker():
+        while True:
+            try:
+                env.step(act)
+                done.append(1)
+            except RuntimeError as exc:
+                if "finished episode" in str(exc):
+                    return
+
+    threads = [threading.Thread(target=worker) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert len(done) == 50 and not env.agents
+    assert pickle.loads(pickle.dumps(env))._busy.acquire(blocking=False)  # a copy: its own lock
