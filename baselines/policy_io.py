@@ -120,6 +120,10 @@ def _literal_list(text: Any, what: str) -> list[float]:
         raise ValueError(f"{what} is not a list of numbers: {text[:60]!r}") from exc
 
 
+class SpaceMismatchError(ValueError):
+    """A stored model's space does not fit the environment it is loaded for."""
+
+
 #: At most this many numbers in a stored space, and this many network parameters (200 MB of
 #: float32) in a policy loaded from a file: checked from the file's settings before anything is
 #: allocated (a crafted 190 KB zip asked for 14 GB).
@@ -186,7 +190,11 @@ def _box(entry: dict[str, Any], what: str, env_space: Any = None):
         raise ValueError(f"{what} has shape {shape}; at most {MAX_SPACE_SIZE:,} numbers")
     if env_space is not None:
         if tuple(env_space.shape) != shape:
-            raise ValueError(f"{what} has shape {shape}; the environment's is {env_space.shape}")
+            raise SpaceMismatchError(
+                f"the model's {what} has shape {shape}, the environment's {env_space.shape}: "
+                "it was trained on another observation or action layout (another number of "
+                "neighbour slots?)"
+            )
         return env_space
     dtype = np.dtype(str(entry.get("dtype", "float32")))
     bounds = []
@@ -292,6 +300,8 @@ def load_sb3(
     if not allow_pickle:
         try:
             custom = _replacements(data, stored, env, training, train_freq)
+        except SpaceMismatchError as exc:  # not a pickle problem: --allow-pickle would not help
+            raise SpaceMismatchError(f"{str(path)!r} does not fit: {exc}") from None
         except ValueError as exc:
             raise UnsafePolicyError(
                 f"{str(path)!r} cannot be loaded without unpickling it ({exc}); pass "

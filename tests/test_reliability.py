@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from auv_formation_env import runner
@@ -531,3 +532,23 @@ def test_bench_checks_its_out_before_running(tmp_path, capsys, monkeypatch, wher
     assert cli(["bench", "--quick", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "auv-formation bench: error: --out" in err
+
+
+def test_a_model_that_does_not_fit_the_env_says_so_without_suggesting_pickles():
+    """Issue 27, item 14: a shape mismatch on resume suggested --allow-pickle."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    pytest.importorskip("stable_baselines3")
+    from gymnasium import spaces
+
+    from baselines.policy_io import SpaceMismatchError, load_sb3
+
+    model = Path(__file__).resolve().parents[1] / "baselines/policies/ppo_guarded/seed_0/model.zip"
+    env = SimpleNamespace(
+        observation_space=spaces.Box(-10, 10, (48,), np.float32),
+        action_space=spaces.Box(-1, 1, (3,), np.float32),
+    )
+    with pytest.raises(SpaceMismatchError, match=r"shape \(40,\), the environment's \(48,\)") as e:
+        load_sb3(model, env=env, training=True)
+    assert "allow-pickle" not in str(e.value)
