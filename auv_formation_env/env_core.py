@@ -611,17 +611,7 @@ class FormationCore:
                 self.terminate_on_exit, self.obs_dim,
             )
         )  # fmt: skip
-        info = {
-            "true_error": te,
-            "funnel_upper": fu,
-            "funnel_lower": fl,
-            "cost": cost,
-            "saturation": sat,
-            "prediction_error": pred,
-            "time": s.times,
-            "diverged": diverged,
-            "faults_active": n_faults,
-        }
+        info = self._info(te, fu, fl, cost, sat, pred, diverged, n_faults)
         return StepResult(obs, reward, terminated, truncated, info)
 
     def _held_arrays(self) -> tuple:
@@ -638,17 +628,17 @@ class FormationCore:
         state["_held"] = None  # compiled, of this process: remade on the next step
         return state
 
-    def _info(self, cost, sat, pred, diverged, n_faults) -> dict[str, np.ndarray]:
-        """The info dict (keys :data:`INFO_KEYS`) of the current state and the given arrays."""
-        s = self.sim
+    def _info(self, te, fu, fl, cost, sat, pred, diverged, n_faults) -> dict[str, np.ndarray]:
+        """The info dict (keys :data:`INFO_KEYS`) of the given arrays (the true error and the
+        funnel's sides as copies, not views of the state) and the current time."""
         return {
-            "true_error": s.o_err.copy(),
-            "funnel_upper": s.o_fun[..., UP].copy(),
-            "funnel_lower": s.o_fun[..., LO].copy(),
+            "true_error": te,
+            "funnel_upper": fu,
+            "funnel_lower": fl,
             "cost": cost,
             "saturation": sat,
             "prediction_error": pred,
-            "time": s.times,
+            "time": self.sim.times,
             "diverged": diverged,
             "faults_active": n_faults,
         }
@@ -675,7 +665,8 @@ class FormationCore:
             np.empty((nb_, n), dtype=np.bool_), pred,
         )  # fmt: skip
         zero = np.zeros((nb_, n))
-        return self._info(zero, zero.copy(), pred, s.status >= 0, self.faults_active())
+        te, fu, fl = s.o_err.copy(), s.o_fun[..., UP].copy(), s.o_fun[..., LO].copy()
+        return self._info(te, fu, fl, zero, zero.copy(), pred, s.status >= 0, self.faults_active())
 
     def faults_active(self) -> np.ndarray:
         """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""

@@ -37,6 +37,8 @@ _INFO = {
     "faults_active": ((), torch.int64),
 }
 
+_NUMPY_DTYPE = {torch.float32: np.float32, torch.bool: np.bool_, torch.int64: np.int64}
+
 
 class FormationTorchEnv(EnvBase):
     """``num_envs`` AUV formations as one batched TorchRL env (``batch_size=[num_envs]``).
@@ -249,8 +251,7 @@ class FormationTorchEnv(EnvBase):
             v = info[k]
             if v.ndim == 1:  # the formation's: one per agent
                 v = np.repeat(v[:, None], n, axis=1)
-            np_dt = {torch.float32: np.float32, torch.bool: np.bool_, torch.int64: np.int64}[dt]
-            tinfo[k] = self._tensor(v.astype(np_dt, copy=False))
+            tinfo[k] = self._tensor(v.astype(_NUMPY_DTYPE[dt], copy=False))
         mask = torch.ones((b, n), dtype=torch.bool, device=self.device)
         return TensorDict(
             {

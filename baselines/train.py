@@ -458,7 +458,7 @@ def resume_settings(given: dict[str, Any], out: Path) -> dict[str, Any]:
     """The settings of a resume from the command line: the run's own (``config.json`` in
     ``out``) with the options the user gave (``given``) on top; the options not given keep
     the run's values instead of taking the defaults. Without a run in ``out``: ``given``."""
-    run = _existing_run(out) if (out / "config.json").is_file() else None
+    run = _existing_run(out)
     if run is None:
         return dict(given)
     merged = {k: v for k, v in run.to_dict().items() if k != "run_id"}

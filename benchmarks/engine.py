@@ -18,6 +18,7 @@ for the vector envs and fork-based toolchains, ``benchmarks/toolchain.py``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -155,10 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cold compile (auv-formation compile, empty cache): {dt:.1f} s", flush=True)
         for line in out.splitlines():
             print(f"    {line}")
-    ctx = Busy() if args.busy else None
-    if ctx:
-        ctx.__enter__()
-    try:
+    with Busy() if args.busy else contextlib.nullcontext():
         label = "beside a busy process" if args.busy else "idle"
         print(f"warm start ({label}): {warm_start(args.repeat):.2f} s", flush=True)
         b = step_breakdown(args.seconds, args.repeat)
@@ -168,9 +166,6 @@ def main(argv: list[str] | None = None) -> int:
             f" {b['dispatch_us']:.0f} us, adapter and the rest {b['rest_us']:.0f} us"
             f" (outside the arithmetic: {100 * b['outside_share']:.0f} %)"
         )
-    finally:
-        if ctx:
-            ctx.__exit__(None, None, None)
     return 0
 
 

@@ -17,6 +17,7 @@ process beside the timed parts. Needs the ``marl`` extra (torchrl).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -70,12 +71,9 @@ def main(argv: list[str] | None = None) -> int:
 
     run_native(), run_wrapped()  # warm up (kernels loaded, specs built)
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}", flush=True)
-    ctx = Busy() if args.busy else None
-    if ctx:
-        ctx.__enter__()
-    try:
+    with Busy() if args.busy else contextlib.nullcontext():
         label = "beside a busy process" if args.busy else "idle"
-        # interleaved, so that both see the same hour of the machine
+        # one after the other in one run: both see the same hour of the machine
         a = _best_rate(run_native, args.num_envs * n, args.seconds, args.repeat)
         w = _best_rate(run_wrapped, n, args.seconds, args.repeat)
         print(
@@ -84,9 +82,6 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"PettingZooWrapper(parallel_env()), 1 formation ({label}): {w:,.0f} agent-steps/s")
         print(f"ratio: {a / w:.1f}x")
-    finally:
-        if ctx:
-            ctx.__exit__(None, None, None)
     return 0
 
 
