@@ -91,7 +91,7 @@ from .estimators import (
     estimate_link,
 )
 from .faults import actuator_faults, pack_faults
-from .formation import error, references
+from .formation import TR_POS, TR_VEL, error, references
 from .kernel_options import (
     KERNEL_FP,
     Held,
@@ -244,7 +244,7 @@ KERNEL_GROUPS = {
     "est_state": ("beta", "qbeta", "p_sel"),
     "out": (
         "o_err", "o_seen", "o_fun", "o_w1", "o_zeta", "o_est", "o_age", "o_rel", "o_cmd", "o_app",
-        "acc", "lacc", "facc",
+        "acc", "lacc", "facc", "o_lead", "o_off",
     ),
     "rec": tuple("rec_" + f.name for f in fields(Records)),
     "scratch": ("work_f", "work_i"),
@@ -393,6 +393,8 @@ def step_formation(b, groups):
     acc = borrow(out[10])
     lacc = borrow(out[11])
     facc = borrow(out[12])
+    o_lead = borrow(out[13])
+    o_off = borrow(out[14])
     rec_t = borrow(rec[0])
     rec_state = borrow(rec[1])
     rec_error = borrow(rec[2])
@@ -514,6 +516,12 @@ def step_formation(b, groups):
         # ========== phase A: sense and decide at t_k ==========
         t = k * dt
         references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), t, y0, y0d, offv)
+        for c in range(3):  # the references now, for on-board views (onboard.py)
+            o_lead[b, TR_POS + c] = y0[c]
+            o_lead[b, TR_VEL + c] = y0d[c]
+        for ed in range(n_edges):
+            for c in range(6):
+                o_off[b, ed, c] = offv[ed, c]
         lkey = keys[b] ^ LINK_KEY
         dt_adapt = 0.0 if prepare else dt
         aic_now = not prepare and k % aic_steps == 0
@@ -692,6 +700,9 @@ class Simulation:
             the graph (``Scenario.graph.edges`` order): ``y_i - y_hat_j - d_ij`` [m] (their
             sum over the edges into ``i`` is ``o_seen``) and ``y_hat_j_dot + d_ij_dot -
             y_i_dot`` [m/s].
+        o_lead: ``(B, 6)`` the leader's point ``y_0`` [m] and its rate [m/s] now; o_off ``(B, E,
+            6)`` per edge the offset ``d_ij`` [m] and its rate [m/s] now (what the on-board
+            views of :mod:`~auv_formation_env.onboard` read).
     """
 
     def __init__(
@@ -845,6 +856,8 @@ class Simulation:
         self.o_rel = np.zeros((b, len(self.edge_recv), 6))
         self.o_cmd = np.zeros((b, n, 3))
         self.o_app = np.zeros((b, n, 3))
+        self.o_lead = np.zeros((b, 6))  # the leader's point and rate now [m, m/s]
+        self.o_off = np.zeros((b, len(self.edge_recv), 6))  # d_ij and its rate per edge
         self.acc = np.zeros((b, n, N_ACC))
         self.lacc = np.zeros((b, nl, N_LACC))
         self.facc = np.zeros((b, N_FACC))
@@ -1000,6 +1013,8 @@ class Simulation:
             self.o_rel,
             self.o_cmd,
             self.o_app,
+            self.o_lead,
+            self.o_off,
         ):
             arr[sel] = 0.0
         for arr in (self.q_head, self.q_cnt, self.ge_bad):

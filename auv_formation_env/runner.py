@@ -168,36 +168,57 @@ class RunResult:
 
 def run(
     scenario: Scenario,
-    controller: ControllerConfig | None = None,
+    controller: ControllerConfig | Any | None = None,
     estimator: EstimatorConfig | None = None,
     horizon: float | None = None,
     record_every: int = 1,
     seed: int | None = None,
     metrics: MetricsConfig | None = None,
     progress: bool = False,
+    oracle: bool = False,
 ) -> RunResult:
     """Run one scenario in closed loop and return its records and metrics.
 
     Args:
         scenario: the scenario (its horizon unless ``horizon`` is given) [s].
-        controller: reference controller settings (default: PPC with Table 4's values).
-        estimator: neighbour-state estimator (default: RSIOP).
+        controller: a built-in controller's settings (default: PPC with Table 4's values), or
+            a Python controller (:mod:`~auv_formation_env.controller_api`: ``reset(view,
+            seed)``, ``act(view) -> forces (B, N, 3)``, optional ``period``), which then
+            drives the simulation from the on-board views; its forces go through the same
+            actuators and are scored by the same metrics, on Table 4's funnel.
+        estimator: neighbour-state estimator (default: RSIOP); for a Python controller, the
+            one whose estimates its view shows.
         horizon: override of the scenario's horizon [s], > 0.
         record_every: record stride in steps (1 records every ``dt``).
         seed: seed of the random parts (default: the scenario's).
         metrics: thresholds of the metrics.
         progress: show a progress bar.
+        oracle: give a Python controller the oracle fields of the view (true neighbour
+            states); the result's ``params["controller"]["oracle"]`` says so.
 
     Raises:
         MemoryBudgetError: the records would not fit in memory (before anything runs).
+        ~auv_formation_env.controller_api.ControllerError: a Python controller raised or
+            returned bad forces (the message names it, the step and the formation).
     """
+    python = controller is not None and not isinstance(controller, ControllerConfig)
+    if python and not (callable(getattr(controller, "act", None))):
+        raise TypeError(
+            "controller must be a ControllerConfig or a Python controller with reset(view, "
+            f"seed) and act(view), got {type(controller).__name__}"
+        )
+    if oracle and not python:
+        raise ValueError("oracle=True is an option of Python controllers (the view's fields)")
     if horizon is not None:
         scenario = scenario.replace(horizon=float(horizon))
     if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
         raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
     n_links = sum(1 for _, j in scenario.graph.edges if j != 0)
     check_record_memory(scenario.n_steps, record_every, scenario.n_auv, n_links)
-    controller = ControllerConfig() if controller is None else controller
+    user = controller if python else None
+    controller = ControllerConfig() if controller is None or python else controller
+    if python:
+        controller = ControllerConfig(kind="none")  # Table 4's funnel for the metrics
     estimator = EstimatorConfig() if estimator is None else estimator
     metrics = MetricsConfig() if metrics is None else metrics
     sim = Simulation(
@@ -206,16 +227,23 @@ def run(
         estimator=estimator,
         seeds=None if seed is None else [int(seed)],
         metrics=metrics,
+        mode="direct" if python else "reference",
     )
+    driver = None
+    if user is not None:
+        from .controller_api import ControllerDriver
+
+        driver = ControllerDriver(user, sim, oracle=oracle)
+        driver.reset()
     t0 = time.perf_counter()
-    records, diverged_at = _run_to_divergence(sim, record_every, progress)
+    records, diverged_at = _run_to_divergence(sim, record_every, progress, driver=driver)
     wall = time.perf_counter() - t0
     params = {
         "scenario": scenario.name,
         "dt": scenario.dt,
         "horizon": scenario.horizon,
         "seed": int(sim.seeds[0]),
-        "controller": controller.to_dict(),
+        "controller": controller.to_dict() if driver is None else driver.describe(),
         "estimator": estimator.to_dict(),
         "metrics": {
             "settle_band": metrics.settle_band,
@@ -234,11 +262,13 @@ def run(
 
 
 def _run_to_divergence(
-    sim: Simulation, record_every: int, progress: bool, chunk: int = 1000
+    sim: Simulation, record_every: int, progress: bool, chunk: int = 1000, driver=None
 ) -> tuple[Records, float | None]:
     """:meth:`Simulation.run` of formation 0 to the horizon, except that a divergence ends the
     run (instead of raising) with the records cut after the last finite step; returns the
-    records and that step's time [s] (None if it did not diverge)."""
+    records and that step's time [s] (None if it did not diverge). With a ``driver``
+    (:class:`~auv_formation_env.controller_api.ControllerDriver`) the steps go one control
+    period at a time, with its controller's forces."""
     from dataclasses import fields as dc_fields
 
     total = sim.max_steps
@@ -251,8 +281,12 @@ def _run_to_divergence(
         bar = tqdm(total=total - sim.k, unit="step", desc="simulate", leave=False)
     try:
         while sim.k < total:
-            m = min(chunk, total - sim.k)
-            sim.advance(m, records=rec, record_every=record_every)
+            if driver is not None:
+                m = min(driver.n_sub, total - sim.k)
+                driver.step(records=rec, record_every=record_every, n_steps=m)
+            else:
+                m = min(chunk, total - sim.k)
+                sim.advance(m, records=rec, record_every=record_every)
             if bar is not None:
                 bar.update(m)
             if sim.status[0] >= 0:
