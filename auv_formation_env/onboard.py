@@ -75,6 +75,7 @@ class OnboardView:
     | `n_neighbours` | `(B, N)` | - | in-degree `b_i` (the leader counts) |
     | `slot_sender` | `(B, N, K)` | - | sender of each slot: AUV index, `LEADER` or `EMPTY` |
     | `slot_mask` | `(B, N, K)` | - | True for a used slot |
+    | `slot_ell` | `(B, N, K)` | m | the sender's `ell` (NaN: leader, padding), for `H(message)` |
     | `offset` | `(B, N, K, 3)` | m | desired offset `d_ij` (the AUV's point minus the sender's) |
     | `offset_rate` | `(B, N, K, 3)` | m/s | its rate |
     | `estimate` | `(B, N, K, 10)` | state | the built-in estimator's estimate of the sender now |
@@ -244,7 +245,7 @@ def _estimate(v: OnboardView) -> np.ndarray:
 
 def _sender_ell(v: OnboardView) -> np.ndarray:
     """``(B, N, K)`` the senders' ``ell`` (a constant of each vehicle, known to all)."""
-    return v._sim.prm[:, v._sender, P_ELL]
+    return np.where(v._is_link, v._sim.prm[:, v._sender, P_ELL], np.nan)
 
 
 def _leader_on_slots(v: OnboardView, per_link: np.ndarray, c0: int) -> np.ndarray:
@@ -316,6 +317,7 @@ _COMPUTED: dict[str, Callable[[OnboardView], np.ndarray]] = {
     "estimate": _estimate,
     "estimate_point": _estimate_point,
     "estimate_point_rate": _estimate_point_rate,
+    "slot_ell": _sender_ell,
     "message": _message,
     "message_time": _message_time,
     "message_age": _message_age,
@@ -330,8 +332,8 @@ _ORACLE_ONLY = frozenset({"true_slot_state", "true_error"})
 FIELDS: tuple[str, ...] = (
     "time", "step", "state", "point", "point_rate", "error", "funnel_upper", "funnel_lower",
     "last_command", "last_applied", "u_max", "alpha", "mass", "damping_quadratic",
-    "damping_linear", "restoring", "ell", "n_neighbours", "slot_sender", "slot_mask", "offset",
-    "offset_rate", "estimate", "estimate_point", "estimate_point_rate", "message",
+    "damping_linear", "restoring", "ell", "n_neighbours", "slot_sender", "slot_mask", "slot_ell",
+    "offset", "offset_rate", "estimate", "estimate_point", "estimate_point_rate", "message",
     "message_time", "message_age", "history", "history_time", "history_count",
 )  # fmt: skip
 #: The fields ``oracle=True`` adds.
