@@ -10,6 +10,7 @@ strict: true
 theme:
   name: material
   features:
+    - navigation.tabs
     - navigation.sections
     - navigation.top
     - content.code.copy
@@ -17,30 +18,43 @@ theme:
 
 nav:
   - Home: index.md
-  - Getting started: getting-started.md
-  - Environments:
-      - "PettingZoo: auv_formation_v1": envs/pettingzoo.md
-      - "Gymnasium: Formation-v1": envs/formation.md
-      - "Gymnasium: FormationSingle-v1": envs/formation-single.md
-      - "TorchRL: FormationTorchEnv (batched)": envs/torchrl.md
-      - Threads, processes, toolchains: envs/integration.md
-  - Library and scenarios:
-      - The library: library.md
-      - Scenario files: scenarios.md
-      - Faults: faults.md
-  - The model: model.md
-  - Reproduction of the paper: reproduction.md
-  - Residual RL and the benchmark:
-      - Baselines (train, evaluate, benchmark, Ray): baselines.md
-      - "Benchmark v1: results": benchmark.md
-      - "Benchmark v0 (history)": benchmark-v0.md
-  - Performance:
-      - Threads, processes, compile, rendering: performance.md
-      - The kernel's speed: kernel-performance.md
-  - Reliability and semantics: reliability.md
-  - Design notes and negative results: design-notes.md
-  - Command line: cli.md
-  - Contributing: contributing.md
+  - User guide:
+      - Getting started: getting-started.md
+      - Environments:
+          - "PettingZoo: auv_formation_v1": envs/pettingzoo.md
+          - "Gymnasium: Formation-v1": envs/formation.md
+          - "Gymnasium: FormationSingle-v1": envs/formation-single.md
+          - "TorchRL: FormationTorchEnv (batched)": envs/torchrl.md
+          - Threads, processes, toolchains: envs/integration.md
+      - Library:
+          - The library: library.md
+          - API reference: api/index.md
+          - "One-call runs: runner": api/runner.md
+          - "Simulation: core": api/simulation.md
+          - "Scenarios: scenario": api/scenario.md
+          - "Controllers: controllers": api/controllers.md
+          - "Estimators: estimators": api/estimators.md
+          - "The RL layer: env_core": api/env-core.md
+          - "Envs: factories, vector envs": api/envs.md
+      - Scenarios:
+          - Scenario files: scenarios.md
+          - Faults: faults.md
+      - Residual RL and the benchmark:
+          - Baselines (train, evaluate, benchmark, Ray): baselines.md
+          - Benchmark results (v1): benchmark.md
+      - "Speed: how to make it fast": performance.md
+      - Reliability and semantics: reliability.md
+      - Command line: cli.md
+  - The science:
+      - The model as implemented: model.md
+      - Reproduction of the paper: reproduction.md
+  - Development:
+      - Contributing: contributing.md
+      - Design notes and negative results: dev/design-notes.md
+      - "Benchmark v1: designs tried": dev/benchmark-designs.md
+      - "Benchmark v0 (history)": dev/benchmark-v0.md
+      - Performance history: dev/performance-history.md
+      - The kernel's speed: dev/kernel-performance.md
 
 markdown_extensions:
   - admonition

@@ -1,19 +1,28 @@
-"""MkDocs hook: the command-line page is generated from the argparse parsers themselves.
+"""MkDocs hooks: the command-line page is generated from the argparse parsers themselves, and
+the Sphinx roles of the docstrings are rendered as code.
 
 ``docs/cli.md`` holds the marker ``<!-- cli-help -->``; it is replaced by one section per
 ``auv-formation`` command with that command's ``--help`` (``format_help()``), so the page and
 the command line cannot disagree.
+
+The docstrings that mkdocstrings renders (the env pages, ``docs/api/``) cite other objects in
+Sphinx's form, ``:class:`~auv_formation_env.scenario.Scenario```, which Markdown shows as
+``:class:`` followed by code; :func:`on_page_content` drops the role and, as Sphinx does for a
+leading ``~``, the path.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "<!-- cli-help -->"
+#: a Sphinx role as rendered from a docstring: ``:class:<code>~a.b.C</code>``
+ROLE = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj):<code>(~?)([^<]*)</code>")
 
 
 def _parsers() -> list[tuple[str, argparse.ArgumentParser]]:
@@ -55,3 +64,12 @@ def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001
     if MARKER in markdown:
         return markdown.replace(MARKER, cli_markdown())
     return markdown
+
+
+def _role(m: re.Match) -> str:
+    name = m.group(2)
+    return f"<code>{name.rsplit('.', 1)[-1] if m.group(1) else name}</code>"
+
+
+def on_page_content(html: str, page, config, files) -> str:  # noqa: ARG001 - hook signature
+    return ROLE.sub(_role, html)

@@ -263,10 +263,31 @@ def test_mkdocs_build_strict(tmp_path):
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
+    site = tmp_path / "site"
     for page in ("index.html", "cli/index.html", "envs/pettingzoo/index.html", "model/index.html"):
-        assert (tmp_path / "site" / page).is_file(), page
-    cli = (tmp_path / "site" / "cli" / "index.html").read_text()
+        assert (site / page).is_file(), page
+    cli = (site / "cli" / "index.html").read_text()
     assert "--num-formations" in cli and "--record-every" in cli
+    # the API pages hold the rendered docstrings, not only their titles
+    for page, anchors in API_PAGES.items():
+        html = (site / page / "index.html").read_text()
+        for anchor in anchors:
+            assert f'id="auv_formation_env.{anchor}"' in html, (page, anchor)
+    # the docstrings' Sphinx roles are rendered as code (docs/hooks.py)
+    for html in site.rglob("*.html"):
+        assert ":class:<code>" not in html.read_text(), html.relative_to(site)
+
+
+#: API pages of the docs site and objects each must render (mkdocstrings' heading anchors)
+API_PAGES = {
+    "api/simulation": ("core.Simulation", "core.Simulation.advance", "core.Records"),
+    "api/scenario": ("scenario.Scenario", "scenario.load", "scenario.generate"),
+    "api/controllers": ("controllers.ControllerConfig", "controllers.Guards"),
+    "api/estimators": ("estimators.EstimatorConfig",),
+    "api/runner": ("runner.run", "runner.RunResult"),
+    "api/env-core": ("env_core.FormationCore", "env_core.RandomizeSpec"),
+    "api/envs": ("pettingzoo_env.parallel_env", "gym_env.FormationVectorEnv"),
+}
 
 
 # ------------------------------------------------------------------ the code blocks
