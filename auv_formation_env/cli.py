@@ -158,11 +158,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--controller",
-        choices=("ppc", "ppc-guarded", "backstepping", "none"),
+        type=_controller_arg,
         default="ppc",
-        help="reference controller: the paper's PPC, PPC with the guards "
-        "(pitch envelope, funnel recovery, anti-windup), backstepping, or none (zero command) "
-        "(default: %(default)s)",
+        metavar="{" + ",".join(BUILTIN_CONTROLLERS) + "}|MODULE:CLASS",
+        help="a built-in controller: the paper's PPC, PPC with the guards "
+        "(pitch envelope, funnel recovery, anti-windup), backstepping, or none (zero command); "
+        "or your own Python controller as package.module:Class (docs/controllers.md), imported "
+        "from the current folder or the installed packages: importing it runs its code, load "
+        "only code you trust (default: %(default)s)",
+    )
+    s.add_argument(
+        "--controller-args",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a .toml or .json table of keyword arguments for a Python controller's "
+        "constructor (default: none)",
+    )
+    s.add_argument(
+        "--oracle-view",
+        action="store_true",
+        help="give a Python controller the true neighbour states in its view (an upper bound; "
+        "the run is labelled oracle) (default: off)",
     )
     s.add_argument(
         "--estimator",
@@ -335,6 +352,22 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+#: ``simulate --controller``'s built-in names.
+BUILTIN_CONTROLLERS = ("ppc", "ppc-guarded", "backstepping", "none")
+
+
+def _controller_arg(text: str) -> str:
+    """``--controller``: a built-in name or ``package.module:Class``."""
+    from .controller_api import is_controller_spec
+
+    if text in BUILTIN_CONTROLLERS or is_controller_spec(text):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"{text!r} is neither a built-in controller ({', '.join(BUILTIN_CONTROLLERS)}) nor a "
+        "Python controller package.module:Class"
+    )
+
+
 def _cmd_simulate(args) -> int:
     from dataclasses import replace
 
@@ -348,7 +381,38 @@ def _cmd_simulate(args) -> int:
     est = EstimatorConfig(
         kind=args.estimator, order=args.order, order_selection=args.order_selection
     )
-    if args.controller == "ppc-guarded":
+    python = args.controller not in BUILTIN_CONTROLLERS
+    given = [
+        f
+        for f, v in (
+            ("--controller-args", args.controller_args),
+            ("--oracle-view", args.oracle_view),
+        )
+        if v
+    ]
+    if given and not python:
+        print(
+            f"auv-formation simulate: error: {given[0]} is for a Python controller "
+            f"(--controller package.module:Class), not the built-in {args.controller!r}",
+            file=sys.stderr,
+        )
+        return 2
+    if python and args.decay is not None:
+        print(
+            "auv-formation simulate: error: --decay sets a built-in controller's funnel; a Python "
+            "controller is scored on Table 4's funnel",
+            file=sys.stderr,
+        )
+        return 2
+    if python:
+        from .controller_api import ControllerLoadError, load_controller
+
+        try:
+            ctl = load_controller(args.controller, args.controller_args, search_cwd=True)
+        except ControllerLoadError as exc:
+            print(f"auv-formation simulate: error: {exc}", file=sys.stderr)
+            return 2
+    elif args.controller == "ppc-guarded":
         ctl = ControllerConfig.guarded()
     else:
         ctl = ControllerConfig(kind=args.controller)
@@ -364,6 +428,7 @@ def _cmd_simulate(args) -> int:
             record_every=args.record_every,
             seed=args.seed,
             progress=not args.quiet,
+            oracle=bool(python and args.oracle_view),
         )
         if args.horizon is not None:
             scenario = scenario.replace(horizon=args.horizon)

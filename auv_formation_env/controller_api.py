@@ -23,6 +23,8 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import os
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -144,12 +146,15 @@ def _read_args(args: str | Path | dict | None) -> dict[str, Any]:
     return data
 
 
-def load_controller(spec: str, args: str | Path | dict | None = None) -> Any:
+def load_controller(
+    spec: str, args: str | Path | dict | None = None, search_cwd: bool = False
+) -> Any:
     """The controller ``Class(**args)`` named by ``spec = "package.module:Class"``.
 
     ``args`` is a dict, or a ``.toml`` or ``.json`` file holding one, of keyword arguments
     for the constructor. **Importing the module runs its code**: load only code you trust.
-    The module is found on ``sys.path`` (run from the folder that holds it, or install it).
+    The module is found on ``sys.path``; with ``search_cwd`` (the command lines) the current
+    folder is searched first, as ``python -m`` does.
 
     Raises:
         ControllerLoadError: ``spec`` is not of that form, the module does not import (the
@@ -161,6 +166,8 @@ def load_controller(spec: str, args: str | Path | dict | None = None) -> Any:
         raise ControllerLoadError(f"a controller is named 'package.module:Class', got {spec!r}")
     mod_name, attr = spec.split(":")
     kwargs = _read_args(args)
+    if search_cwd and "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
     try:
         module = importlib.import_module(mod_name)
     except Exception as exc:  # noqa: BLE001 - any error of the user's module, named
