@@ -28,6 +28,7 @@ nav:
           - Threads, processes, toolchains: envs/integration.md
       - Library:
           - The library: library.md
+          - Your own controller: controllers.md
           - API reference: api/index.md
           - "One-call runs: runner": api/runner.md
           - "Simulation: core": api/simulation.md

@@ -601,6 +601,35 @@ class FormationCore:
         # the action goes straight into the simulation's input (validated first)
         self._apply(action, s.u_ext, sat0)
         s.advance_with_u_ext(self.n_sub)
+        return self._finish(sat0)
+
+    def step_forces(self, forces: np.ndarray) -> StepResult:
+        """Advance every formation one control period with the commanded forces and moments
+        ``forces (B, N, 3)`` [N, N m, N m] written as they are into the simulation's input: the
+        path of a Python controller (:mod:`~auv_formation_env.controller_api`), whose commands
+        the actuator model saturates like the built-ins' (never rescaled here). Needs
+        ``action_mode="direct"``; the reward's effort term sees ``forces / u_max`` clipped to
+        ``[-1, 1]``, as it sees a direct action."""
+        if self.action_mode != "direct":
+            raise ValueError(f"step_forces needs action_mode='direct', not {self.action_mode!r}")
+        f = np.asarray(forces, dtype=np.float64)
+        if f.shape != (self.num_envs, self.n_auv, 3):
+            raise ValueError(
+                f"forces must have shape ({self.num_envs}, {self.n_auv}, 3), got {f.shape}"
+            )
+        if not np.isfinite(f).all():
+            raise NonFiniteAction("forces contain NaN or inf; they are not applied")
+        s = self.sim
+        sat0 = s.acc[..., A_SAT : A_SAT + 3].sum(axis=2)
+        np.clip(f / self.u_max, -1.0, 1.0, out=self._last_action)
+        s.u_ext[...] = f
+        s.advance_with_u_ext(self.n_sub)
+        return self._finish(sat0)
+
+    def _finish(self, sat0: np.ndarray) -> StepResult:
+        """Observation, rewards, statistics and info after a control period (``sat0 (B, N)``
+        the saturation counters before it)."""
+        s = self.sim
         rc = self.reward_config
         if self._held is None:
             self._held = hold(self._held_arrays())

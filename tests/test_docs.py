@@ -1,6 +1,6 @@
 """The documentation holds: the docs site builds with warnings as errors, each env's documented
 observation layout is the code's, every command-line option says what it is, and every Python
-code block of the README and the getting-started page runs.
+code block of the README, the getting-started page and the controllers page runs.
 
 The observation tables live in the env classes' docstrings (the docs site's env pages are those
 docstrings, rendered): these tests read the indices and the quantity of each row from there and
@@ -292,7 +292,7 @@ API_PAGES = {
 
 # ------------------------------------------------------------------ the code blocks
 
-CODE_PAGES = ("README.md", "docs/getting-started.md")
+CODE_PAGES = ("README.md", "docs/getting-started.md", "docs/controllers.md")
 
 
 def python_blocks(path: Path) -> list[str]:
