@@ -26,46 +26,25 @@ from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario
 
-from .config import TEST_SEED_BASE, fleet_scenario
+from .config import (
+    BENCHMARK_CONTROLLERS,
+    CONTROLLERS,
+    GAP_BOUND,
+    GAP_REFERENCE,
+    SHIPPED_GROUP,
+    TEST_SEED_BASE,
+    fleet_scenario,
+)
 from .evaluate import evaluate
 
 __all__ = [
     "Tier",
     "SUITES",
-    "SHIPPED_POLICY",
-    "SHIPPED_POLICY_A03",
-    "SHIPPED_GROUP",
     "expand_policies",
     "gap_closed",
     "run_benchmark",
     "main",
 ]
-
-SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zip"
-#: The second shipped policy: the same command with ``--residual-authority 0.3`` (more authority,
-#: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
-SHIPPED_POLICY_A03 = Path(__file__).parent / "policies" / "ppo_residual_a03" / "model.zip"
-#: The shipped residual policy of v1: PPO with parameter sharing trained on the guarded
-#: reference with the IAE-integrand reward term (``--reward-abs 1``), one directory
-#: ``seed_K/`` per training seed (each with ``model.zip`` and the ``config.json`` of its
-#: documented command). The benchmark scores each seed and their aggregate. (The two policies
-#: above were trained on the paper's controller, before v1, and ``policies/ppo_guarded`` on
-#: the guarded reference with the envs' reward; they are scored only when named with
-#: ``--policy``.)
-SHIPPED_GROUP = Path(__file__).parent / "policies" / "ppo_guarded_iae"
-#: The reference rows of every suite: the paper's controller, the guarded reference RL rides
-#: on, and the guarded controller with true neighbour states (the bound of what better
-#: information can give).
-CONTROLLER_POLICIES = ("reference", "ppc-guarded", "ppc-guarded-oracle")
-LABELS = {
-    "reference": "PPC + RSIOP (paper)",
-    "ppc-rsiop": "PPC + RSIOP (paper)",
-    "ppc-guarded": "PPC + RSIOP (guarded)",
-    "ppc-guarded-oracle": "PPC + oracle (bound)",
-    "ppc-oracle": "PPC (paper) + oracle",
-    "backstepping": "backstepping + delayed",
-    "ppc-delayed": "PPC + delayed",
-}
 
 #: Metrics with bootstrap aggregates (mean, median, IQM and their 95 % intervals) per cell.
 AGGREGATED = ("iae_total", "iae_held_total", "funnel_exit_steps_held", "inside_funnel", "success")
@@ -160,7 +139,7 @@ def run_benchmark(
     n_ep = n_ep if episodes is None else int(episodes)
     hor = hor if horizon is None else float(horizon)
     if policies is None:
-        policies = list(CONTROLLER_POLICIES)
+        policies = list(BENCHMARK_CONTROLLERS)
         if _seed_models(SHIPPED_GROUP):
             policies.append(str(SHIPPED_GROUP))
     expand_policies(policies)  # refuses what is neither a controller, a .zip nor a seed group
@@ -219,7 +198,7 @@ def _run_cells(
                     "policy": label,
                     "summary": _with_aggregates(res),
                     "episodes": n_ep,
-                    "training_seeds": 0 if pol in LABELS else 1,
+                    "training_seeds": 0 if pol in CONTROLLERS else 1,
                     "per_episode": {k: _per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
                 }
@@ -262,24 +241,22 @@ def _seed_models(path: Path) -> list[Path]:
 def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
     """``(policy, row label, seed group or None)`` for each benchmark row that is run.
 
-    A policy is a reference controller's name (:data:`LABELS`), a learned policy's ``.zip``, or
-    a *seed group*: a directory of ``seed_K/model.zip`` (one training seed each), which gives
-    one row per seed ("residual RL: NAME seed_K") and, for two or more seeds, an aggregate row
-    over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
+    A policy is a reference controller's name (:data:`baselines.config.CONTROLLERS`), a learned
+    policy's ``.zip``, or a *seed group*: a directory of ``seed_K/model.zip`` (one training seed
+    each), which gives one row per seed ("residual RL: NAME seed_K") and, for two or more seeds,
+    an aggregate row over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
     """
-    from .evaluate import CONTROLLERS
-
     out: list[tuple[str, str, str | None]] = []
     for pol in policies:
         path = Path(pol)
-        if pol in LABELS or pol in CONTROLLERS:
-            out.append((pol, LABELS.get(pol, pol), None))
+        if pol in CONTROLLERS:
+            out.append((pol, CONTROLLERS[pol].label, None))
         elif path.is_dir():
             models = _seed_models(path)
             if not models:
                 raise ValueError(
                     f"policy directory {pol} holds no seed_*/model.zip; a policy is a "
-                    f"controller ({', '.join(sorted(LABELS))}), a .zip file, or a directory "
+                    f"controller ({', '.join(sorted(CONTROLLERS))}), a .zip file, or a directory "
                     "of seed_K/model.zip"
                 )
             for m in models:
@@ -290,7 +267,7 @@ def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
             out.append((pol, "residual RL: " + name, None))
         else:
             raise ValueError(
-                f"policy {pol!r} is not a controller ({', '.join(sorted(LABELS))}), an "
+                f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), an "
                 "existing .zip file, or a directory of seed_K/model.zip"
             )
     labels = [label for _, label, _ in out]
@@ -348,7 +325,8 @@ def gap_closed(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> li
     out = []
     for tier in dict.fromkeys(r["tier"] for r in rows):
         here = {r["policy"]: r for r in rows if r["tier"] == tier}
-        ref, bound = here.get(LABELS["ppc-guarded"]), here.get(LABELS["ppc-guarded-oracle"])
+        ref = here.get(CONTROLLERS[GAP_REFERENCE].label)
+        bound = here.get(CONTROLLERS[GAP_BOUND].label)
         if ref is None or bound is None:
             continue
         g, o = ref["summary"][metric]["iqm"], bound["summary"][metric]["iqm"]
@@ -430,7 +408,7 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
     whole definition and its scenario's content, the policy (a file and its training config by
     digest), the episodes, seeds, horizon and the code."""
     from .digest import code_digest, policy_digest, scenario_digest
-    from .evaluate import CONTROLLERS, policy_config_path
+    from .evaluate import policy_config_path
 
     config = None if policy in CONTROLLERS else policy_config_path(policy)
     pol = policy_digest(policy, config)
@@ -668,7 +646,7 @@ def main(argv=None, prog: str = "benchmark") -> int:
     args = build_parser(prog).parse_args(argv)
     policies = None
     if args.policy:  # the reference rows, then the named policies (each once)
-        policies = list(dict.fromkeys([*CONTROLLER_POLICIES, *args.policy]))
+        policies = list(dict.fromkeys([*BENCHMARK_CONTROLLERS, *args.policy]))
     run_benchmark(
         args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address,
         allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings,

@@ -1,4 +1,7 @@
-"""Every argument of a training run, in one dataclass (printed at start, saved beside the model)."""
+"""Every argument of a training run, in one dataclass (printed at start, saved beside the model),
+and the one registry of policy names: the reference controllers that ``evaluate`` and the
+benchmark score by name (:data:`CONTROLLERS`), the benchmark's reference rows, the reference
+controllers a residual policy rides on (:data:`REFERENCES`) and the shipped policy files."""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import NamedTuple
 
 from auv_formation_env import atomic
 from auv_formation_env.checks import is_count, is_nonnegative
@@ -14,24 +18,90 @@ __all__ = [
     "TrainConfig",
     "TRAIN_SEED_BASE",
     "TEST_SEED_BASE",
+    "ControllerPolicy",
+    "CONTROLLERS",
+    "BENCHMARK_CONTROLLERS",
+    "GAP_REFERENCE",
+    "GAP_BOUND",
     "REFERENCES",
+    "V0_POLICY",
+    "V0_POLICY_A03",
+    "SHIPPED_GROUP",
+    "controller_config",
     "reference_controller",
     "HELP",
 ]
 
-#: The reference controllers a residual policy can ride on.
-REFERENCES = ("guarded", "paper")
+
+class ControllerPolicy(NamedTuple):
+    """A policy that is a reference controller (no learned residual)."""
+
+    #: The controller, a name of :func:`controller_config`.
+    controller: str
+    #: The estimator kind (:data:`auv_formation_env.estimators.KINDS`).
+    estimator: str
+    #: The policy's row label in the benchmark's tables.
+    label: str
+
+
+#: The reference controllers scored by name (``evaluate --policy NAME``, the benchmark's rows):
+#: name -> controller, estimator and row label.
+CONTROLLERS = {
+    "reference": ControllerPolicy("ppc", "rsiop", "PPC + RSIOP (paper)"),
+    "ppc-rsiop": ControllerPolicy("ppc", "rsiop", "PPC + RSIOP (paper)"),
+    "ppc-guarded": ControllerPolicy("ppc-guarded", "rsiop", "PPC + RSIOP (guarded)"),
+    "ppc-delayed": ControllerPolicy("ppc", "delayed", "PPC + delayed"),
+    "ppc-oracle": ControllerPolicy("ppc", "oracle", "PPC (paper) + oracle"),
+    "ppc-guarded-oracle": ControllerPolicy("ppc-guarded", "oracle", "PPC + oracle (bound)"),
+    "backstepping": ControllerPolicy("backstepping", "delayed", "backstepping + delayed"),
+}
+
+#: The reference rows of every benchmark suite: the paper's controller, the guarded reference RL
+#: rides on, and the guarded controller with true neighbour states (the bound of what better
+#: information can give).
+BENCHMARK_CONTROLLERS = ("reference", "ppc-guarded", "ppc-guarded-oracle")
+#: A learned row's "gap closed" is measured from this reference row to :data:`GAP_BOUND`.
+GAP_REFERENCE = "ppc-guarded"
+#: The bound of the "gap closed" (the guarded controller with true neighbour states).
+GAP_BOUND = "ppc-guarded-oracle"
+
+#: The reference controllers a residual policy can ride on (``TrainConfig.reference``): name ->
+#: the controller's name of :func:`controller_config`.
+REFERENCES = {"guarded": "ppc-guarded", "paper": "ppc"}
+
+_POLICIES = Path(__file__).parent / "policies"
+#: The residual PPO policy of v0, trained on the paper's controller (residual authority 0.2);
+#: scored only when named with ``--policy``.
+V0_POLICY = _POLICIES / "ppo_residual" / "model.zip"
+#: The second v0 policy: the same command with ``--residual-authority 0.3`` (more authority,
+#: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
+V0_POLICY_A03 = _POLICIES / "ppo_residual_a03" / "model.zip"
+#: The shipped residual policy of v1: PPO with parameter sharing trained on the guarded
+#: reference with the IAE-integrand reward term (``--reward-abs 1``), one directory
+#: ``seed_K/`` per training seed (each with ``model.zip`` and the ``config.json`` of its
+#: documented command). The benchmark scores each seed and their aggregate. (The two v0
+#: policies above, and ``policies/ppo_guarded``, trained on the guarded reference with the
+#: envs' reward, are scored only when named with ``--policy``.)
+SHIPPED_GROUP = _POLICIES / "ppo_guarded_iae"
+
+
+def controller_config(name: str):
+    """The :class:`~auv_formation_env.controllers.ControllerConfig` of a controller name:
+    ``"ppc"`` (the paper's), ``"ppc-guarded"`` (:meth:`ControllerConfig.guarded`) or
+    ``"backstepping"``."""
+    from auv_formation_env.controllers import ControllerConfig
+
+    if name == "ppc-guarded":
+        return ControllerConfig.guarded()
+    return ControllerConfig(kind=name)
 
 
 def reference_controller(name: str):
-    """``"guarded"``: :meth:`ControllerConfig.guarded`; ``"paper"``: the paper's PPC."""
-    from auv_formation_env.controllers import ControllerConfig
-
-    if name == "guarded":
-        return ControllerConfig.guarded()
-    if name == "paper":
-        return ControllerConfig()
-    raise ValueError(f"reference must be one of {sorted(REFERENCES)}, got {name!r}")
+    """The controller of a residual policy's reference (:data:`REFERENCES`): ``"guarded"``:
+    :meth:`ControllerConfig.guarded`; ``"paper"``: the paper's PPC."""
+    if name not in REFERENCES:
+        raise ValueError(f"reference must be one of {sorted(REFERENCES)}, got {name!r}")
+    return controller_config(REFERENCES[name])
 
 
 #: The paper's formation size; :func:`fleet_scenario` gives the other sizes' scenarios.

@@ -24,15 +24,13 @@ import numpy as np
 
 from auv_formation_env import atomic
 from auv_formation_env.cli import nonnegative_int
-from auv_formation_env.controllers import ControllerConfig
 from auv_formation_env.env_core import OWN, SLOT, FormationCore, RandomizeSpec, obs_slots
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.runner import held_exit_steps, held_metrics, summarize
 
-from .config import TrainConfig
+from .config import CONTROLLERS, REFERENCES, TrainConfig, controller_config
 
 __all__ = [
-    "CONTROLLERS",
     "evaluate",
     "held_exit_steps",
     "load_policy",
@@ -40,26 +38,6 @@ __all__ = [
     "summarize_episodes",
     "main",
 ]
-
-#: reference policies: name -> (controller name, estimator kind); controller names as in
-#: :data:`CONTROLLER_CONFIGS`
-CONTROLLERS = {
-    "reference": ("ppc", "rsiop"),
-    "ppc-rsiop": ("ppc", "rsiop"),
-    "ppc-guarded": ("ppc-guarded", "rsiop"),
-    "ppc-delayed": ("ppc", "delayed"),
-    "ppc-oracle": ("ppc", "oracle"),
-    "ppc-guarded-oracle": ("ppc-guarded", "oracle"),
-    "backstepping": ("backstepping", "delayed"),
-}
-
-
-def controller_config(name: str) -> ControllerConfig:
-    """``"ppc"`` (the paper's), ``"ppc-guarded"`` (:meth:`ControllerConfig.guarded`) or
-    ``"backstepping"``."""
-    if name == "ppc-guarded":
-        return ControllerConfig.guarded()
-    return ControllerConfig(kind=name)
 
 
 def load_policy(path: str | Path, allow_pickle: bool = False):
@@ -259,13 +237,13 @@ def evaluate(
     slots = None
     settings = _env_settings(TrainConfig())  # the training defaults
     if policy in CONTROLLERS:
-        ck, ek = CONTROLLERS[policy]
+        ck, ek = CONTROLLERS[policy].controller, CONTROLLERS[policy].estimator
         mode = "reference"
     else:
         explicit = residual_authority is not None and control_period is not None
         settings = policy_env_settings(policy, accept_defaults=accept_default_settings or explicit)
         model = load_policy(policy, allow_pickle=allow_pickle)
-        ck = "ppc-guarded" if settings["reference"] == "guarded" else "ppc"
+        ck = REFERENCES[settings["reference"]]
         ek = "rsiop"
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)

@@ -2,7 +2,7 @@
 
     python -m baselines.profile_training [--steps 300000] [--config PATH]
 
-Times every ``step_wait``/``reset`` of the VecEnv during a PPO run with the shipped policy's
+Times every ``step_wait``/``reset`` of the VecEnv during a PPO run with the v0 policy's
 settings (its saved ``config.json``, by default; only the step count is replaced and TensorBoard
 is off), after one untimed warm-up step so that no compilation is counted. The rest is SB3
 (rollout bookkeeping, the policy's forward passes, the updates).
@@ -15,18 +15,17 @@ import time
 
 import numpy as np
 
-from .benchmark import SHIPPED_POLICY
-from .config import TrainConfig
+from .config import V0_POLICY, TrainConfig
 from .train import make_env, new_model, normalize, set_threads
 
-#: The shipped policy's training settings.
-SHIPPED_CONFIG = SHIPPED_POLICY.parent / "config.json"
+#: The v0 policy's training settings (:data:`baselines.config.V0_POLICY`).
+V0_CONFIG = V0_POLICY.parent / "config.json"
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=300_000)
-    p.add_argument("--config", default=str(SHIPPED_CONFIG), help="a training config.json")
+    p.add_argument("--config", default=str(V0_CONFIG), help="a training config.json")
     p.add_argument("--num-formations", type=int, default=None, help="override the config's")
     args = p.parse_args(argv)
     cfg = TrainConfig.load(args.config)

@@ -35,15 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.benchmark import AGGREGATED, LABELS, TIERS, _per_episode, gap_closed
-from baselines.config import TrainConfig
+from baselines.benchmark import AGGREGATED, TIERS, _per_episode, gap_closed
+from baselines.config import CONTROLLERS, GAP_BOUND, GAP_REFERENCE, TrainConfig
 from baselines.stats import iqm
 from baselines.train import _checkpoint_steps, _companion
 
 #: Validation episodes are seeded from here (training's first episodes use small seeds, the
 #: benchmark's test episodes start at 1e9).
 VALIDATION_SEED_BASE = 500_000_000
-REFERENCES = ("ppc-guarded", "ppc-guarded-oracle")
+#: The reference rows of every tier: the two ends of the "gap closed".
+REFERENCES = (GAP_REFERENCE, GAP_BOUND)
 #: The tiers a checkpoint is selected on: the randomised ones of four AUVs (what training draws
 #: from) and n8. Not ``paper``: its episodes are all the paper's one scenario, the same as its
 #: test episodes, so scoring on it would select on the test. Not n16 and combined: the cost.
@@ -51,7 +52,7 @@ SELECT_TIERS = ("loss_20", "loss_50", "long_delays", "currents_3x", "n8")
 
 
 def _digest(policy: str) -> str:
-    if policy in LABELS:
+    if policy in CONTROLLERS:
         return policy
     return hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:16]
 
@@ -70,8 +71,8 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
     per = {k: _per_episode(res, k) for k in AGGREGATED}
     row = {
         "tier": tier,
-        "policy": LABELS.get(policy, f"residual RL: {policy}"),
-        "training_seeds": 0 if policy in LABELS else 1,
+        "policy": CONTROLLERS[policy].label if policy in CONTROLLERS else f"residual RL: {policy}",
+        "training_seeds": 0 if policy in CONTROLLERS else 1,
         "summary": {
             k: {"iqm": iqm(np.array(v)), "mean": float(np.mean(v))} for k, v in per.items()
         },

@@ -16,7 +16,7 @@ from auv_formation_env import scenario as scn  # noqa: E402
 from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
-from baselines.config import TEST_SEED_BASE, TrainConfig  # noqa: E402
+from baselines.config import TEST_SEED_BASE, V0_POLICY, TrainConfig  # noqa: E402
 from baselines.evaluate import evaluate, policy_env_settings  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
 from baselines.train import train  # noqa: E402
@@ -329,8 +329,8 @@ def test_profile_training_reports_the_environment_share(capsys):
     assert env_ms * calls == pytest.approx(1e3 * env_s, abs=0.05 * calls + 50)
     assert (env_ms + sb3_ms) * calls == pytest.approx(1e3 * total, abs=0.01 * calls + 50)
     assert "per VecEnv step (128 transitions)" in out
-    # the shipped policy's own settings, not the dataclass defaults
-    shipped = json.loads(profile_training.SHIPPED_CONFIG.read_text())
+    # the v0 policy's own settings, not the dataclass defaults
+    shipped = json.loads(profile_training.V0_CONFIG.read_text())
     assert f"'n_epochs': {shipped['n_epochs']}" in out
     assert f"'num_formations': {shipped['num_formations']}" in out
 
@@ -352,9 +352,9 @@ def test_profile_training_takes_any_ppo_config(tmp_path, capsys):
 
 
 def test_both_shipped_policies_load_and_act_with_their_own_authority():
-    from baselines.benchmark import SHIPPED_POLICY, SHIPPED_POLICY_A03
+    from baselines.config import V0_POLICY_A03
 
-    want = {SHIPPED_POLICY: 0.2, SHIPPED_POLICY_A03: 0.3}
+    want = {V0_POLICY: 0.2, V0_POLICY_A03: 0.3}
     iae = {}
     for path, authority in want.items():
         assert path.exists(), path
@@ -370,7 +370,7 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
         # each differs from the reference: the residual acts
         ref = evaluate("reference", "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert iae[path] != ref["episodes"][0]["iae"]
-    assert iae[SHIPPED_POLICY] != iae[SHIPPED_POLICY_A03]
+    assert iae[V0_POLICY] != iae[V0_POLICY_A03]
 
 
 def _tiny(out, **kw) -> TrainConfig:
@@ -484,7 +484,7 @@ def test_benchmark_recomputes_a_cell_when_the_policys_config_changes(tmp_path, m
     pol = tmp_path / "pol"
     pol.mkdir()
     for name in ("model.zip", "config.json"):
-        shutil.copy(bm.SHIPPED_POLICY.parent / name, pol / name)
+        shutil.copy(V0_POLICY.parent / name, pol / name)
     kw = dict(policies=[str(pol / "model.zip")], out=tmp_path / "b", episodes=1, horizon=1.0)
     run_benchmark("quick", **kw)
 
@@ -521,8 +521,6 @@ def _crafted_policy(tmp_path, **entries):
     import shutil
     import zipfile
 
-    from baselines.benchmark import SHIPPED_POLICY
-
     marker = tmp_path / "code_ran"
 
     class Payload:
@@ -532,9 +530,9 @@ def _crafted_policy(tmp_path, **entries):
     blob = base64.b64encode(pickle.dumps(Payload())).decode()
     pol = tmp_path / "crafted"
     pol.mkdir(exist_ok=True)
-    shutil.copy(SHIPPED_POLICY.parent / "config.json", pol / "config.json")
+    shutil.copy(V0_POLICY.parent / "config.json", pol / "config.json")
     buf = io.BytesIO()
-    with zipfile.ZipFile(SHIPPED_POLICY) as zin, zipfile.ZipFile(buf, "w") as zout:
+    with zipfile.ZipFile(V0_POLICY) as zin, zipfile.ZipFile(buf, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "data":
@@ -564,12 +562,11 @@ def test_a_crafted_policy_file_does_not_run_its_code(tmp_path, capsys):
 
 
 def test_a_loaded_policy_acts_as_sb3_loads_it():
-    from baselines.benchmark import SHIPPED_POLICY
     from baselines.policy_io import load_sb3
 
     obs = np.random.default_rng(0).uniform(-3, 3, (64, 40)).astype(np.float32)
-    a = PPO.load(SHIPPED_POLICY, device="cpu").predict(obs, deterministic=True)[0]
-    b = load_sb3(SHIPPED_POLICY).predict(obs, deterministic=True)[0]
+    a = PPO.load(V0_POLICY, device="cpu").predict(obs, deterministic=True)[0]
+    b = load_sb3(V0_POLICY).predict(obs, deterministic=True)[0]
     np.testing.assert_array_equal(a, b)
 
 

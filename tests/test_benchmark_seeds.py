@@ -12,6 +12,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import baselines.benchmark as bm  # noqa: E402
+from baselines.config import BENCHMARK_CONTROLLERS, CONTROLLERS, V0_POLICY  # noqa: E402
 from baselines.stats import aggregate, iqm  # noqa: E402
 
 
@@ -65,8 +66,8 @@ def test_aggregate_seeds_refuses_unequal_episode_counts():
 def test_gap_closed_known_numbers():
     ep = {"iae_held_total": [0.0]}
     rows = [
-        _row("t", bm.LABELS["ppc-guarded"], ep, seeds=0, iqm_held=700.0, exits=100.0),
-        _row("t", bm.LABELS["ppc-guarded-oracle"], ep, seeds=0, iqm_held=300.0),
+        _row("t", CONTROLLERS["ppc-guarded"].label, ep, seeds=0, iqm_held=700.0, exits=100.0),
+        _row("t", CONTROLLERS["ppc-guarded-oracle"].label, ep, seeds=0, iqm_held=300.0),
         _row("t", "residual RL: x", ep, seeds=1, iqm_held=500.0, exits=80.0),
         _row("t", "residual RL: y (3 seeds)", ep, seeds=3, iqm_held=800.0),
         _row("u", "residual RL: x", ep, seeds=1, iqm_held=1.0),  # no reference rows: skipped
@@ -105,7 +106,7 @@ def test_a_seed_group_gives_per_seed_rows_and_their_aggregate(tmp_path):
     for s in (0, 1):
         (group / f"seed_{s}").mkdir(parents=True)
         for name in ("model.zip", "config.json"):
-            shutil.copy(bm.SHIPPED_POLICY.parent / name, group / f"seed_{s}" / name)
+            shutil.copy(V0_POLICY.parent / name, group / f"seed_{s}" / name)
     pols = ["ppc-guarded", "ppc-guarded-oracle", str(group)]
     rows = bm.run_benchmark("quick", policies=pols, out=tmp_path / "b", episodes=2, horizon=1.0)
     paper = {r["policy"]: r for r in rows if r["tier"] == "paper"}
@@ -146,7 +147,7 @@ def test_naming_a_reference_row_with_policy_does_not_duplicate_it(tmp_path, monk
     seen = []
     monkeypatch.setattr(bm, "run_benchmark", lambda suite, policies, *a, **k: seen.append(policies))
     assert bm.main(["--suite", "quick", "--out", str(tmp_path), "--policy", "ppc-guarded"]) == 0
-    assert seen == [list(bm.CONTROLLER_POLICIES)]
+    assert seen == [list(BENCHMARK_CONTROLLERS)]
 
 
 def test_a_policy_named_by_another_path_reuses_its_cells(tmp_path, monkeypatch):
@@ -155,7 +156,7 @@ def test_a_policy_named_by_another_path_reuses_its_cells(tmp_path, monkeypatch):
     pol = tmp_path / "pol"
     pol.mkdir()
     for name in ("model.zip", "config.json"):
-        shutil.copy(bm.SHIPPED_POLICY.parent / name, pol / name)
+        shutil.copy(V0_POLICY.parent / name, pol / name)
     kw = dict(out=tmp_path / "b", episodes=1, horizon=1.0)
     bm.run_benchmark("quick", policies=[str(pol / "model.zip")], **kw)
 
