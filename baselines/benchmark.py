@@ -36,6 +36,7 @@ from .config import (
     fleet_scenario,
 )
 from .evaluate import evaluate
+from .stats import aggregate, iqm, mean_ci95, per_episode
 
 __all__ = [
     "Tier",
@@ -199,7 +200,7 @@ def _run_cells(
                     "summary": _with_aggregates(res),
                     "episodes": n_ep,
                     "training_seeds": 0 if pol in CONTROLLERS else 1,
-                    "per_episode": {k: _per_episode(res, k) for k in res["summary"]},
+                    "per_episode": {k: per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
@@ -284,9 +285,6 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
     stratified-bootstrap intervals of the ``(episodes, seeds)`` matrix (strata = seeds,
     :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
     highest per-seed mean and IQM."""
-    from .evaluate import _ci95
-    from .stats import iqm
-
     n_ep = {m["episodes"] for m in members}
     if len(n_ep) != 1:
         raise ValueError(f"the seeds of {group} ran different episode counts {sorted(n_ep)}")
@@ -295,7 +293,7 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
     spread: dict[str, dict[str, list[float]]] = {}
     for k in keys:
         mat = np.array([m["per_episode"][k] for m in members], dtype=float).T  # (episodes, seeds)
-        summary[k] = {"mean": float(mat.mean()), "ci95": _ci95(mat.ravel())}
+        summary[k] = {"mean": float(mat.mean()), "ci95": mean_ci95(mat.ravel())}
         if k in AGGREGATED:
             summary[k].update(_aggregate_fields(mat))
             means = mat.mean(axis=0)
@@ -350,12 +348,6 @@ def gap_closed(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> li
     return out
 
 
-def _per_episode(res: dict[str, Any], key: str) -> list[float]:
-    from .evaluate import _flat
-
-    return [float(_flat(m)[key]) for m in res["episodes"]]
-
-
 def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
     """The evaluation's summary (``mean``, ``ci95`` half-width per metric) plus, for
     :data:`AGGREGATED`, ``median``, ``iqm`` and their 95 % stratified-bootstrap intervals
@@ -363,29 +355,25 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
 
     out = {k: dict(v) for k, v in res["summary"].items()}
     for key in AGGREGATED:
-        out[key].update(_aggregate_fields(np.array(_per_episode(res, key))))
+        out[key].update(_aggregate_fields(np.array(per_episode(res, key))))
     return out
 
 
-def _summary_from_episodes(per_episode: dict[str, list[float]]) -> dict[str, Any]:
+def _summary_from_episodes(values: dict[str, list[float]]) -> dict[str, Any]:
     """A cell's summary rebuilt from its per-episode values: what :func:`_with_aggregates`
     gives for the same episodes (a cached cell is checked against it)."""
-    from .evaluate import _ci95
-
     out: dict[str, Any] = {}
-    for k, v in per_episode.items():
+    for k, v in values.items():
         arr = np.asarray(v, dtype=float)
-        out[k] = {"mean": float(np.mean(arr)), "ci95": _ci95(arr)}
+        out[k] = {"mean": float(np.mean(arr)), "ci95": mean_ci95(arr)}
     for key in AGGREGATED:
-        out[key].update(_aggregate_fields(np.asarray(per_episode[key], dtype=float)))
+        out[key].update(_aggregate_fields(np.asarray(values[key], dtype=float)))
     return out
 
 
 def _aggregate_fields(scores: np.ndarray) -> dict[str, Any]:
     """``median``, ``iqm`` and the 95 % intervals ``mean_ci95``, ``median_ci95``, ``iqm_ci95``
     of ``scores`` (``(runs,)`` or ``(runs, strata)``, :func:`baselines.stats.aggregate`)."""
-    from .stats import aggregate
-
     agg = aggregate(scores)
     return {
         "median": agg["median"]["value"],

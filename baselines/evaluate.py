@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -29,13 +28,13 @@ from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.runner import held_exit_steps, held_metrics, summarize
 
 from .config import CONTROLLERS, REFERENCES, TrainConfig, controller_config
+from .stats import flat_metrics, summarize_episodes
 
 __all__ = [
     "evaluate",
     "held_exit_steps",
     "load_policy",
     "policy_env_settings",
-    "summarize_episodes",
     "main",
 ]
 
@@ -184,19 +183,6 @@ def policy_threads(model: Any) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def _ci95(values: np.ndarray) -> float:
-    """Half-width of the 95 % confidence interval of the mean (Student t)."""
-    n = values.size
-    if n < 2:
-        return 0.0
-    from statistics import NormalDist
-
-    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26}.get(
-        n, NormalDist().inv_cdf(0.975) * (1 + 2.5 / n)
-    )
-    return float(t * np.std(values, ddof=1) / math.sqrt(n))
-
-
 def evaluate(
     policy: str,
     scenario: Any = "paper",
@@ -336,41 +322,6 @@ def evaluate(
     return out
 
 
-def _flat(m: dict[str, Any]) -> dict[str, float]:
-    iae = m["iae"]
-    return {
-        "iae_x": iae["x"],
-        "iae_y": iae["y"],
-        "iae_z": iae["z"],
-        "iae_total": iae["x"] + iae["y"] + iae["z"],
-        "iae_held_total": sum(m["iae_held"].values()),
-        "max_sum_x": m["max_sum_abs_error"]["x"],
-        "max_sum_y": m["max_sum_abs_error"]["y"],
-        "max_sum_z": m["max_sum_abs_error"]["z"],
-        "funnel_exit_steps": float(m["funnel_exit_steps_total"]),
-        "funnel_exit_steps_held": float(m["funnel_exit_steps_held"]),
-        "mean_return": m["mean_return"],
-        "cost": m["cost"],
-        "diverged": float(m["diverged"]),
-        "success": float(m["success"]),
-        "inside_funnel": m["inside_funnel_fraction"],
-        "inside_funnel_steady": m["inside_funnel_fraction_steady"],
-        "recoveries": float(m["funnel_recoveries"]),
-    }
-
-
-def summarize_episodes(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean and 95 % CI half-width of each flat metric over episodes."""
-    flat = [_flat(r) for r in rows]
-    return {
-        key: {
-            "mean": float(np.mean([f[key] for f in flat])),
-            "ci95": _ci95(np.array([f[key] for f in flat])),
-        }
-        for key in flat[0]
-    }
-
-
 #: The files ``evaluate`` writes (patterns; older sets without a manifest are cleaned by them).
 LEGACY_FILES = ("results.json", "results.csv", "episode_*.png")
 
@@ -398,7 +349,9 @@ def write_results(
 def _write_results(res: dict[str, Any], out: Path, plots: bool) -> None:
     doc = {k: v for k, v in res.items() if k not in ("traces", "funnel")}
     atomic.write_text(out / "results.json", json.dumps(doc, indent=1, allow_nan=False))
-    rows = [{"episode": k, "seed": r["seed"], **_flat(r)} for k, r in enumerate(res["episodes"])]
+    rows = [
+        {"episode": k, "seed": r["seed"], **flat_metrics(r)} for k, r in enumerate(res["episodes"])
+    ]
     atomic.write_csv(out / "results.csv", list(rows[0]), [list(r.values()) for r in rows])
     if plots and "traces" in res:
         from auv_formation_env.plotting import new_figure

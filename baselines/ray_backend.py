@@ -15,7 +15,8 @@ from typing import Any
 
 from auv_formation_env.env_core import RandomizeSpec
 
-from .evaluate import evaluate, summarize_episodes
+from .evaluate import evaluate
+from .stats import summarize_episodes
 
 __all__ = ["evaluate_ray", "init"]
 

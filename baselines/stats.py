@@ -15,15 +15,29 @@ replication, 3.2 s for one 50-episode column and 7.9 s for a (50, 3) seed group 
 replications (measured beside a training), which made the bootstrap a third of the standard
 suite's wall time; the vectorised form takes milliseconds. ``tests/test_stats.py`` holds its
 intervals to rliable's on a fixed sample.
+
+An episode's metrics (:func:`auv_formation_env.runner.summarize` plus what ``evaluate`` adds)
+are flattened to one number per key by :func:`flat_metrics`; :func:`summarize_episodes` gives
+each key's mean with the Student-t half-width of its 95 % interval (:func:`mean_ci95`), the
+``summary`` of every evaluation.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-__all__ = ["AGGREGATES", "aggregate", "iqm"]
+__all__ = [
+    "AGGREGATES",
+    "aggregate",
+    "iqm",
+    "mean_ci95",
+    "flat_metrics",
+    "summarize_episodes",
+    "per_episode",
+]
 
 #: The aggregates, in the order :func:`aggregate` computes them.
 AGGREGATES = ("mean", "median", "iqm")
@@ -89,3 +103,63 @@ def aggregate(scores: np.ndarray, reps: int = REPS, seed: int = 0) -> dict[str, 
         name: {"value": float(point[k]), "ci95": [float(lo[k]), float(hi[k])]}
         for k, name in enumerate(AGGREGATES)
     }
+
+
+def mean_ci95(values: np.ndarray) -> float:
+    """Half-width of the 95 % confidence interval of the mean of ``values (n,)`` (Student t; 0
+    for fewer than two values), in the unit of the values."""
+    n = values.size
+    if n < 2:
+        return 0.0
+    from statistics import NormalDist
+
+    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26}.get(
+        n, NormalDist().inv_cdf(0.975) * (1 + 2.5 / n)
+    )
+    return float(t * np.std(values, ddof=1) / math.sqrt(n))
+
+
+def flat_metrics(m: dict[str, Any]) -> dict[str, float]:
+    """One number per metric of an episode's metrics ``m`` (an entry of ``evaluate``'s
+    ``episodes``): the IAE per axis and total [m s], the held IAE [m s], the largest summed
+    absolute error per axis [m], funnel exits (held) [AUV-steps], return, cost, diverged and
+    success (0 or 1), the fractions inside the funnel, and the funnel recoveries."""
+    iae = m["iae"]
+    return {
+        "iae_x": iae["x"],
+        "iae_y": iae["y"],
+        "iae_z": iae["z"],
+        "iae_total": iae["x"] + iae["y"] + iae["z"],
+        "iae_held_total": sum(m["iae_held"].values()),
+        "max_sum_x": m["max_sum_abs_error"]["x"],
+        "max_sum_y": m["max_sum_abs_error"]["y"],
+        "max_sum_z": m["max_sum_abs_error"]["z"],
+        "funnel_exit_steps": float(m["funnel_exit_steps_total"]),
+        "funnel_exit_steps_held": float(m["funnel_exit_steps_held"]),
+        "mean_return": m["mean_return"],
+        "cost": m["cost"],
+        "diverged": float(m["diverged"]),
+        "success": float(m["success"]),
+        "inside_funnel": m["inside_funnel_fraction"],
+        "inside_funnel_steady": m["inside_funnel_fraction_steady"],
+        "recoveries": float(m["funnel_recoveries"]),
+    }
+
+
+def summarize_episodes(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean and 95 % CI half-width (:func:`mean_ci95`) of each :func:`flat_metrics` key over
+    the episodes ``rows``: ``{key: {"mean", "ci95"}}``."""
+    flat = [flat_metrics(r) for r in rows]
+    return {
+        key: {
+            "mean": float(np.mean([f[key] for f in flat])),
+            "ci95": mean_ci95(np.array([f[key] for f in flat])),
+        }
+        for key in flat[0]
+    }
+
+
+def per_episode(res: dict[str, Any], key: str) -> list[float]:
+    """The :func:`flat_metrics` value ``key`` of every episode of an evaluation result ``res``
+    (``evaluate``'s), in episode order."""
+    return [float(flat_metrics(m)[key]) for m in res["episodes"]]

@@ -34,8 +34,8 @@ import numpy as np
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario, builtin, from_dict, generate
 from baselines.config import TEST_SEED_BASE
-from baselines.evaluate import _flat, evaluate
-from baselines.stats import iqm
+from baselines.evaluate import evaluate
+from baselines.stats import flat_metrics, iqm
 
 POLICIES = {
     "reference": "PPC + RSIOP (paper)",
@@ -153,7 +153,7 @@ def main() -> int:
                 randomize=spread,
                 record=False,
             )
-            flat = [_flat(m) for m in res["episodes"]]
+            flat = [flat_metrics(m) for m in res["episodes"]]
             div = sum(bool(f["diverged"]) for f in flat)
             total[pol] += div
             held = np.array([f["iae_held_total"] for f in flat])

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.benchmark import AGGREGATED, TIERS, _per_episode, gap_closed
+from baselines.benchmark import AGGREGATED, TIERS, gap_closed
 from baselines.config import CONTROLLERS, GAP_BOUND, GAP_REFERENCE, TrainConfig
-from baselines.stats import iqm
+from baselines.stats import iqm, per_episode
 from baselines.train import _checkpoint_steps, _companion
 
 #: Validation episodes are seeded from here (training's first episodes use small seeds, the
@@ -68,7 +68,7 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
             return doc["row"]
     t0 = time.perf_counter()
     res = TIERS[tier].run(policy, episodes, VALIDATION_SEED_BASE, horizon)
-    per = {k: _per_episode(res, k) for k in AGGREGATED}
+    per = {k: per_episode(res, k) for k in AGGREGATED}
     row = {
         "tier": tier,
         "policy": CONTROLLERS[policy].label if policy in CONTROLLERS else f"residual RL: {policy}",
