@@ -141,7 +141,7 @@ def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
     run's settings. Models and configs without a run id (older versions) are not compared."""
     if not path.is_file() or cfg.run_id is None:
         return
-    from .train import checkpoint_info
+    from .rundir import checkpoint_info
 
     try:
         model_run = checkpoint_info(path)["run_id"]

@@ -37,8 +37,8 @@ import numpy as np
 
 from baselines.benchmark import AGGREGATED, TIERS, gap_closed
 from baselines.config import CONTROLLERS, GAP_BOUND, GAP_REFERENCE, TrainConfig
+from baselines.rundir import checkpoint_steps, companion_file
 from baselines.stats import iqm, per_episode
-from baselines.train import _checkpoint_steps, _companion
 
 #: Validation episodes are seeded from here (training's first episodes use small seeds, the
 #: benchmark's test episodes start at 1e9).
@@ -95,12 +95,12 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
         shutil.copy2(
             seed_dir / "model.vecnormalize.json", seed_dir / "model_final.vecnormalize.json"
         )
-    ckpts = sorted((seed_dir / "checkpoints").glob("*_steps.zip"), key=_checkpoint_steps)
+    ckpts = sorted((seed_dir / "checkpoints").glob("*_steps.zip"), key=checkpoint_steps)
     if not ckpts:
         raise FileNotFoundError(f"{seed_dir}/checkpoints holds no *_steps.zip to select from")
     stats = json.loads((seed_dir / "train_stats.json").read_text())
     candidates = []
-    for path, steps in [*((c, _checkpoint_steps(c)) for c in ckpts), (final, stats["timesteps"])]:
+    for path, steps in [*((c, checkpoint_steps(c)) for c in ckpts), (final, stats["timesteps"])]:
         rows = [
             cell(t, pol, episodes, horizon, out)
             for t in SELECT_TIERS
@@ -121,7 +121,7 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
     if src == final:
         norm = seed_dir / "model_final.vecnormalize.json"
     else:
-        norm = _companion(src, TrainConfig.load(seed_dir / "config.json").algo, "vecnormalize")
+        norm = companion_file(src, TrainConfig.load(seed_dir / "config.json").algo, "vecnormalize")
         if norm is None or norm.suffix != ".json":
             raise FileNotFoundError(f"{src} has no vecnormalize .json beside it")
     shutil.copy2(src, seed_dir / "model.zip")

@@ -385,7 +385,7 @@ def _tiny(out, **kw) -> TrainConfig:
 def test_a_run_owns_its_directory_and_auto_resume_skips_another_runs_checkpoints(tmp_path):
     import shutil
 
-    from baselines.train import RunDirectoryError, checkpoint_info
+    from baselines.rundir import RunDirectoryError, checkpoint_info
 
     a, b = tmp_path / "a", tmp_path / "b"
     train(_tiny(a, steps=512), progress=False)
@@ -790,7 +790,7 @@ def test_benchmark_figure_takes_an_interval_that_misses_its_estimate(tmp_path):
 def test_overwrite_deletes_only_what_a_run_wrote(tmp_path):
     """Issue 27, item 3: --overwrite on a folder holding no run deleted all of checkpoints/ and
     tb/ (a user's checkpoints/resnet_epoch90.pt too)."""
-    from baselines.train import RunDirectoryError
+    from baselines.rundir import RunDirectoryError
 
     out = tmp_path / "run"
     (out / "checkpoints").mkdir(parents=True)
@@ -825,7 +825,7 @@ def test_one_training_per_run_folder(tmp_path):
     import subprocess
     import sys
 
-    from baselines.train import LOCK_NAME, RunDirectoryError
+    from baselines.rundir import LOCK_NAME, RunDirectoryError
 
     out = tmp_path / "run"
     out.mkdir()
@@ -847,7 +847,7 @@ def test_one_training_per_run_folder(tmp_path):
 def test_a_resume_keeps_the_runs_settings(tmp_path, capsys):
     """Issue 27, item 4: a run trained at residual authority 0.5, resumed without the flag,
     continued at 0.2 and rewrote config.json; a changed learning rate was written, not used."""
-    from baselines.train import RunDirectoryError
+    from baselines.rundir import RunDirectoryError
 
     out = tmp_path / "run"
     train(_tiny(out, residual_authority=0.5), progress=False)
