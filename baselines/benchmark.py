@@ -396,7 +396,7 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
     whole definition and its scenario's content, the policy (a file and its training config by
     digest), the episodes, seeds, horizon and the code."""
     from .digest import code_digest, policy_digest, scenario_digest
-    from .evaluate import policy_config_path
+    from .policy_io import policy_config_path
 
     config = None if policy in CONTROLLERS else policy_config_path(policy)
     pol = policy_digest(policy, config)
@@ -576,8 +576,7 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
 def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
     from auv_formation_env.cli import HelpFormatter
 
-    from .evaluate import add_policy_flags
-    from .policy_io import PICKLE_WARNING
+    from .policy_io import PICKLE_WARNING, add_policy_flags
 
     p = argparse.ArgumentParser(
         prog=prog,

@@ -23,144 +23,27 @@ import numpy as np
 
 from auv_formation_env import atomic
 from auv_formation_env.cli import nonnegative_int
-from auv_formation_env.env_core import OWN, SLOT, FormationCore, RandomizeSpec, obs_slots
+from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.runner import held_exit_steps, held_metrics, summarize
 
 from .config import CONTROLLERS, REFERENCES, TrainConfig, controller_config
+from .policy_io import (
+    PICKLE_WARNING,
+    add_policy_flags,
+    check_policy_spaces,
+    env_settings,
+    load_policy,
+    policy_config_path,
+    policy_env_settings,
+)
 from .stats import flat_metrics, summarize_episodes
 
 __all__ = [
     "evaluate",
     "held_exit_steps",
-    "load_policy",
-    "policy_env_settings",
     "main",
 ]
-
-
-def load_policy(path: str | Path, allow_pickle: bool = False):
-    """An SB3 model from a ``.zip`` (PPO or SAC) on the CPU, loaded without unpickling anything
-    (:func:`baselines.policy_io.load_sb3`), or an RLlib checkpoint directory of
-    :mod:`baselines.rllib_ppo`, which is a pickle and loads only with ``allow_pickle``.
-
-    Raises:
-        FileNotFoundError: no such file.
-        baselines.policy_io.UnsafePolicyError: loading would unpickle (and not
-            ``allow_pickle``).
-        ValueError: not a policy.
-    """
-    from .policy_io import UnsafePolicyError, load_sb3
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no policy file {str(path)!r}")
-    if path.is_dir():
-        if not (path / "AUV_FORMATION_RLLIB").exists():
-            raise ValueError(f"{str(path)!r} is a directory, not a policy .zip or RLlib checkpoint")
-        if not allow_pickle:
-            raise UnsafePolicyError(
-                f"{str(path)!r} is an RLlib checkpoint, which is a pickle: loading it can run "
-                "code; pass --allow-pickle (allow_pickle=True) only if you trust it"
-            )
-        from .rllib_ppo import RLlibPolicy  # an RLlib checkpoint (baselines.rllib_ppo)
-
-        return RLlibPolicy(path)
-    try:
-        return load_sb3(path, allow_pickle=allow_pickle)
-    except (UnsafePolicyError, FileNotFoundError):
-        raise
-    except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a file that is not one
-        raise ValueError(f"cannot load {str(path)!r} as an SB3 PPO or SAC model: {exc}") from exc
-
-
-class MissingPolicyConfigError(ValueError):
-    """A learned policy without the training ``config.json`` that fixes its settings."""
-
-
-def check_policy_spaces(model: Any, policy: str) -> int:
-    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K``
-    numbers, :func:`~auv_formation_env.env_core.obs_slots`);
-    ``ValueError`` naming both shapes if the policy was not trained on this environment."""
-    obs = tuple(getattr(getattr(model, "observation_space", None), "shape", None) or ())
-    act = tuple(getattr(getattr(model, "action_space", None), "shape", None) or ())
-    slots = obs_slots(obs[0]) if len(obs) == 1 else None
-    if slots is None or act != (3,):
-        raise ValueError(
-            f"policy {policy!r} was not trained on this environment: it observes shape {obs} "
-            f"and acts with shape {act}; the environment observes ({OWN} + {SLOT} K,) with K >= 1 "
-            "neighbour slots and acts with (3,)"
-        )
-    return slots
-
-
-def policy_config_path(path: str | Path) -> Path | None:
-    """The training ``config.json`` of a learned policy: beside it (``out/model.zip``), one
-    level up (``out/checkpoints/*.zip``), or inside an RLlib checkpoint directory; None if
-    there is none."""
-    path = Path(path)
-    if path.is_dir():
-        cands: tuple[Path, ...] = (path / "config.json",)
-    else:
-        cands = (path.parent / "config.json", path.parent.parent / "config.json")
-    return next((c for c in cands if c.is_file()), None)
-
-
-def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict[str, float]:
-    """The env settings a learned policy acts under: ``residual_authority`` (a fraction of each
-    channel's limit) and ``control_period`` [s], read from the ``config.json`` that training saved
-    beside it (:func:`policy_config_path`).
-
-    Raises:
-        MissingPolicyConfigError: there is none (a policy copied without it would silently act
-            at the defaults), unless ``accept_defaults``: then the training defaults
-            (:class:`~baselines.config.TrainConfig`).
-    """
-    cfg = TrainConfig()
-    cand = policy_config_path(path)
-    if cand is None and not accept_defaults:
-        raise MissingPolicyConfigError(
-            f"policy {str(path)!r} has no training config.json beside it (or one level up), so "
-            "its residual authority and control period are unknown; copy its run's config.json "
-            "beside it, or pass --accept-default-settings to act at the defaults "
-            f"(residual_authority {cfg.residual_authority}, control_period "
-            f"{cfg.control_period} s)"
-        )
-    if cand is not None:
-        try:
-            cfg = TrainConfig.load(cand)
-        except (OSError, ValueError, TypeError) as exc:
-            raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
-        _check_same_run(Path(path), cfg, cand)
-    return _env_settings(cfg)
-
-
-def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
-    """``ValueError`` when the model ``path`` and the ``config.json`` found for it (``cand``)
-    carry different run ids: a model copied into another run's folder would act with that
-    run's settings. Models and configs without a run id (older versions) are not compared."""
-    if not path.is_file() or cfg.run_id is None:
-        return
-    from .rundir import checkpoint_info
-
-    try:
-        model_run = checkpoint_info(path)["run_id"]
-    except ValueError:
-        return  # unreadable: the loader says so
-    if model_run is not None and model_run != cfg.run_id:
-        raise ValueError(
-            f"policy {str(path)!r} is a model of run {model_run}, but the config.json found for "
-            f"it ({str(cand)!r}) is run {cfg.run_id}'s: its settings are not the policy's; put the "
-            "policy's own config.json beside it"
-        )
-
-
-def _env_settings(cfg: Any) -> dict[str, Any]:
-    return {
-        "residual_authority": cfg.residual_authority,
-        "control_period": cfg.control_period,
-        "reference": cfg.reference,
-    }
 
 
 @contextmanager
@@ -199,11 +82,12 @@ def evaluate(
     """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
 
     A learned policy acts with the residual authority and control period it was trained with
-    (:func:`policy_env_settings`; a policy without its ``config.json`` is refused unless
-    ``accept_default_settings``) unless ``residual_authority`` / ``control_period`` [s] are
-    given; a reference controller runs at ``control_period`` (default 0.1 s), where it matters
-    only for the recorded traces and the per-period return. Policy files are loaded without
-    unpickling unless ``allow_pickle`` (:func:`load_policy`).
+    (:func:`baselines.policy_io.policy_env_settings`; a policy without its ``config.json`` is
+    refused unless ``accept_default_settings``) unless ``residual_authority`` /
+    ``control_period`` [s] are given; a reference controller runs at ``control_period``
+    (default 0.1 s), where it matters only for the recorded traces and the per-period return.
+    Policy files are loaded without unpickling unless ``allow_pickle``
+    (:func:`baselines.policy_io.load_policy`).
 
     A diverged formation is frozen, so its IAE stops growing there. Each episode therefore
     also has ``iae_held``: the IAE to the horizon with the last finite true error of each AUV
@@ -221,7 +105,7 @@ def evaluate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     model = None
     slots = None
-    settings = _env_settings(TrainConfig())  # the training defaults
+    settings = env_settings(TrainConfig())  # the training defaults
     if policy in CONTROLLERS:
         ck, ek = CONTROLLERS[policy].controller, CONTROLLERS[policy].estimator
         mode = "reference"
@@ -374,26 +258,8 @@ def _write_results(res: dict[str, Any], out: Path, plots: bool) -> None:
             atomic.save_figure(fig, out / f"episode_{k:03d}.png", dpi=90)
 
 
-def add_policy_flags(p: argparse.ArgumentParser) -> None:
-    """``--allow-pickle`` and ``--accept-default-settings`` (evaluate, benchmark)."""
-    p.add_argument(
-        "--allow-pickle",
-        action="store_true",
-        help="also load policies that are pickles (RLlib checkpoints, old files): they can run "
-        "code; only for files you trust (default: refused)",
-    )
-    p.add_argument(
-        "--accept-default-settings",
-        action="store_true",
-        help="let a learned policy without its training config.json act at the default "
-        "residual authority and control period (default: such a policy is refused)",
-    )
-
-
 def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
     from auv_formation_env.cli import HelpFormatter
-
-    from .policy_io import PICKLE_WARNING
 
     p = argparse.ArgumentParser(
         prog=prog,

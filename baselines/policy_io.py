@@ -1,4 +1,10 @@
-"""Loading policies and training state without running code from the files.
+"""Loading policies and training state without running code from the files, and the settings
+a learned policy acts under.
+
+:func:`load_policy` loads any policy file (an SB3 ``.zip`` or an RLlib checkpoint directory);
+:func:`policy_env_settings` reads the residual authority and control period it was trained with
+from the training ``config.json`` beside it (:func:`policy_config_path`), and
+:func:`check_policy_spaces` checks that its spaces fit the environment.
 
 Stable-baselines3 saves a model as a zip whose ``data`` member stores some entries (the policy
 class, the spaces, the schedules, buffers of the last rollout) as cloudpickles: ``PPO.load``
@@ -17,6 +23,7 @@ policies).
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import math
@@ -27,9 +34,22 @@ from typing import Any
 
 import numpy as np
 
+from auv_formation_env.env_core import OWN, SLOT, obs_slots
+
+from .config import TrainConfig
+from .rundir import checkpoint_info
+
 __all__ = [
     "PICKLE_WARNING",
     "UnsafePolicyError",
+    "SpaceMismatchError",
+    "MissingPolicyConfigError",
+    "add_policy_flags",
+    "load_policy",
+    "check_policy_spaces",
+    "policy_config_path",
+    "policy_env_settings",
+    "env_settings",
     "load_sb3",
     "sb3_algo",
     "save_vecnormalize",
@@ -309,6 +329,147 @@ def load_sb3(
             ) from exc
     kwargs.setdefault("device", "cpu")
     return cls.load(io.BytesIO(raw), env=env, custom_objects=custom, **kwargs)
+
+
+# ----------------------------------------------------------------------- policies
+
+
+def add_policy_flags(p: argparse.ArgumentParser) -> None:
+    """``--allow-pickle`` and ``--accept-default-settings`` (evaluate, benchmark)."""
+    p.add_argument(
+        "--allow-pickle",
+        action="store_true",
+        help="also load policies that are pickles (RLlib checkpoints, old files): they can run "
+        "code; only for files you trust (default: refused)",
+    )
+    p.add_argument(
+        "--accept-default-settings",
+        action="store_true",
+        help="let a learned policy without its training config.json act at the default "
+        "residual authority and control period (default: such a policy is refused)",
+    )
+
+
+def load_policy(path: str | Path, allow_pickle: bool = False):
+    """An SB3 model from a ``.zip`` (PPO or SAC) on the CPU, loaded without unpickling anything
+    (:func:`load_sb3`), or an RLlib checkpoint directory of
+    :mod:`baselines.rllib_ppo`, which is a pickle and loads only with ``allow_pickle``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        UnsafePolicyError: loading would unpickle (and not ``allow_pickle``).
+        ValueError: not a policy.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no policy file {str(path)!r}")
+    if path.is_dir():
+        if not (path / "AUV_FORMATION_RLLIB").exists():
+            raise ValueError(f"{str(path)!r} is a directory, not a policy .zip or RLlib checkpoint")
+        if not allow_pickle:
+            raise UnsafePolicyError(
+                f"{str(path)!r} is an RLlib checkpoint, which is a pickle: loading it can run "
+                "code; pass --allow-pickle (allow_pickle=True) only if you trust it"
+            )
+        from .rllib_ppo import RLlibPolicy  # an RLlib checkpoint (baselines.rllib_ppo)
+
+        return RLlibPolicy(path)
+    try:
+        return load_sb3(path, allow_pickle=allow_pickle)
+    except (UnsafePolicyError, FileNotFoundError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a file that is not one
+        raise ValueError(f"cannot load {str(path)!r} as an SB3 PPO or SAC model: {exc}") from exc
+
+
+class MissingPolicyConfigError(ValueError):
+    """A learned policy without the training ``config.json`` that fixes its settings."""
+
+
+def check_policy_spaces(model: Any, policy: str) -> int:
+    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K``
+    numbers, :func:`~auv_formation_env.env_core.obs_slots`);
+    ``ValueError`` naming both shapes if the policy was not trained on this environment."""
+    obs = tuple(getattr(getattr(model, "observation_space", None), "shape", None) or ())
+    act = tuple(getattr(getattr(model, "action_space", None), "shape", None) or ())
+    slots = obs_slots(obs[0]) if len(obs) == 1 else None
+    if slots is None or act != (3,):
+        raise ValueError(
+            f"policy {policy!r} was not trained on this environment: it observes shape {obs} "
+            f"and acts with shape {act}; the environment observes ({OWN} + {SLOT} K,) with K >= 1 "
+            "neighbour slots and acts with (3,)"
+        )
+    return slots
+
+
+def policy_config_path(path: str | Path) -> Path | None:
+    """The training ``config.json`` of a learned policy: beside it (``out/model.zip``), one
+    level up (``out/checkpoints/*.zip``), or inside an RLlib checkpoint directory; None if
+    there is none."""
+    path = Path(path)
+    if path.is_dir():
+        cands: tuple[Path, ...] = (path / "config.json",)
+    else:
+        cands = (path.parent / "config.json", path.parent.parent / "config.json")
+    return next((c for c in cands if c.is_file()), None)
+
+
+def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict[str, Any]:
+    """The env settings a learned policy acts under (:func:`env_settings`): ``residual_authority``
+    (a fraction of each channel's limit), ``control_period`` [s] and its ``reference``, read from
+    the ``config.json`` that training saved beside it (:func:`policy_config_path`).
+
+    Raises:
+        MissingPolicyConfigError: there is none (a policy copied without it would silently act
+            at the defaults), unless ``accept_defaults``: then the training defaults
+            (:class:`~baselines.config.TrainConfig`).
+    """
+    cfg = TrainConfig()
+    cand = policy_config_path(path)
+    if cand is None and not accept_defaults:
+        raise MissingPolicyConfigError(
+            f"policy {str(path)!r} has no training config.json beside it (or one level up), so "
+            "its residual authority and control period are unknown; copy its run's config.json "
+            "beside it, or pass --accept-default-settings to act at the defaults "
+            f"(residual_authority {cfg.residual_authority}, control_period "
+            f"{cfg.control_period} s)"
+        )
+    if cand is not None:
+        try:
+            cfg = TrainConfig.load(cand)
+        except (OSError, ValueError, TypeError) as exc:
+            raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+        _check_same_run(Path(path), cfg, cand)
+    return env_settings(cfg)
+
+
+def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
+    """``ValueError`` when the model ``path`` and the ``config.json`` found for it (``cand``)
+    carry different run ids: a model copied into another run's folder would act with that
+    run's settings. Models and configs without a run id (older versions) are not compared."""
+    if not path.is_file() or cfg.run_id is None:
+        return
+    try:
+        model_run = checkpoint_info(path)["run_id"]
+    except ValueError:
+        return  # unreadable: the loader says so
+    if model_run is not None and model_run != cfg.run_id:
+        raise ValueError(
+            f"policy {str(path)!r} is a model of run {model_run}, but the config.json found for "
+            f"it ({str(cand)!r}) is run {cfg.run_id}'s: its settings are not the policy's; put the "
+            "policy's own config.json beside it"
+        )
+
+
+def env_settings(cfg: TrainConfig) -> dict[str, Any]:
+    """The env settings of a training config: ``residual_authority`` (a fraction of each
+    channel's limit), ``control_period`` [s] and ``reference`` (a name of
+    :data:`baselines.config.REFERENCES`)."""
+    return {
+        "residual_authority": cfg.residual_authority,
+        "control_period": cfg.control_period,
+        "reference": cfg.reference,
+    }
 
 
 # ----------------------------------------------------------------------- training state

@@ -17,7 +17,8 @@ from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
 from baselines.config import TEST_SEED_BASE, V0_POLICY, TrainConfig  # noqa: E402
-from baselines.evaluate import evaluate, policy_env_settings  # noqa: E402
+from baselines.evaluate import evaluate  # noqa: E402
+from baselines.policy_io import policy_env_settings  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
 from baselines.train import train  # noqa: E402
 
@@ -571,8 +572,7 @@ def test_a_loaded_policy_acts_as_sb3_loads_it():
 
 
 def test_policies_that_are_pickles_or_do_not_fit_are_refused(tmp_path, capsys):
-    from baselines.evaluate import load_policy
-    from baselines.policy_io import UnsafePolicyError
+    from baselines.policy_io import UnsafePolicyError, load_policy
 
     rl = tmp_path / "rllib"
     rl.mkdir()
