@@ -26,6 +26,7 @@ from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario
 
+from . import scoring
 from .config import (
     BENCHMARK_CONTROLLERS,
     CONTROLLERS,
@@ -35,7 +36,7 @@ from .config import (
     TEST_SEED_BASE,
     fleet_scenario,
 )
-from .evaluate import evaluate
+from .ray_backend import evaluator
 from .stats import aggregate, iqm, mean_ci95, per_episode
 
 __all__ = [
@@ -65,9 +66,9 @@ class Tier:
 
     def run(self, policy: str, episodes: int, seed: int, horizon: float, run_eval=None, **kw):
         """``episodes`` episodes of ``policy`` on this tier, from ``seed`` up, ``horizon`` [s]
-        each, without traces: :func:`baselines.evaluate.evaluate`'s result (or ``run_eval``'s,
-        the same signature; ``kw`` go to it)."""
-        return (run_eval or evaluate)(
+        each, without traces: :func:`baselines.scoring.evaluate`'s result (or ``run_eval``'s,
+        the same signature, e.g. :func:`baselines.ray_backend.evaluator`'s; ``kw`` go to it)."""
+        return (run_eval or scoring.evaluate)(
             policy,
             self.scenario(),
             episodes=episodes,
@@ -133,7 +134,7 @@ def run_benchmark(
 ) -> list[dict[str, Any]]:
     """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``.
     Learned policies load without unpickling unless ``allow_pickle``, and need their training
-    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.evaluate.evaluate`)."""
+    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.scoring.evaluate`)."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; available: {sorted(SUITES)}")
     tiers, n_ep, hor = SUITES[suite]
@@ -180,19 +181,14 @@ def _run_cells(
             row = _load_cell(cell, key)
             if row is None:
                 t0 = time.perf_counter()
-                if backend == "ray":
-                    from .ray_backend import evaluate_ray as run_eval
-                else:
-                    run_eval = evaluate
                 res = tier.run(
                     pol,
                     n_ep,
                     TEST_SEED_BASE,
                     hor,
-                    run_eval,
+                    evaluator(backend, address),
                     allow_pickle=allow_pickle,
                     accept_default_settings=accept_default_settings,
-                    **({"address": address} if backend == "ray" else {}),
                 )
                 row = {
                     "tier": tname,

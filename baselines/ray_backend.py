@@ -1,5 +1,6 @@
-"""Ray backend for ``evaluate`` and ``benchmark``: one Ray task per episode (optional extra
-``distributed``: ``pip install -e '.[distributed]'``).
+"""The backends of ``evaluate`` and ``benchmark`` (:func:`evaluator`): local, all episodes in
+one batched core (:func:`baselines.scoring.evaluate`), or Ray, one Ray task per episode
+(:func:`evaluate_ray`; optional extra ``distributed``: ``pip install -e '.[distributed]'``).
 
 A formation's result does not depend on which batch it runs in (the core is bit-for-bit the same
 alone or batched), so one episode per task gives exactly the local backend's numbers for the
@@ -11,14 +12,27 @@ starts locally.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 from auv_formation_env.env_core import RandomizeSpec
 
-from .evaluate import evaluate
+from . import scoring
 from .stats import summarize_episodes
 
-__all__ = ["evaluate_ray", "init"]
+__all__ = ["evaluator", "evaluate_ray", "init"]
+
+
+def evaluator(backend: str = "local", address: str | None = None) -> Callable[..., dict[str, Any]]:
+    """The evaluation of a backend, called as :func:`baselines.scoring.evaluate` is (``policy,
+    scenario, episodes, seed``, then ``horizon``, ``randomize``, ``record``, ``allow_pickle``,
+    ``accept_default_settings`` by name): ``"ray"``: :func:`evaluate_ray` on the cluster at
+    ``address`` (None: Ray started locally); any other backend: :func:`baselines.scoring.evaluate`
+    (one batched core)."""
+    if backend == "ray":
+        return functools.partial(evaluate_ray, address=address)
+    return scoring.evaluate
 
 
 def _ray():
@@ -45,7 +59,7 @@ def init(address: str | None = None, num_cpus: int | None = None) -> None:
 
 
 def _chunk(policy, scenario, seed, count, horizon, randomize, record, trust):
-    return evaluate(
+    return scoring.evaluate(
         policy, scenario, episodes=count, seed=seed, horizon=horizon, randomize=randomize,
         record=record, **trust,
     )  # fmt: skip
@@ -64,7 +78,7 @@ def evaluate_ray(
     allow_pickle: bool = False,
     accept_default_settings: bool = False,
 ) -> dict[str, Any]:
-    """:func:`baselines.evaluate.evaluate` with one Ray task per episode (same result, with the
+    """:func:`baselines.scoring.evaluate` with one Ray task per episode (same result, with the
     same settings recorded), or per chunk of ``episodes_per_task`` episodes, batched in one
     core (less per-task overhead)."""
     import numpy as np

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from .evaluate import evaluate
+from .scoring import evaluate
 from .train import train_distribution
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario, builtin, from_dict, generate
 from baselines.config import TEST_SEED_BASE
-from baselines.evaluate import evaluate
+from baselines.scoring import evaluate
 from baselines.stats import flat_metrics, iqm
 
 POLICIES = {

@@ -15,11 +15,12 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402, F401
 from auv_formation_env import scenario as scn  # noqa: E402
 from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
+from baselines import scoring  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
 from baselines.config import TEST_SEED_BASE, V0_POLICY, TrainConfig  # noqa: E402
-from baselines.evaluate import evaluate  # noqa: E402
 from baselines.policy_io import policy_env_settings  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
+from baselines.scoring import evaluate  # noqa: E402
 from baselines.train import train  # noqa: E402
 
 
@@ -165,8 +166,7 @@ def test_held_exit_steps_match_the_kernels_count_for_a_held_error(start):
     # they were, so the kernel's own exit count after step k must equal the held count from k
     from auv_formation_env.controllers import ControllerConfig
     from auv_formation_env.core import Simulation
-    from auv_formation_env.runner import summarize
-    from baselines.evaluate import held_exit_steps
+    from auv_formation_env.runner import held_exit_steps, summarize
 
     d = scn.tomllib.loads(scn.paper().to_toml())
     d["leader"] = {"x": {"bias": 0.0}, "y": {"bias": 0.0}, "z": {"bias": 0.0}}
@@ -259,9 +259,7 @@ def test_benchmark_resumes_finished_cells(tmp_path, monkeypatch):
     def fail(*a, **k):
         raise AssertionError("recomputed a finished cell")
 
-    import baselines.benchmark as bm
-
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     rows = run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
     assert len(rows) == 2
     with pytest.raises(AssertionError, match="recomputed"):  # other settings: not reused
@@ -279,7 +277,7 @@ def test_benchmark_recomputes_a_cell_whose_tier_changed(tmp_path, monkeypatch):
     def fail(*a, **k):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     with pytest.raises(AssertionError, match="recomputed"):
         run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
 
@@ -480,8 +478,6 @@ def test_evaluate_recomputes_when_the_scenario_file_is_edited(tmp_path, capsys):
 def test_benchmark_recomputes_a_cell_when_the_policys_config_changes(tmp_path, monkeypatch):
     import shutil
 
-    import baselines.benchmark as bm
-
     pol = tmp_path / "pol"
     pol.mkdir()
     for name in ("model.zip", "config.json"):
@@ -492,7 +488,7 @@ def test_benchmark_recomputes_a_cell_when_the_policys_config_changes(tmp_path, m
     def fail(*a, **k):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     run_benchmark("quick", **kw)  # same policy, same config: the cells are reused
     cfg = json.loads((pol / "config.json").read_text())
     cfg["residual_authority"] = 0.3

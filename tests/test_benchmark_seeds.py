@@ -12,6 +12,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import baselines.benchmark as bm  # noqa: E402
+from baselines import scoring  # noqa: E402
 from baselines.config import BENCHMARK_CONTROLLERS, CONTROLLERS, V0_POLICY  # noqa: E402
 from baselines.stats import aggregate, iqm  # noqa: E402
 
@@ -126,7 +127,7 @@ def test_a_seed_group_gives_per_seed_rows_and_their_aggregate(tmp_path):
 def test_policy_threads_runs_the_policy_on_one_torch_thread_and_restores():
     import torch
 
-    from baselines.evaluate import policy_threads
+    from baselines.scoring import policy_threads
 
     old = torch.get_num_threads()
     torch.set_num_threads(2)
@@ -163,7 +164,7 @@ def test_a_policy_named_by_another_path_reuses_its_cells(tmp_path, monkeypatch):
     def fail(*a, **k):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     monkeypatch.chdir(tmp_path)
     assert not os.path.isabs("pol/model.zip")
     bm.run_benchmark("quick", policies=["pol/model.zip"], **kw)  # same file: cells reused

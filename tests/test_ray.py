@@ -8,8 +8,8 @@ ray = pytest.importorskip("ray")
 pytest.importorskip("stable_baselines3")
 
 from baselines.benchmark import run_benchmark  # noqa: E402
-from baselines.evaluate import evaluate  # noqa: E402
 from baselines.ray_backend import evaluate_ray  # noqa: E402
+from baselines.scoring import evaluate  # noqa: E402
 
 
 @pytest.fixture(scope="module")

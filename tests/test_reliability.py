@@ -36,7 +36,7 @@ def test_the_offered_record_stride_fits(monkeypatch):
 
 
 def test_evaluate_traces_that_would_not_fit_are_refused(monkeypatch):
-    from baselines.evaluate import evaluate
+    from baselines.scoring import evaluate
 
     monkeypatch.setattr(runner, "available_memory", lambda: 1000)
     with pytest.raises(runner.MemoryBudgetError, match="--no-plots"):
