@@ -80,42 +80,85 @@ def test_randomize_spec_is_importable_from_the_top_level():
     assert again is RandomizeSpec
 
 
-def _import_graph(pkg: str) -> dict[str, set[str]]:
-    """Module -> the package's modules it imports (any import statement: module level,
-    function level or under TYPE_CHECKING), from the sources."""
-    import ast
-    from pathlib import Path
+#: The folders whose modules the import graph covers: the two packages, and the benchmark
+#: scripts (not a package: they import each other by bare name, ``from toolchain import Busy``).
+GRAPH_ROOTS = ("auv_formation_env", "baselines", "benchmarks")
 
-    root = Path(__file__).resolve().parents[1] / pkg
-    mods = {f.stem for f in root.glob("*.py")}
+
+def _import_graph(roots: tuple[str, ...] = GRAPH_ROOTS) -> dict[str, set[str]]:
+    """Module (``root.name``) -> the modules of ``roots`` it imports (any import statement:
+    module level, function level or under TYPE_CHECKING), from the sources. Importing a
+    package itself (``import auv_formation_env``) is no edge; ``importlib`` calls are not
+    seen."""
+    import ast
+
+    mods = {f"{r}.{f.stem}" for r in roots for f in (ROOT / r).glob("*.py")}
     graph: dict[str, set[str]] = {}
-    for f in root.glob("*.py"):
-        deps: set[str] = set()
-        for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                if node.level == 1:
-                    deps |= (
-                        {node.module.split(".")[0]} if node.module else {a.name for a in node.names}
-                    )
-                elif node.module and node.module.split(".")[0] == pkg:
-                    parts = node.module.split(".")
-                    deps |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
-            elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith(pkg + ".")}
-        graph[f.stem] = {d for d in deps if d in mods and d != f.stem}
+    for r in roots:
+        for f in (ROOT / r).glob("*.py"):
+            deps: set[str] = set()
+            for node in ast.walk(ast.parse(f.read_text())):
+                if isinstance(node, ast.ImportFrom):
+                    if node.level == 1:  # relative, within the package
+                        if node.module:
+                            deps.add(f"{r}.{node.module.split('.')[0]}")
+                        else:
+                            deps |= {f"{r}.{a.name}" for a in node.names}
+                    elif node.module:
+                        parts = node.module.split(".")
+                        if len(parts) > 1:
+                            deps.add(".".join(parts[:2]))
+                        else:
+                            deps |= {f"{parts[0]}.{a.name}" for a in node.names}
+                            deps.add(f"{r}.{parts[0]}")  # a script's sibling, by bare name
+                elif isinstance(node, ast.Import):
+                    for a in node.names:
+                        parts = a.name.split(".")
+                        deps.add(".".join(parts[:2]) if len(parts) > 1 else f"{r}.{parts[0]}")
+            me = f"{r}.{f.stem}"
+            graph[me] = {d for d in deps if d in mods and d != me}
     return graph
 
 
-def test_the_package_has_no_import_circle():
-    """No module of auv_formation_env reaches itself through the package's imports (issue 26):
-    the physics phases do not import the metrics, the metrics do not import the core."""
-    graph = _import_graph("auv_formation_env")
+def _circle(graph: dict[str, set[str]], start: str) -> list[str] | None:
+    """An import path from ``start`` back to itself (None if there is none)."""
+    todo, seen = [(m, [start, m]) for m in sorted(graph[start])], set()
+    while todo:
+        m, path = todo.pop()
+        if m == start:
+            return path
+        if m not in seen:
+            seen.add(m)
+            todo.extend((d, [*path, d]) for d in sorted(graph[m]))
+    return None
+
+
+def test_the_import_graph_sees_every_kind_of_import():
+    """The graph holds module-level, function-level, relative and sibling-script imports, so
+    the circle test below is not vacuous."""
+    graph = _import_graph()
+    assert "auv_formation_env.env_core" in graph["baselines.scoring"]  # module level
+    assert "baselines.scoring" in graph["baselines.ray_backend"]  # from . import scoring
+    assert "baselines.rllib_ppo" in graph["baselines.policy_io"]  # function level
+    assert "baselines.train" in graph["baselines.digest"]  # function level, relative
+    assert "benchmarks.toolchain" in graph["benchmarks.engine"]  # a sibling script
+    assert "baselines.benchmark" in graph["benchmarks.stability"]  # from baselines import ...
+
+
+def test_the_project_has_no_import_circle():
+    """No module of auv_formation_env, baselines or benchmarks/ reaches itself through the
+    project's imports, function-level ones included (issue 26): the physics phases do not
+    import the metrics, the metrics do not import the core, evaluate's command line and
+    the Ray backend do not import each other; and imports flow one way: the library never
+    imports the baselines (the console script reaches them by importlib only), neither
+    imports the benchmark scripts."""
+    graph = _import_graph()
     for start in graph:
-        seen, todo = set(), list(graph[start])
-        while todo:
-            m = todo.pop()
-            assert m != start, f"import circle through {start}"
-            if m not in seen:
-                seen.add(m)
-                todo.extend(graph[m])
-    assert "metrics" not in graph["communication"] and "core" not in graph["metrics"]
+        path = _circle(graph, start)
+        assert path is None, "import circle: " + " -> ".join(path)
+    assert "auv_formation_env.metrics" not in graph["auv_formation_env.communication"]
+    assert "auv_formation_env.core" not in graph["auv_formation_env.metrics"]
+    for mod, deps in graph.items():
+        root = mod.split(".")[0]
+        wrong = {d for d in deps if GRAPH_ROOTS.index(d.split(".")[0]) > GRAPH_ROOTS.index(root)}
+        assert not wrong, f"{mod} imports {sorted(wrong)}, which sit above it"
