@@ -15,7 +15,7 @@ _PATH = Path(__file__).parents[1] / "benchmarks" / "guard_scenarios.py"
 
 @pytest.fixture(scope="module")
 def scenarios():
-    pytest.importorskip("stable_baselines3")  # the script imports baselines.evaluate
+    pytest.importorskip("stable_baselines3")  # the script imports baselines.scoring
     spec = importlib.util.spec_from_file_location("guard_scenarios", _PATH)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
