@@ -26,46 +26,27 @@ from auv_formation_env import atomic
 from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario
 
-from .config import TEST_SEED_BASE, fleet_scenario
-from .evaluate import evaluate
+from . import scoring
+from .config import (
+    BENCHMARK_CONTROLLERS,
+    CONTROLLERS,
+    GAP_BOUND,
+    GAP_REFERENCE,
+    SHIPPED_GROUP,
+    TEST_SEED_BASE,
+    fleet_scenario,
+)
+from .ray_backend import evaluator
+from .stats import aggregate, iqm, mean_ci95, per_episode
 
 __all__ = [
     "Tier",
     "SUITES",
-    "SHIPPED_POLICY",
-    "SHIPPED_POLICY_A03",
-    "SHIPPED_GROUP",
     "expand_policies",
     "gap_closed",
     "run_benchmark",
     "main",
 ]
-
-SHIPPED_POLICY = Path(__file__).parent / "policies" / "ppo_residual" / "model.zip"
-#: The second shipped policy: the same command with ``--residual-authority 0.3`` (more authority,
-#: more robust with long delays and strong currents, 1-5 % worse on the paper and loss tiers).
-SHIPPED_POLICY_A03 = Path(__file__).parent / "policies" / "ppo_residual_a03" / "model.zip"
-#: The shipped residual policy of v1: PPO with parameter sharing trained on the guarded
-#: reference with the IAE-integrand reward term (``--reward-abs 1``), one directory
-#: ``seed_K/`` per training seed (each with ``model.zip`` and the ``config.json`` of its
-#: documented command). The benchmark scores each seed and their aggregate. (The two policies
-#: above were trained on the paper's controller, before v1, and ``policies/ppo_guarded`` on
-#: the guarded reference with the envs' reward; they are scored only when named with
-#: ``--policy``.)
-SHIPPED_GROUP = Path(__file__).parent / "policies" / "ppo_guarded_iae"
-#: The reference rows of every suite: the paper's controller, the guarded reference RL rides
-#: on, and the guarded controller with true neighbour states (the bound of what better
-#: information can give).
-CONTROLLER_POLICIES = ("reference", "ppc-guarded", "ppc-guarded-oracle")
-LABELS = {
-    "reference": "PPC + RSIOP (paper)",
-    "ppc-rsiop": "PPC + RSIOP (paper)",
-    "ppc-guarded": "PPC + RSIOP (guarded)",
-    "ppc-guarded-oracle": "PPC + oracle (bound)",
-    "ppc-oracle": "PPC (paper) + oracle",
-    "backstepping": "backstepping + delayed",
-    "ppc-delayed": "PPC + delayed",
-}
 
 #: Metrics with bootstrap aggregates (mean, median, IQM and their 95 % intervals) per cell.
 AGGREGATED = ("iae_total", "iae_held_total", "funnel_exit_steps_held", "inside_funnel", "success")
@@ -85,9 +66,9 @@ class Tier:
 
     def run(self, policy: str, episodes: int, seed: int, horizon: float, run_eval=None, **kw):
         """``episodes`` episodes of ``policy`` on this tier, from ``seed`` up, ``horizon`` [s]
-        each, without traces: :func:`baselines.evaluate.evaluate`'s result (or ``run_eval``'s,
-        the same signature; ``kw`` go to it)."""
-        return (run_eval or evaluate)(
+        each, without traces: :func:`baselines.scoring.evaluate`'s result (or ``run_eval``'s,
+        the same signature, e.g. :func:`baselines.ray_backend.evaluator`'s; ``kw`` go to it)."""
+        return (run_eval or scoring.evaluate)(
             policy,
             self.scenario(),
             episodes=episodes,
@@ -153,14 +134,14 @@ def run_benchmark(
 ) -> list[dict[str, Any]]:
     """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``.
     Learned policies load without unpickling unless ``allow_pickle``, and need their training
-    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.evaluate.evaluate`)."""
+    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.scoring.evaluate`)."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; available: {sorted(SUITES)}")
     tiers, n_ep, hor = SUITES[suite]
     n_ep = n_ep if episodes is None else int(episodes)
     hor = hor if horizon is None else float(horizon)
     if policies is None:
-        policies = list(CONTROLLER_POLICIES)
+        policies = list(BENCHMARK_CONTROLLERS)
         if _seed_models(SHIPPED_GROUP):
             policies.append(str(SHIPPED_GROUP))
     expand_policies(policies)  # refuses what is neither a controller, a .zip nor a seed group
@@ -200,27 +181,22 @@ def _run_cells(
             row = _load_cell(cell, key)
             if row is None:
                 t0 = time.perf_counter()
-                if backend == "ray":
-                    from .ray_backend import evaluate_ray as run_eval
-                else:
-                    run_eval = evaluate
                 res = tier.run(
                     pol,
                     n_ep,
                     TEST_SEED_BASE,
                     hor,
-                    run_eval,
+                    evaluator(backend, address),
                     allow_pickle=allow_pickle,
                     accept_default_settings=accept_default_settings,
-                    **({"address": address} if backend == "ray" else {}),
                 )
                 row = {
                     "tier": tname,
                     "policy": label,
                     "summary": _with_aggregates(res),
                     "episodes": n_ep,
-                    "training_seeds": 0 if pol in LABELS else 1,
-                    "per_episode": {k: _per_episode(res, k) for k in res["summary"]},
+                    "training_seeds": 0 if pol in CONTROLLERS else 1,
+                    "per_episode": {k: per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
@@ -262,24 +238,22 @@ def _seed_models(path: Path) -> list[Path]:
 def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
     """``(policy, row label, seed group or None)`` for each benchmark row that is run.
 
-    A policy is a reference controller's name (:data:`LABELS`), a learned policy's ``.zip``, or
-    a *seed group*: a directory of ``seed_K/model.zip`` (one training seed each), which gives
-    one row per seed ("residual RL: NAME seed_K") and, for two or more seeds, an aggregate row
-    over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
+    A policy is a reference controller's name (:data:`baselines.config.CONTROLLERS`), a learned
+    policy's ``.zip``, or a *seed group*: a directory of ``seed_K/model.zip`` (one training seed
+    each), which gives one row per seed ("residual RL: NAME seed_K") and, for two or more seeds,
+    an aggregate row over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
     """
-    from .evaluate import CONTROLLERS
-
     out: list[tuple[str, str, str | None]] = []
     for pol in policies:
         path = Path(pol)
-        if pol in LABELS or pol in CONTROLLERS:
-            out.append((pol, LABELS.get(pol, pol), None))
+        if pol in CONTROLLERS:
+            out.append((pol, CONTROLLERS[pol].label, None))
         elif path.is_dir():
             models = _seed_models(path)
             if not models:
                 raise ValueError(
                     f"policy directory {pol} holds no seed_*/model.zip; a policy is a "
-                    f"controller ({', '.join(sorted(LABELS))}), a .zip file, or a directory "
+                    f"controller ({', '.join(sorted(CONTROLLERS))}), a .zip file, or a directory "
                     "of seed_K/model.zip"
                 )
             for m in models:
@@ -290,7 +264,7 @@ def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
             out.append((pol, "residual RL: " + name, None))
         else:
             raise ValueError(
-                f"policy {pol!r} is not a controller ({', '.join(sorted(LABELS))}), an "
+                f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), an "
                 "existing .zip file, or a directory of seed_K/model.zip"
             )
     labels = [label for _, label, _ in out]
@@ -307,9 +281,6 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
     stratified-bootstrap intervals of the ``(episodes, seeds)`` matrix (strata = seeds,
     :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
     highest per-seed mean and IQM."""
-    from .evaluate import _ci95
-    from .stats import iqm
-
     n_ep = {m["episodes"] for m in members}
     if len(n_ep) != 1:
         raise ValueError(f"the seeds of {group} ran different episode counts {sorted(n_ep)}")
@@ -318,7 +289,7 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
     spread: dict[str, dict[str, list[float]]] = {}
     for k in keys:
         mat = np.array([m["per_episode"][k] for m in members], dtype=float).T  # (episodes, seeds)
-        summary[k] = {"mean": float(mat.mean()), "ci95": _ci95(mat.ravel())}
+        summary[k] = {"mean": float(mat.mean()), "ci95": mean_ci95(mat.ravel())}
         if k in AGGREGATED:
             summary[k].update(_aggregate_fields(mat))
             means = mat.mean(axis=0)
@@ -348,7 +319,8 @@ def gap_closed(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> li
     out = []
     for tier in dict.fromkeys(r["tier"] for r in rows):
         here = {r["policy"]: r for r in rows if r["tier"] == tier}
-        ref, bound = here.get(LABELS["ppc-guarded"]), here.get(LABELS["ppc-guarded-oracle"])
+        ref = here.get(CONTROLLERS[GAP_REFERENCE].label)
+        bound = here.get(CONTROLLERS[GAP_BOUND].label)
         if ref is None or bound is None:
             continue
         g, o = ref["summary"][metric]["iqm"], bound["summary"][metric]["iqm"]
@@ -372,12 +344,6 @@ def gap_closed(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> li
     return out
 
 
-def _per_episode(res: dict[str, Any], key: str) -> list[float]:
-    from .evaluate import _flat
-
-    return [float(_flat(m)[key]) for m in res["episodes"]]
-
-
 def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
     """The evaluation's summary (``mean``, ``ci95`` half-width per metric) plus, for
     :data:`AGGREGATED`, ``median``, ``iqm`` and their 95 % stratified-bootstrap intervals
@@ -385,29 +351,25 @@ def _with_aggregates(res: dict[str, Any]) -> dict[str, Any]:
 
     out = {k: dict(v) for k, v in res["summary"].items()}
     for key in AGGREGATED:
-        out[key].update(_aggregate_fields(np.array(_per_episode(res, key))))
+        out[key].update(_aggregate_fields(np.array(per_episode(res, key))))
     return out
 
 
-def _summary_from_episodes(per_episode: dict[str, list[float]]) -> dict[str, Any]:
+def _summary_from_episodes(values: dict[str, list[float]]) -> dict[str, Any]:
     """A cell's summary rebuilt from its per-episode values: what :func:`_with_aggregates`
     gives for the same episodes (a cached cell is checked against it)."""
-    from .evaluate import _ci95
-
     out: dict[str, Any] = {}
-    for k, v in per_episode.items():
+    for k, v in values.items():
         arr = np.asarray(v, dtype=float)
-        out[k] = {"mean": float(np.mean(arr)), "ci95": _ci95(arr)}
+        out[k] = {"mean": float(np.mean(arr)), "ci95": mean_ci95(arr)}
     for key in AGGREGATED:
-        out[key].update(_aggregate_fields(np.asarray(per_episode[key], dtype=float)))
+        out[key].update(_aggregate_fields(np.asarray(values[key], dtype=float)))
     return out
 
 
 def _aggregate_fields(scores: np.ndarray) -> dict[str, Any]:
     """``median``, ``iqm`` and the 95 % intervals ``mean_ci95``, ``median_ci95``, ``iqm_ci95``
     of ``scores`` (``(runs,)`` or ``(runs, strata)``, :func:`baselines.stats.aggregate`)."""
-    from .stats import aggregate
-
     agg = aggregate(scores)
     return {
         "median": agg["median"]["value"],
@@ -430,7 +392,7 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
     whole definition and its scenario's content, the policy (a file and its training config by
     digest), the episodes, seeds, horizon and the code."""
     from .digest import code_digest, policy_digest, scenario_digest
-    from .evaluate import CONTROLLERS, policy_config_path
+    from .policy_io import policy_config_path
 
     config = None if policy in CONTROLLERS else policy_config_path(policy)
     pol = policy_digest(policy, config)
@@ -610,8 +572,7 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
 def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
     from auv_formation_env.cli import HelpFormatter
 
-    from .evaluate import add_policy_flags
-    from .policy_io import PICKLE_WARNING
+    from .policy_io import PICKLE_WARNING, add_policy_flags
 
     p = argparse.ArgumentParser(
         prog=prog,
@@ -668,7 +629,7 @@ def main(argv=None, prog: str = "benchmark") -> int:
     args = build_parser(prog).parse_args(argv)
     policies = None
     if args.policy:  # the reference rows, then the named policies (each once)
-        policies = list(dict.fromkeys([*CONTROLLER_POLICIES, *args.policy]))
+        policies = list(dict.fromkeys([*BENCHMARK_CONTROLLERS, *args.policy]))
     run_benchmark(
         args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address,
         allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings,

@@ -15,10 +15,12 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402, F401
 from auv_formation_env import scenario as scn  # noqa: E402
 from auv_formation_env.cli import main as cli  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
+from baselines import scoring  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
-from baselines.config import TEST_SEED_BASE, TrainConfig  # noqa: E402
-from baselines.evaluate import evaluate, policy_env_settings  # noqa: E402
+from baselines.config import TEST_SEED_BASE, V0_POLICY, TrainConfig  # noqa: E402
+from baselines.policy_io import policy_env_settings  # noqa: E402
 from baselines.sb3_vec_env import FormationSB3VecEnv  # noqa: E402
+from baselines.scoring import evaluate  # noqa: E402
 from baselines.train import train  # noqa: E402
 
 
@@ -164,8 +166,7 @@ def test_held_exit_steps_match_the_kernels_count_for_a_held_error(start):
     # they were, so the kernel's own exit count after step k must equal the held count from k
     from auv_formation_env.controllers import ControllerConfig
     from auv_formation_env.core import Simulation
-    from auv_formation_env.runner import summarize
-    from baselines.evaluate import held_exit_steps
+    from auv_formation_env.runner import held_exit_steps, summarize
 
     d = scn.tomllib.loads(scn.paper().to_toml())
     d["leader"] = {"x": {"bias": 0.0}, "y": {"bias": 0.0}, "z": {"bias": 0.0}}
@@ -258,9 +259,7 @@ def test_benchmark_resumes_finished_cells(tmp_path, monkeypatch):
     def fail(*a, **k):
         raise AssertionError("recomputed a finished cell")
 
-    import baselines.benchmark as bm
-
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     rows = run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
     assert len(rows) == 2
     with pytest.raises(AssertionError, match="recomputed"):  # other settings: not reused
@@ -278,7 +277,7 @@ def test_benchmark_recomputes_a_cell_whose_tier_changed(tmp_path, monkeypatch):
     def fail(*a, **k):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     with pytest.raises(AssertionError, match="recomputed"):
         run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
 
@@ -329,8 +328,8 @@ def test_profile_training_reports_the_environment_share(capsys):
     assert env_ms * calls == pytest.approx(1e3 * env_s, abs=0.05 * calls + 50)
     assert (env_ms + sb3_ms) * calls == pytest.approx(1e3 * total, abs=0.01 * calls + 50)
     assert "per VecEnv step (128 transitions)" in out
-    # the shipped policy's own settings, not the dataclass defaults
-    shipped = json.loads(profile_training.SHIPPED_CONFIG.read_text())
+    # the v0 policy's own settings, not the dataclass defaults
+    shipped = json.loads(profile_training.V0_CONFIG.read_text())
     assert f"'n_epochs': {shipped['n_epochs']}" in out
     assert f"'num_formations': {shipped['num_formations']}" in out
 
@@ -352,9 +351,9 @@ def test_profile_training_takes_any_ppo_config(tmp_path, capsys):
 
 
 def test_both_shipped_policies_load_and_act_with_their_own_authority():
-    from baselines.benchmark import SHIPPED_POLICY, SHIPPED_POLICY_A03
+    from baselines.config import V0_POLICY_A03
 
-    want = {SHIPPED_POLICY: 0.2, SHIPPED_POLICY_A03: 0.3}
+    want = {V0_POLICY: 0.2, V0_POLICY_A03: 0.3}
     iae = {}
     for path, authority in want.items():
         assert path.exists(), path
@@ -370,7 +369,7 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
         # each differs from the reference: the residual acts
         ref = evaluate("reference", "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert iae[path] != ref["episodes"][0]["iae"]
-    assert iae[SHIPPED_POLICY] != iae[SHIPPED_POLICY_A03]
+    assert iae[V0_POLICY] != iae[V0_POLICY_A03]
 
 
 def _tiny(out, **kw) -> TrainConfig:
@@ -385,7 +384,7 @@ def _tiny(out, **kw) -> TrainConfig:
 def test_a_run_owns_its_directory_and_auto_resume_skips_another_runs_checkpoints(tmp_path):
     import shutil
 
-    from baselines.train import RunDirectoryError, checkpoint_info
+    from baselines.rundir import RunDirectoryError, checkpoint_info
 
     a, b = tmp_path / "a", tmp_path / "b"
     train(_tiny(a, steps=512), progress=False)
@@ -479,19 +478,17 @@ def test_evaluate_recomputes_when_the_scenario_file_is_edited(tmp_path, capsys):
 def test_benchmark_recomputes_a_cell_when_the_policys_config_changes(tmp_path, monkeypatch):
     import shutil
 
-    import baselines.benchmark as bm
-
     pol = tmp_path / "pol"
     pol.mkdir()
     for name in ("model.zip", "config.json"):
-        shutil.copy(bm.SHIPPED_POLICY.parent / name, pol / name)
+        shutil.copy(V0_POLICY.parent / name, pol / name)
     kw = dict(policies=[str(pol / "model.zip")], out=tmp_path / "b", episodes=1, horizon=1.0)
     run_benchmark("quick", **kw)
 
     def fail(*a, **k):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(bm, "evaluate", fail)
+    monkeypatch.setattr(scoring, "evaluate", fail)
     run_benchmark("quick", **kw)  # same policy, same config: the cells are reused
     cfg = json.loads((pol / "config.json").read_text())
     cfg["residual_authority"] = 0.3
@@ -521,8 +518,6 @@ def _crafted_policy(tmp_path, **entries):
     import shutil
     import zipfile
 
-    from baselines.benchmark import SHIPPED_POLICY
-
     marker = tmp_path / "code_ran"
 
     class Payload:
@@ -532,9 +527,9 @@ def _crafted_policy(tmp_path, **entries):
     blob = base64.b64encode(pickle.dumps(Payload())).decode()
     pol = tmp_path / "crafted"
     pol.mkdir(exist_ok=True)
-    shutil.copy(SHIPPED_POLICY.parent / "config.json", pol / "config.json")
+    shutil.copy(V0_POLICY.parent / "config.json", pol / "config.json")
     buf = io.BytesIO()
-    with zipfile.ZipFile(SHIPPED_POLICY) as zin, zipfile.ZipFile(buf, "w") as zout:
+    with zipfile.ZipFile(V0_POLICY) as zin, zipfile.ZipFile(buf, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "data":
@@ -564,18 +559,16 @@ def test_a_crafted_policy_file_does_not_run_its_code(tmp_path, capsys):
 
 
 def test_a_loaded_policy_acts_as_sb3_loads_it():
-    from baselines.benchmark import SHIPPED_POLICY
     from baselines.policy_io import load_sb3
 
     obs = np.random.default_rng(0).uniform(-3, 3, (64, 40)).astype(np.float32)
-    a = PPO.load(SHIPPED_POLICY, device="cpu").predict(obs, deterministic=True)[0]
-    b = load_sb3(SHIPPED_POLICY).predict(obs, deterministic=True)[0]
+    a = PPO.load(V0_POLICY, device="cpu").predict(obs, deterministic=True)[0]
+    b = load_sb3(V0_POLICY).predict(obs, deterministic=True)[0]
     np.testing.assert_array_equal(a, b)
 
 
 def test_policies_that_are_pickles_or_do_not_fit_are_refused(tmp_path, capsys):
-    from baselines.evaluate import load_policy
-    from baselines.policy_io import UnsafePolicyError
+    from baselines.policy_io import UnsafePolicyError, load_policy
 
     rl = tmp_path / "rllib"
     rl.mkdir()
@@ -793,7 +786,7 @@ def test_benchmark_figure_takes_an_interval_that_misses_its_estimate(tmp_path):
 def test_overwrite_deletes_only_what_a_run_wrote(tmp_path):
     """Issue 27, item 3: --overwrite on a folder holding no run deleted all of checkpoints/ and
     tb/ (a user's checkpoints/resnet_epoch90.pt too)."""
-    from baselines.train import RunDirectoryError
+    from baselines.rundir import RunDirectoryError
 
     out = tmp_path / "run"
     (out / "checkpoints").mkdir(parents=True)
@@ -828,7 +821,7 @@ def test_one_training_per_run_folder(tmp_path):
     import subprocess
     import sys
 
-    from baselines.train import LOCK_NAME, RunDirectoryError
+    from baselines.rundir import LOCK_NAME, RunDirectoryError
 
     out = tmp_path / "run"
     out.mkdir()
@@ -850,7 +843,7 @@ def test_one_training_per_run_folder(tmp_path):
 def test_a_resume_keeps_the_runs_settings(tmp_path, capsys):
     """Issue 27, item 4: a run trained at residual authority 0.5, resumed without the flag,
     continued at 0.2 and rewrote config.json; a changed learning rate was written, not used."""
-    from baselines.train import RunDirectoryError
+    from baselines.rundir import RunDirectoryError
 
     out = tmp_path / "run"
     train(_tiny(out, residual_authority=0.5), progress=False)
