@@ -111,9 +111,6 @@ from .layout import (
     M_BAND_VEL,
     M_SETTLE_BAND,
     M_STEADY_FROM,
-    N_ACC,
-    N_FACC,
-    N_LACC,
 )
 from .metrics import (
     MetricsConfig,
@@ -123,6 +120,8 @@ from .metrics import (
 )
 from .rng import formation_keys
 from .scenario import Scenario, ScenarioError
+from .state import GROUPS as STATE_GROUPS
+from .state import ControlState, EstimatorState, LinkState, Outputs, Plant, Sizes
 from .threads import announce_compile, announce_done, call_kernel
 
 __all__ = ["Simulation", "Records", "MODES", "MetricsConfig"]
@@ -235,17 +234,11 @@ KERNEL_GROUPS = {
         "prm", "act", "lrow", "lsig", "dsig", "dscale", "gm", "osig", "leadsig", "keys", "faults",
         "lead_tab", "off_tab", "dist_tab", "ctl", "est", "mpar",
     ),
-    "plant": ("x", "x0", "u_ext", "gm_state", "status"),
-    "ctrl": ("u_ref", "g0", "g0m", "zeta0", "zeta1", "fresh", "foff", "aw"),
-    "links": (
-        "q_state", "q_send", "q_arr", "q_head", "q_cnt", "last_arr", "ge_bad", "r_state", "r_send",
-        "r_newest", "r_n", "n_state", "n_send",
-    ),
-    "est_state": ("beta", "qbeta", "p_sel"),
-    "out": (
-        "o_err", "o_seen", "o_fun", "o_w1", "o_zeta", "o_est", "o_age", "o_rel", "o_cmd", "o_app",
-        "acc", "lacc", "facc", "o_lead", "o_off",
-    ),
+    "plant": Plant.names(),
+    "ctrl": ControlState.names(),
+    "links": LinkState.names(),
+    "est_state": EstimatorState.names(),
+    "out": Outputs.names(),
     "rec": tuple("rec_" + f.name for f in fields(Records)),
     "scratch": ("work_f", "work_i"),
 }  # fmt: skip
@@ -691,18 +684,38 @@ class Simulation:
         buffer_delay: size the link buffers for delays up to this [s] (default: the scenarios'
             bounds); needed when :meth:`set_scenario` will bring longer delays.
 
-    Attributes (arrays are views of the core's state; copy before keeping):
-        state: ``(B, N, 10)`` true states ``[eta, nu]``.
-        t: current time [s]; ``k`` the step index.
-        o_err, o_seen: ``(B, N, 3)`` true and perceived formation errors (19) [m] of the last
-            step; o_est ``(B, L, 10)`` each link's estimate of its sender; o_age ``(B, L)``
-            the age of its newest message [s]; o_rel ``(B, E, 6)`` per edge ``i <- j`` of
-            the graph (``Scenario.graph.edges`` order): ``y_i - y_hat_j - d_ij`` [m] (their
-            sum over the edges into ``i`` is ``o_seen``) and ``y_hat_j_dot + d_ij_dot -
-            y_i_dot`` [m/s].
-        o_lead: ``(B, 6)`` the leader's point ``y_0`` [m] and its rate [m/s] now; o_off ``(B, E,
-            6)`` per edge the offset ``d_ij`` [m] and its rate [m/s] now (what the on-board
-            views of :mod:`~auv_formation_env.onboard` read).
+    Attributes (arrays are the simulation's own, changed in place; copy before keeping):
+        state: ``(B, N, 10)`` true states ``[eta, nu]`` (the array ``x``).
+        t: current time [s]; ``k`` the step index; ``times`` ``(B,)``, ``kb`` ``(B,)`` int
+            per formation.
+        state_groups: the mutable state, one dataclass per kernel group
+            (:mod:`auv_formation_env.state`, where each array has its shape, unit and
+            meaning); each array is also an attribute of the same name:
+            ``plant`` (x, x0, u_ext, gm_state, status), ``ctrl`` (u_ref, g0, g0m, zeta0, zeta1,
+            fresh, foff, aw), ``links`` (q_state, q_send, q_arr, q_head, q_cnt, last_arr,
+            ge_bad, r_state, r_send, r_newest, r_n, n_state, n_send), ``est_state`` (beta,
+            qbeta, p_sel) and ``out`` (o_err, o_seen, o_fun, o_w1, o_zeta, o_est, o_age, o_rel,
+            o_cmd, o_app, acc, lacc, facc, o_lead, o_off).
+
+    The arrays set up once from the scenarios (kernel groups ``topo`` and ``par``; ``E``
+    edges, ``L`` links, ``F`` faults, ``S`` terms of a packed signal, ``T`` table rows):
+
+    | array | shape | meaning |
+    |---|---|---|
+    | `edge_recv`, `edge_send` | `(E,)` | receiving and sending AUV per edge (-1: the leader) |
+    | `edge_link` | `(E,)` | the edge's link (-1: from the leader) |
+    | `auv_ptr`, `auv_edges` | `(N + 1,)`, `(E,)` | the edges into each AUV (CSR) |
+    | `link_recv`, `link_send` | `(L,)` | receiving and sending AUV of each link |
+    | `prm` | `(B, N, P_N)` | packed vehicle parameters (`dynamics.P_*`) |
+    | `act` | `(B, N, 10)` | packed actuators (`actuators.ACT_*`) |
+    | `lrow`, `lsig` | `(B, L, ...)` | packed links and their delay signals (`communication.L_*`) |
+    | `dsig`, `dscale`, `gm` | `(B, 5, S)`, `(B,)`, `(B, ...)` | currents: signals, scale, GM |
+    | `osig`, `leadsig` | `(B, E, 3, S)`, `(B, 3, S)` | offsets and leader as packed signals |
+    | `keys` | `(B,)` | the formations' random-stream keys (from the seeds) |
+    | `faults` | `(B, F, ...)` | packed faults (`faults.pack_faults`) |
+    | `lead_tab`, `off_tab`, `dist_tab` | `(T, ...)` | user functions tabulated per step |
+    | `ctl`, `est`, `mpar` | `(29,)`, `(...)`, `(...)` | packed controller, estimator, metrics |
+    | `work_f`, `work_i` | `(B, ...)` | the kernel's scratch per formation (`scratch_size`) |
     """
 
     def __init__(
@@ -816,51 +829,13 @@ class Simulation:
             )
         p = self.estimator.order
         nl = self.n_links
-        self.x = np.zeros((b, n, N_STATE))
-        self.x0 = np.zeros((b, n, N_STATE))
-        self.u_ext = np.zeros((b, n, 3))
-        self.u_ref = np.zeros((b, n, 3))
-        self.g0 = np.zeros((b, n, 3, 2))
-        self.g0m = np.zeros((b, n, 3, 2))
-        self.zeta0 = np.zeros((b, n, 3))
-        self.zeta1 = np.zeros((b, n, 3))
-        self.fresh = np.zeros((b, n))
-        self.q_state = np.zeros((b, nl, self.queue_size, N_STATE))
-        self.q_send = np.zeros((b, nl, self.queue_size))
-        self.q_arr = np.zeros((b, nl, self.queue_size))
-        self.q_head = np.zeros((b, nl), dtype=np.int64)
-        self.q_cnt = np.zeros((b, nl), dtype=np.int64)
-        self.last_arr = np.zeros((b, nl))
-        self.ge_bad = np.zeros((b, nl), dtype=np.int64)
-        self.r_state = np.zeros((b, nl, self.history_size, N_STATE))
-        self.r_send = np.zeros((b, nl, self.history_size))
-        self.r_newest = np.zeros((b, nl), dtype=np.int64)
-        self.r_n = np.zeros((b, nl), dtype=np.int64)
-        self.n_state = np.zeros((b, nl, N_STATE))
-        self.n_send = np.zeros((b, nl))
-        self.beta = np.zeros((b, nl, N_STATE, p))
-        self.qbeta = np.zeros((b, nl, N_STATE, p))
-        self.p_sel = np.full((b, nl, N_STATE), p, dtype=np.int64)  # AR order in use
-        self.gm_state = np.zeros((b, n, 5))
-        self.status = np.full(b, -1, dtype=np.int64)
-        self.foff = np.zeros((b, n, 3))
-        self.aw = np.zeros((b, n))
-        self.o_err = np.zeros((b, n, 3))
-        self.o_seen = np.zeros((b, n, 3))
-        self.o_fun = np.zeros((b, n, 3, 2))
-        self.o_w1 = np.zeros((b, n, 3))
-        self.o_zeta = np.zeros((b, n, 6))
-        self.o_est = np.zeros((b, nl, N_STATE))
-        self.o_age = np.zeros((b, nl))
-        # per edge (i <- j): y_i - y_hat_j - d_ij and y_hat_j_dot + d_ij_dot - y_i_dot
-        self.o_rel = np.zeros((b, len(self.edge_recv), 6))
-        self.o_cmd = np.zeros((b, n, 3))
-        self.o_app = np.zeros((b, n, 3))
-        self.o_lead = np.zeros((b, 6))  # the leader's point and rate now [m, m/s]
-        self.o_off = np.zeros((b, len(self.edge_recv), 6))  # d_ij and its rate per edge
-        self.acc = np.zeros((b, n, N_ACC))
-        self.lacc = np.zeros((b, nl, N_LACC))
-        self.facc = np.zeros((b, N_FACC))
+        # the mutable state: every array of the groups of auv_formation_env.state, under its
+        # field name (the same array objects as the groups')
+        sizes = Sizes(B=b, N=n, L=nl, E=self.n_edges, Q=self.queue_size, R=self.history_size, P=p)
+        self.state_groups = {name: cls.zeros(sizes) for name, cls in STATE_GROUPS.items()}
+        for group in self.state_groups.values():
+            for name in group.names():
+                setattr(self, name, getattr(group, name))
         self._no_rec = Records.empty(b, 0, n, nl)
         n_aic = p + 1 + self.estimator.aic_window if self.estimator.order_selection == "aic" else 1
         nf, ni = scratch_size(n, nl, self.n_edges, p, n_aic, self.estimator.steps)
@@ -986,49 +961,14 @@ class Simulation:
                 raise ValueError("initial_states: pitch must be inside (-pi/2, pi/2) [rad]")
         self.x[sel] = x0
         self.x0[sel] = x0
-        for arr in (
-            self.u_ext,
-            self.u_ref,
-            self.g0,
-            self.g0m,
-            self.zeta0,
-            self.zeta1,
-            self.q_state,
-            self.q_send,
-            self.q_arr,
-            self.last_arr,
-            self.gm_state,
-            self.foff,
-            self.aw,
-            self.acc,
-            self.lacc,
-            self.facc,
-            self.o_err,
-            self.o_seen,
-            self.o_fun,
-            self.o_w1,
-            self.o_zeta,
-            self.o_est,
-            self.o_age,
-            self.o_rel,
-            self.o_cmd,
-            self.o_app,
-            self.o_lead,
-            self.o_off,
-        ):
-            arr[sel] = 0.0
-        for arr in (self.q_head, self.q_cnt, self.ge_bad):
-            arr[sel] = 0
-        self.status[sel] = -1
+        for group in self.state_groups.values():
+            group.clear(sel)  # each array's reset value (auv_formation_env.state)
         # "last time outside the band": -dt means never (settling time 0)
         self.acc[sel, :, A_LASTV : A_LASTV + 3] = -self.dt
         self.lacc[sel, :, LK_SETP] = -self.dt
         self.lacc[sel, :, LK_SETV] = -self.dt
-        self.fresh[sel] = -1.0
-        self.last_arr[sel] = -np.inf
         self._fill_history(sel)
         self.beta[sel] = self.estimator.prior_coefficients()
-        self.qbeta[sel] = 0.0
         self.p_sel[sel] = self.estimator.order
         # Gauss-Markov currents start in their stationary distribution.
         for bb in sel:
