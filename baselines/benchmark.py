@@ -131,10 +131,13 @@ def run_benchmark(
     address: str | None = None,
     allow_pickle: bool = False,
     accept_default_settings: bool = False,
+    controller_args: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``.
     Learned policies load without unpickling unless ``allow_pickle``, and need their training
-    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.scoring.evaluate`)."""
+    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.scoring.evaluate`);
+    Python controllers (``package.module:Class``) are built with ``controller_args`` (a TOML
+    or JSON file), run on the local backend only."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; available: {sorted(SUITES)}")
     tiers, n_ep, hor = SUITES[suite]
@@ -144,13 +147,22 @@ def run_benchmark(
         policies = list(BENCHMARK_CONTROLLERS)
         if _seed_models(SHIPPED_GROUP):
             policies.append(str(SHIPPED_GROUP))
-    expand_policies(policies)  # refuses what is neither a controller, a .zip nor a seed group
+    # refuses what is neither a controller, a Python controller, a .zip nor a seed group
+    expanded = expand_policies(policies, controller_args)
+    python = [p for p, _, _ in expanded if scoring.is_python_controller(p)]
+    if python and backend != "local":
+        raise ValueError(
+            f"Python controllers ({', '.join(python)}) run on the local backend only: their "
+            "module is imported from this process's folder"
+        )
+    if controller_args is not None and not python:
+        raise ValueError("controller_args is for Python controllers (package.module:Class)")
     out = Path(out)
     t_start = time.perf_counter()
     with atomic.OutputSet(out, "benchmark", LEGACY_FILES) as oset:  # --out writable: now
         rows = _run_cells(
             suite, tiers, policies, out, n_ep, hor, backend, address, allow_pickle,
-            accept_default_settings,
+            accept_default_settings, controller_args,
         )  # fmt: skip
         _write(rows, oset.staging, suite, hor)
         oset.commit()
@@ -167,35 +179,38 @@ LEGACY_FILES = ("table.md", "results.csv", "results.json", "iae.png")
 
 def _run_cells(
     suite, tiers, policies, out, n_ep, hor, backend, address, allow_pickle,
-    accept_default_settings,
+    accept_default_settings, controller_args=None,
 ) -> list[dict[str, Any]]:  # fmt: skip
     """Every (tier, policy) cell, from ``out/cells`` when finished before."""
     rows = []
     for tname in tiers:
         tier = TIERS[tname]
         groups: dict[str, list[dict[str, Any]]] = {}
-        for pol, label, group in expand_policies(policies):
-            key = _cell_key(suite, tier, pol, n_ep, hor)
+        for pol, label, group in expand_policies(policies, controller_args):
+            python = scoring.is_python_controller(pol)
+            key = _cell_key(suite, tier, pol, n_ep, hor, controller_args if python else None)
             key["accept_default_settings"] = bool(accept_default_settings)
             cell = out / "cells" / f"{tname}__{key['id']}.json"
             row = _load_cell(cell, key)
             if row is None:
                 t0 = time.perf_counter()
+                trust = dict(
+                    allow_pickle=allow_pickle, accept_default_settings=accept_default_settings
+                )
                 res = tier.run(
                     pol,
                     n_ep,
                     TEST_SEED_BASE,
                     hor,
                     evaluator(backend, address),
-                    allow_pickle=allow_pickle,
-                    accept_default_settings=accept_default_settings,
+                    **(dict(controller_args=controller_args) if python else trust),
                 )
                 row = {
                     "tier": tname,
                     "policy": label,
                     "summary": _with_aggregates(res),
                     "episodes": n_ep,
-                    "training_seeds": 0 if pol in CONTROLLERS else 1,
+                    "training_seeds": 0 if pol in CONTROLLERS or python else 1,
                     "per_episode": {k: per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
                 }
@@ -235,11 +250,15 @@ def _seed_models(path: Path) -> list[Path]:
     return sorted(path.glob("seed_*/model.zip"), key=order)
 
 
-def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
+def expand_policies(
+    policies: list[str], controller_args: str | Path | None = None
+) -> list[tuple[str, str, str | None]]:
     """``(policy, row label, seed group or None)`` for each benchmark row that is run.
 
-    A policy is a reference controller's name (:data:`baselines.config.CONTROLLERS`), a learned
-    policy's ``.zip``, or a *seed group*: a directory of ``seed_K/model.zip`` (one training seed
+    A policy is a reference controller's name (:data:`baselines.config.CONTROLLERS`), a Python
+    controller ``package.module:Class`` (:mod:`auv_formation_env.controller_api`, built with
+    ``controller_args``; its row is labelled with its name or class name), a learned policy's
+    ``.zip``, or a *seed group*: a directory of ``seed_K/model.zip`` (one training seed
     each), which gives one row per seed ("residual RL: NAME seed_K") and, for two or more seeds,
     an aggregate row over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
     """
@@ -248,6 +267,12 @@ def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
         path = Path(pol)
         if pol in CONTROLLERS:
             out.append((pol, CONTROLLERS[pol].label, None))
+        elif scoring.is_python_controller(pol):
+            from auv_formation_env.controller_api import controller_label, load_controller
+
+            # imported here, once, for its label: a load error stops the run before any cell
+            ctl = load_controller(pol, controller_args, search_cwd=True)
+            out.append((pol, controller_label(ctl), None))
         elif path.is_dir():
             models = _seed_models(path)
             if not models:
@@ -264,8 +289,9 @@ def expand_policies(policies: list[str]) -> list[tuple[str, str, str | None]]:
             out.append((pol, "residual RL: " + name, None))
         else:
             raise ValueError(
-                f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), an "
-                "existing .zip file, or a directory of seed_K/model.zip"
+                f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), a "
+                "Python controller package.module:Class, an existing .zip file, or a directory "
+                "of seed_K/model.zip"
             )
     labels = [label for _, label, _ in out]
     dup = sorted({x for x in labels if labels.count(x) > 1})
@@ -387,13 +413,27 @@ def _aggregate_fields(scores: np.ndarray) -> dict[str, Any]:
 CELL_METRICS = 6
 
 
-def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float) -> dict:
+def _cell_key(
+    suite: str,
+    tier: Tier,
+    policy: str,
+    episodes: int,
+    horizon: float,
+    controller_args: str | Path | None = None,
+) -> dict:
     """What a finished (tier, policy) cell depends on (:mod:`baselines.digest`): the tier's
     whole definition and its scenario's content, the policy (a file and its training config by
     digest), the episodes, seeds, horizon and the code."""
-    from .digest import code_digest, policy_digest, scenario_digest
+    from .digest import policy_digest
     from .policy_io import policy_config_path
 
+    if scoring.is_python_controller(policy):
+        from .digest import controller_digest
+
+        pol = controller_digest(policy, controller_args)
+        both = (str(pol["source_sha256"]) + str(pol["args_sha256"])).encode()
+        ident = f"{policy.replace(':', '.')}-{hashlib.sha256(both).hexdigest()[:16]}"
+        return _key(suite, tier, pol, episodes, horizon, ident)
     config = None if policy in CONTROLLERS else policy_config_path(policy)
     pol = policy_digest(policy, config)
     ident = policy
@@ -403,6 +443,12 @@ def _cell_key(suite: str, tier: Tier, policy: str, episodes: int, horizon: float
         pol = {k: v for k, v in pol.items() if k != "name"}
         both = (pol["sha256"] + str(pol["config_sha256"])).encode()
         ident = f"{Path(policy).parent.name}-{hashlib.sha256(both).hexdigest()[:16]}"
+    return _key(suite, tier, pol, episodes, horizon, ident)
+
+
+def _key(suite: str, tier: Tier, pol: dict, episodes: int, horizon: float, ident: str) -> dict:
+    from .digest import code_digest, scenario_digest
+
     return {
         "suite": suite,
         "tier": tier.name,
@@ -599,9 +645,18 @@ def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=None,
-        help="a learned policy to score beside the reference rows: a .zip, or a directory of "
-        "seed_K/model.zip (one row per seed and one over the seeds); repeatable (default: the "
-        "shipped seed group baselines/policies/ppo_guarded_iae)",
+        help="a policy to score beside the reference rows: a learned policy's .zip, a "
+        "directory of seed_K/model.zip (one row per seed and one over the seeds), or a Python "
+        "controller package.module:Class (docs/controllers.md; importing it runs its code); "
+        "repeatable (default: the shipped seed group baselines/policies/ppo_guarded_iae)",
+    )
+    p.add_argument(
+        "--controller-args",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a .toml or .json table of keyword arguments for the Python controllers' "
+        "constructors (default: none)",
     )
     p.add_argument(
         "--episodes", type=int, default=None, help="test episodes per tier (default: the suite's)"
@@ -633,6 +688,7 @@ def main(argv=None, prog: str = "benchmark") -> int:
     run_benchmark(
         args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address,
         allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings,
+        controller_args=args.controller_args,
     )  # fmt: skip
     print(f"wrote {args.out}/table.md, results.csv, results.json, iae.png")
     return 0

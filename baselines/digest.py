@@ -16,7 +16,14 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["sha256_file", "code_digest", "scenario_digest", "policy_digest", "key_digest"]
+__all__ = [
+    "sha256_file",
+    "code_digest",
+    "scenario_digest",
+    "policy_digest",
+    "controller_digest",
+    "key_digest",
+]
 
 
 def sha256_file(path: str | Path) -> str:
@@ -114,6 +121,35 @@ def policy_digest(policy: str, config: Path | None = None) -> dict[str, Any]:
         "sha256": digest,
         "config_sha256": None if config is None else sha256_file(config),
     }
+
+
+def controller_digest(spec: str, args: str | Path | dict | None = None) -> dict[str, Any]:
+    """What a Python controller's results depend on: its ``package.module:Class``, the bytes of
+    the module's source file (found without importing it, or None when it has none) and of its
+    constructor arguments (a file's bytes, or a dict's canonical JSON)."""
+    import importlib.util
+    import sys
+
+    mod = spec.split(":")[0]
+    try:
+        found = importlib.util.find_spec(mod)
+    except (ImportError, ValueError):
+        found = None
+    if found is None and "" not in sys.path:  # the command lines search the current folder
+        sys.path.insert(0, "")
+        try:
+            found = importlib.util.find_spec(mod)
+        except (ImportError, ValueError):
+            found = None
+    origin = getattr(found, "origin", None)
+    source = sha256_file(origin) if origin and Path(origin).is_file() else None
+    if args is None:
+        args_digest = None
+    elif isinstance(args, dict):
+        args_digest = hashlib.sha256(json.dumps(args, sort_keys=True).encode()).hexdigest()
+    else:
+        args_digest = sha256_file(args)
+    return {"controller": spec, "source_sha256": source, "args_sha256": args_digest}
 
 
 def key_digest(key: dict[str, Any]) -> str:

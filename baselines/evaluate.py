@@ -28,6 +28,7 @@ from auv_formation_env.cli import nonnegative_int
 from .config import CONTROLLERS
 from .policy_io import PICKLE_WARNING, add_policy_flags, policy_config_path
 from .ray_backend import evaluator
+from .scoring import is_python_controller
 from .stats import flat_metrics
 
 __all__ = ["write_results", "build_parser", "result_key", "main"]
@@ -102,8 +103,24 @@ def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         required=True,
-        help=f"a reference controller ({', '.join(sorted(CONTROLLERS))}), an SB3 model .zip "
-        "or an RLlib checkpoint directory",
+        help=f"a reference controller ({', '.join(sorted(CONTROLLERS))}), an SB3 model .zip, "
+        "an RLlib checkpoint directory, or a Python controller package.module:Class "
+        "(docs/controllers.md; imported from the current folder or the installed packages: "
+        "importing it runs its code, name only code you trust)",
+    )
+    p.add_argument(
+        "--controller-args",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a .toml or .json table of keyword arguments for a Python controller's "
+        "constructor (default: none)",
+    )
+    p.add_argument(
+        "--oracle-view",
+        action="store_true",
+        help="give a Python controller the true neighbour states in its view (an upper "
+        "bound, recorded in results.json) (default: off)",
     )
     p.add_argument(
         "--scenario",
@@ -155,9 +172,15 @@ def result_key(args: argparse.Namespace) -> dict[str, Any]:
     from .digest import code_digest, policy_digest, scenario_digest
 
     policy = str(args.policy)
-    config = None if policy in CONTROLLERS else policy_config_path(policy)
+    if is_python_controller(policy):
+        from .digest import controller_digest
+
+        pol = {**controller_digest(policy, args.controller_args), "oracle": args.oracle_view}
+    else:
+        config = None if policy in CONTROLLERS else policy_config_path(policy)
+        pol = policy_digest(policy, config)
     return {
-        "policy": policy_digest(policy, config),
+        "policy": pol,
         "scenario": {"name": str(args.scenario), "sha256": scenario_digest(args.scenario)},
         "episodes": args.episodes,
         "seed": args.seed,
@@ -198,6 +221,18 @@ def _run_main(args: argparse.Namespace, key: dict[str, Any], oset: atomic.Output
         from .train import train_distribution
 
         scenario, spec = "paper", train_distribution()
+    if is_python_controller(args.policy):
+        if args.backend != "local":
+            raise SystemExit(
+                f"evaluate: error: a Python controller ({args.policy}) runs on the local backend "
+                "only (its module is imported from this process's folder)"
+            )
+        trust = dict(controller_args=args.controller_args, oracle_view=args.oracle_view)
+    elif args.controller_args is not None or args.oracle_view:
+        raise SystemExit(
+            "evaluate: error: --controller-args and --oracle-view are for a Python controller "
+            "(--policy package.module:Class)"
+        )
     run = evaluator(args.backend, args.address)
     res = run(
         args.policy, scenario, args.episodes, args.seed, horizon=args.horizon, randomize=spec,

@@ -14,11 +14,19 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from auv_formation_env.env_core import FormationCore, RandomizeSpec
+from auv_formation_env.controller_api import (
+    ControllerDriver,
+    controller_label,
+    controller_period,
+    is_controller_spec,
+    load_controller,
+)
+from auv_formation_env.env_core import FormationCore, RandomizeSpec, resolve_scenario
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.runner import held_metrics, summarize
 
@@ -26,7 +34,7 @@ from .config import CONTROLLERS, REFERENCES, TrainConfig, controller_config
 from .policy_io import check_policy_spaces, env_settings, load_policy, policy_env_settings
 from .stats import summarize_episodes
 
-__all__ = ["evaluate", "policy_threads"]
+__all__ = ["evaluate", "is_python_controller", "policy_threads"]
 
 
 @contextmanager
@@ -49,8 +57,17 @@ def policy_threads(model: Any) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
+def is_python_controller(policy: Any) -> bool:
+    """Whether ``policy`` names (``package.module:Class``, not an existing file) or is a Python
+    controller (:mod:`auv_formation_env.controller_api`)."""
+    if isinstance(policy, str):
+        spec = policy not in CONTROLLERS and is_controller_spec(policy)
+        return spec and not Path(policy).exists()
+    return callable(getattr(policy, "act", None)) and callable(getattr(policy, "reset", None))
+
+
 def evaluate(
-    policy: str,
+    policy: Any,
     scenario: Any = "paper",
     episodes: int = 10,
     seed: int = 0,
@@ -61,8 +78,17 @@ def evaluate(
     control_period: float | None = None,
     allow_pickle: bool = False,
     accept_default_settings: bool = False,
+    controller_args: str | Path | dict | None = None,
+    oracle_view: bool = False,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
+
+    ``policy`` may also be a Python controller (:mod:`auv_formation_env.controller_api`), as an
+    object or as ``"package.module:Class"`` (imported, with ``controller_args`` for its
+    constructor: importing runs its code); it commands the forces from the on-board views at
+    its own ``period`` (``control_period`` must then be None) with the built-in estimator
+    (RSIOP) behind the views, ``oracle_view`` adding the true neighbour states, and is scored
+    on Table 4's funnel like the built-ins.
 
     A learned policy acts with the residual authority and control period it was trained with
     (:func:`baselines.policy_io.policy_env_settings`; a policy without its ``config.json`` is
@@ -88,8 +114,24 @@ def evaluate(
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     model = None
     slots = None
+    user = None
     settings = env_settings(TrainConfig())  # the training defaults
-    if policy in CONTROLLERS:
+    if (controller_args is not None or oracle_view) and not is_python_controller(policy):
+        raise ValueError("controller_args and oracle_view are for Python controllers")
+    if is_python_controller(policy):
+        user = (
+            load_controller(policy, controller_args, search_cwd=True)
+            if isinstance(policy, str)
+            else policy
+        )
+        if control_period is not None or residual_authority is not None:
+            raise ValueError(
+                f"{controller_label(user)} is a Python controller: it acts at its own period "
+                "and commands the forces (no control_period or residual_authority)"
+            )
+        control_period = controller_period(user, resolve_scenario(scenario).dt)[1]
+        ck, ek, mode = "none", "rsiop", "direct"
+    elif policy in CONTROLLERS:
         ck, ek = CONTROLLERS[policy].controller, CONTROLLERS[policy].estimator
         mode = "reference"
     else:
@@ -132,6 +174,10 @@ def evaluate(
     obs = core.reset(seeds=[seed + k for k in range(episodes)])
     if model is not None and hasattr(model, "n_auv"):
         model.n_auv = n
+    driver = None
+    if user is not None:
+        driver = ControllerDriver(user, core.sim, oracle=oracle_view)
+        driver.reset()
     returns = np.zeros(b)
     cost = np.zeros(b)
     alive = np.ones(b, dtype=bool)
@@ -140,12 +186,15 @@ def evaluate(
     traces, funnel = [], []
     with policy_threads(model):
         for _ in range(core.max_steps):
-            if model is None:
-                act = zero
+            if driver is not None:
+                r = core.step_forces(driver.act())
             else:
-                act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
-                act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
-            r = core.step(act)
+                if model is None:
+                    act = zero
+                else:
+                    act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
+                    act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
+                r = core.step(act)
             obs = r.obs
             returns += np.where(alive, r.reward.mean(axis=1), 0.0)
             cost += np.where(alive, r.info["cost"].sum(axis=1), 0.0)
@@ -174,8 +223,8 @@ def evaluate(
         m["seed"] = seed + k
         rows.append(m)
     out = {
-        "policy": str(policy),
-        "controller": ck,
+        "policy": str(policy) if driver is None else driver.label,
+        "controller": ck if driver is None else driver.describe(),
         "estimator": ek,
         "residual_authority": core.residual_authority,
         "control_period": core.control_period,

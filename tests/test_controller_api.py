@@ -389,3 +389,66 @@ def test_step_forces_writes_the_forces_unscaled():
     res = FormationCore(scenario="paper", num_envs=1)
     with pytest.raises(ValueError, match="action_mode='direct'"):
         res.step_forces(np.zeros((1, 4, 3)))
+
+
+# -------------------------------------------------------------- evaluate and benchmark
+
+
+def test_evaluate_scores_a_python_controller_like_the_built_in():
+    from baselines.scoring import evaluate
+
+    ref = evaluate("ppc-rsiop", "paper", episodes=2, horizon=20.0, record=False)
+    mine = evaluate("numpy_ppc:NumpyPPC", "paper", episodes=2, horizon=20.0, record=False)
+    for a, b in zip(ref["episodes"], mine["episodes"], strict=True):
+        for key in ("iae_held", "iae"):
+            for axis in "xyz":
+                assert b[key][axis] == pytest.approx(a[key][axis], rel=1e-6)
+        assert b["funnel_exit_steps_total"] == a["funnel_exit_steps_total"]
+    assert mine["policy"] == "NumpyPPC" and mine["controller"]["class"] == "numpy_ppc:NumpyPPC"
+    obj = evaluate(PDFormation(period=0.2), "paper", episodes=1, horizon=2.0, record=True)
+    assert obj["control_period"] == pytest.approx(0.2) and obj["traces"].shape[0] == 10
+    with pytest.raises(ValueError, match="acts at its own period"):
+        evaluate("numpy_ppc:NumpyPPC", "paper", episodes=1, horizon=1.0, control_period=0.1)
+    with pytest.raises(ValueError, match="are for Python controllers"):
+        evaluate("reference", "paper", episodes=1, horizon=1.0, oracle_view=True)
+
+
+def test_benchmark_rows_for_python_controllers(tmp_path, monkeypatch):
+    from baselines.benchmark import run_benchmark
+
+    monkeypatch.chdir(EXAMPLES)
+    out = tmp_path / "b"
+    rows = run_benchmark("quick", ["reference", "numpy_ppc:NumpyPPC"], out)
+    by = {(r["tier"], r["policy"]): r for r in rows}
+    for tier in ("paper", "loss_50"):
+        ref = by[(tier, "PPC + RSIOP (paper)")]["summary"]["iae_held_total"]["mean"]
+        mine = by[(tier, "NumpyPPC")]["summary"]["iae_held_total"]["mean"]
+        assert mine == pytest.approx(ref, rel=1e-6)
+        assert by[(tier, "NumpyPPC")]["training_seeds"] == 0
+    assert {"table.md", "results.csv", "results.json", "iae.png"} <= {p.name for p in out.iterdir()}
+    assert "| NumpyPPC |" in (out / "table.md").read_text()
+    with pytest.raises(ValueError, match="local backend only"):
+        run_benchmark("quick", ["numpy_ppc:NumpyPPC"], tmp_path / "r", backend="ray")
+    with pytest.raises(ValueError, match="controller_args is for Python controllers"):
+        run_benchmark("quick", ["reference"], tmp_path / "r", controller_args="x.toml")
+    with pytest.raises(ControllerLoadError, match="does not import"):
+        run_benchmark("quick", ["no_such_module_here:X"], tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+def test_evaluate_command_refusals(tmp_path):
+    def ev(*a):
+        return subprocess.run(
+            [sys.executable, "-m", "baselines.evaluate", "--scenario", "paper", "--episodes",
+             "1", "--horizon", "1", "--no-plots", "--out", str(tmp_path / "o"), *a],
+            capture_output=True, text=True, cwd=EXAMPLES,
+            env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+        )  # fmt: skip
+
+    r = ev("--policy", "reference", "--oracle-view")
+    assert r.returncode != 0 and "are for a Python controller" in r.stderr
+    r = ev("--policy", "numpy_ppc:NumpyPPC", "--backend", "ray")
+    assert r.returncode != 0 and "local backend only" in r.stderr
+    r = ev("--policy", "pd_formation:PDFormation")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "o" / "results.json").read_text())["policy"] == "PDFormation"
