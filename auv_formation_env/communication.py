@@ -326,7 +326,7 @@ def arrival_time(sig: np.ndarray, s: float) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core.step_formation)
+# Inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 
@@ -499,15 +499,15 @@ def deliver(
     r_send: np.ndarray,
     r_newest: np.ndarray,
     r_n: np.ndarray,
-    n_state: np.ndarray,
-    n_send: np.ndarray,
+    newest_state: np.ndarray,
+    newest_send: np.ndarray,
     lacc: np.ndarray,
 ) -> int:
     """Deliver, in send order, link ``lk``'s packets that have arrived by ``t`` [s]: each
-    becomes the newest sample ``n_state, n_send`` and enters the received history ``r_state,
-    r_send`` (ring buffers of ``R``, ``r_n`` valid, newest ``r_newest``; a sample closer than
-    ``spacing`` [s] to the one before replaces the newest). With ``smooth`` (RSIOP's pair
-    averaging) the history holds the mean of two consecutive samples at their mid time, which
+    becomes the newest sample ``newest_state, newest_send`` and enters the received history
+    ``r_state, r_send`` (ring buffers of ``R``, ``r_n`` valid, newest ``r_newest``; a sample
+    closer than ``spacing`` [s] to the one before replaces the newest). With ``smooth`` (RSIOP's
+    pair averaging) the history holds the mean of two consecutive samples at their mid time, which
     removes the sender's Nyquist ripple that an n-step trend forecast would amplify about
     ``1 + n sum beta`` times. Returns the number delivered (counted in ``LK_DELIV``)."""
     hq = q_send.shape[2]
@@ -524,16 +524,16 @@ def deliver(
                 r_n[b, lk] += 1
         s_pk = q_send[b, lk, hd]
         if smooth:
-            r_send[b, lk, nw] = 0.5 * (s_pk + n_send[b, lk])
+            r_send[b, lk, nw] = 0.5 * (s_pk + newest_send[b, lk])
             for c in range(N_STATE):
-                r_state[b, lk, nw, c] = 0.5 * (q_state[b, lk, hd, c] + n_state[b, lk, c])
+                r_state[b, lk, nw, c] = 0.5 * (q_state[b, lk, hd, c] + newest_state[b, lk, c])
         else:
             r_send[b, lk, nw] = s_pk
             for c in range(N_STATE):
                 r_state[b, lk, nw, c] = q_state[b, lk, hd, c]
-        n_send[b, lk] = s_pk
+        newest_send[b, lk] = s_pk
         for c in range(N_STATE):
-            n_state[b, lk, c] = q_state[b, lk, hd, c]
+            newest_state[b, lk, c] = q_state[b, lk, hd, c]
         q_head[b, lk] = hd + 1 if hd < hq - 1 else 0
         q_cnt[b, lk] -= 1
         lacc[b, lk, LK_DELIV] += 1.0
@@ -552,14 +552,14 @@ def prestart(
     x0: np.ndarray,
     lrow: np.ndarray,
     lsig: np.ndarray,
-    n_send: np.ndarray,
+    newest_send: np.ndarray,
 ) -> None:
     """Before link ``lk``'s first real packet, the pre-start packets (the initial state
     ``x0[b, j]``, sent at ``t - tau(t) < 0`` on the send grid) keep arriving: the newest
-    sample's send time ``n_send[b, lk]`` [s] follows them, so its age is the delay."""
-    if n_send[b, lk] < 0.0:
+    sample's send time ``newest_send[b, lk]`` [s] follows them, so its age is the delay."""
+    if newest_send[b, lk] < 0.0:
         sv = t - delay_at_rest(lrow, lsig, x0, b, lk, i, j, t)
         per_t = int(lrow[b, lk, L_PERIOD]) * dt
         sv = math.floor(sv / per_t + 1e-9) * per_t
-        if n_send[b, lk] < sv < 0.0:
-            n_send[b, lk] = sv
+        if newest_send[b, lk] < sv < 0.0:
+            newest_send[b, lk] = sv

@@ -38,7 +38,8 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 if TYPE_CHECKING:
-    from .core import Records, Simulation
+    from .core import Simulation
+    from .state import Records
 
 __all__ = [
     "Controller",

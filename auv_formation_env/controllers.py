@@ -475,13 +475,14 @@ def funnel_recovery(
 
 @nb.njit(cache=True, inline="always")
 def recovered_decay(
-    ctl: np.ndarray, foff: np.ndarray, b: int, i: int, c: int, ex: float, tf: float
+    ctl: np.ndarray, recovered_at: np.ndarray, b: int, i: int, c: int, ex: float, tf: float
 ) -> float:
     """The decay factor of (21) for channel ``c`` of AUV ``i`` under the guards: ``ex =
-    exp(-decay tf)`` until the channel's first recovery, then ``exp(-decay (tf - foff))`` with
-    ``foff (B, N, 3)`` the funnel time [s] of its last recovery (:func:`guarded_funnel`)."""
-    if foff[b, i, c] != 0.0:
-        return math.exp(-ctl[C_DECAY] * (tf - foff[b, i, c]))
+    exp(-decay tf)`` until the channel's first recovery, then ``exp(-decay (tf -
+    recovered_at))`` with ``recovered_at (B, N, 3)`` the funnel time [s] of its last recovery
+    (:func:`guarded_funnel`)."""
+    if recovered_at[b, i, c] != 0.0:
+        return math.exp(-ctl[C_DECAY] * (tf - recovered_at[b, i, c]))
     return ex
 
 
@@ -489,7 +490,7 @@ def recovered_decay(
 def guarded_funnel(
     ctl: np.ndarray,
     g0: np.ndarray,
-    foff: np.ndarray,
+    recovered_at: np.ndarray,
     b: int,
     i: int,
     c: int,
@@ -506,8 +507,8 @@ def guarded_funnel(
     ``up, lo`` of (21) (and their rates ``dup, dlo``) widened by the anti-windup ``widen`` [m]
     (:func:`antiwindup_step`), then, with recovery on, :func:`funnel_recovery` for the
     perceived error ``e`` [m]: a recovered side's initial half-width ``g0 (B, N, 3, 2)``
-    restarts from the new bound (at least ``g_inf``), ``foff[b, i, c] = tf`` restarts the decay
-    and ``info[i, INFO_REC]`` counts it. Returns ``(up, lo, dup, dlo)``."""
+    restarts from the new bound (at least ``g_inf``), ``recovered_at[b, i, c] = tf`` restarts the
+    decay and ``info[i, INFO_REC]`` counts it. Returns ``(up, lo, dup, dlo)``."""
     up += widen
     lo += widen
     if ctl[C_REC] == 1.0:
@@ -516,7 +517,7 @@ def guarded_funnel(
             ginf, s = ctl[C_GINF], ctl[C_DECAY]
             g0[b, i, c, UP] = max(n_up - widen, ginf)
             g0[b, i, c, LO] = max(n_lo - widen, ginf)
-            foff[b, i, c] = tf
+            recovered_at[b, i, c] = tf
             up = g0[b, i, c, UP] + widen
             lo = g0[b, i, c, LO] + widen
             dup = -s * (g0[b, i, c, UP] - ginf)
@@ -605,7 +606,7 @@ def control_begin(
     info: np.ndarray,
     cs: np.ndarray,
     tf: float,
-    foff: np.ndarray,
+    recovered_at: np.ndarray,
     aw: np.ndarray,
 ) -> None:
     """First part of one step of the PPC or backstepping law for AUV ``i`` of formation ``b``:
@@ -634,7 +635,8 @@ def control_begin(
             recoveries of this step (``INFO_*``).
         cs: scratch ``(>= CS_SIZE N,)``, AUV ``i`` at ``CS_SIZE i`` (layout ``CS_*``).
         tf: the funnel time [s] (``ex = exp(-decay tf)``).
-        foff: ``(B, N, 3)`` funnel time of each channel's last recovery [s] (guards; 0: none).
+        recovered_at: ``(B, N, 3)`` funnel time of each channel's last recovery [s] (guards; 0:
+            none).
         aw: ``(B, N)`` anti-windup widening of each AUV's funnel [m] (guards).
     """
     kind = ctl[C_KIND]
@@ -659,13 +661,13 @@ def control_begin(
         guard = ctl[C_GUARD] == 1.0
         widen = aw[b, i] if guard and ctl[C_AW] == 1.0 else 0.0
         for c in range(3):
-            exc = recovered_decay(ctl, foff, b, i, c, ex, tf) if guard else ex
+            exc = recovered_decay(ctl, recovered_at, b, i, c, ex, tf) if guard else ex
             up, dup = funnel_bound(g0[b, i, c, UP], ginf, s, exc)
             lo, dlo = funnel_bound(g0[b, i, c, LO], ginf, s, exc)
             ec = e[i, c]
             if guard:
                 up, lo, dup, dlo = guarded_funnel(
-                    ctl, g0, foff, b, i, c, ec, up, lo, dup, dlo, widen, tf, info
+                    ctl, g0, recovered_at, b, i, c, ec, up, lo, dup, dlo, widen, tf, info
                 )
             hi_lim = up * (1.0 - ctl[C_CLAMP])
             lo_lim = -lo * (1.0 - ctl[C_CLAMP])

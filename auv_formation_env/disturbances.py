@@ -131,7 +131,7 @@ def paper_disturbance() -> Disturbance:
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core.step_formation)
+# Inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

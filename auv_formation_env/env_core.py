@@ -29,11 +29,12 @@ import numpy as np
 from .actuators import ACT_UMAX
 from .checks import is_count, is_nonnegative, is_positive, is_seed
 from .controllers import LO, UP, ControllerConfig
-from .core import MODE_DIRECT, MODE_RESIDUAL, MODES, Simulation
+from .core import Simulation
 from .dynamics import IX_PSI, IX_THETA, IX_U, IX_V, IX_X, IX_Z, N_STATE, P_ELL
 from .estimators import EstimatorConfig
 from .faults import F_END, F_KIND, F_START, FK_NONE
 from .formation import TR_POS, TR_VEL, references
+from .kernel import MODE_DIRECT, MODE_RESIDUAL, MODES
 from .kernel_options import Held, hold
 from .layout import A_SAT
 from .randomize import (  # noqa: F401 - re-exported: the adapters' and users' import path

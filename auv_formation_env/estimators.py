@@ -457,7 +457,7 @@ def rsiop_forecast(
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core.step_formation)
+# Inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 
@@ -534,21 +534,22 @@ def resample(
 
 
 @nb.njit(cache=True, inline="always")
-def dead_reckoning(n_state: np.ndarray, b: int, lk: int, age: float, phi: np.ndarray) -> None:
-    """Constant-velocity extrapolation of link ``lk``'s newest sample ``n_state[b, lk] (10,)``
+def dead_reckoning(newest_state: np.ndarray, b: int, lk: int, age: float, phi: np.ndarray) -> None:
+    """Constant-velocity extrapolation of link ``lk``'s newest sample ``newest_state[b, lk] (10,)``
     by ``age`` [s] into ``phi[lk]``: ``eta + J(eta) nu age`` (eq. 1), ``nu`` held."""
-    th, ps = n_state[b, lk, IX_THETA], n_state[b, lk, IX_PSI]
+    th, ps = newest_state[b, lk, IX_THETA], newest_state[b, lk, IX_PSI]
     cth, sth, cps, sps = pose_trig(th, ps)
     xd, yd, zd = position_rate(
-        n_state[b, lk, IX_U], n_state[b, lk, IX_V], n_state[b, lk, IX_W], cth, sth, cps, sps
-    )
-    phi[lk, IX_X] = n_state[b, lk, IX_X] + age * xd
-    phi[lk, IX_Y] = n_state[b, lk, IX_Y] + age * yd
-    phi[lk, IX_Z] = n_state[b, lk, IX_Z] + age * zd
-    phi[lk, IX_THETA] = th + age * n_state[b, lk, IX_Q]
-    phi[lk, IX_PSI] = ps + age * n_state[b, lk, IX_R] / cth
+        newest_state[b, lk, IX_U], newest_state[b, lk, IX_V], newest_state[b, lk, IX_W],
+        cth, sth, cps, sps,
+    )  # fmt: skip
+    phi[lk, IX_X] = newest_state[b, lk, IX_X] + age * xd
+    phi[lk, IX_Y] = newest_state[b, lk, IX_Y] + age * yd
+    phi[lk, IX_Z] = newest_state[b, lk, IX_Z] + age * zd
+    phi[lk, IX_THETA] = th + age * newest_state[b, lk, IX_Q]
+    phi[lk, IX_PSI] = ps + age * newest_state[b, lk, IX_R] / cth
     for c in range(IX_U, N_STATE):
-        phi[lk, c] = n_state[b, lk, c]
+        phi[lk, c] = newest_state[b, lk, c]
 
 
 @nb.njit(cache=True, inline="always")
@@ -660,7 +661,7 @@ def estimate_link(
     age: float,
     x: np.ndarray,
     trg: np.ndarray,
-    n_state: np.ndarray,
+    newest_state: np.ndarray,
     r_state: np.ndarray,
     r_send: np.ndarray,
     r_newest: np.ndarray,
@@ -687,7 +688,7 @@ def estimate_link(
 
     * oracle: the truth ``x[b, j]`` (its cos/sin ``trg[j]``);
     * delayed (and any estimator while the newest sample is current, ``age <= 1e-12``): the
-      newest sample ``n_state[b, lk]``;
+      newest sample ``newest_state[b, lk]``;
     * dead reckoning: :func:`dead_reckoning` of the newest sample over ``age`` [s];
     * RSIOP: the received history ``r_state, r_send (B, L, R, ...)`` (ring buffers, newest
       ``r_newest``, ``r_n`` valid) resampled on the grid ``sigma = (t - s_newest) / n``
@@ -712,9 +713,9 @@ def estimate_link(
         have_trig = True
     elif kind == EK_DELAYED or age <= 1e-12:
         for c in range(N_STATE):
-            phi[lk, c] = n_state[b, lk, c]
+            phi[lk, c] = newest_state[b, lk, c]
     elif kind == EK_DEAD_RECKONING:
-        dead_reckoning(n_state, b, lk, age, phi)
+        dead_reckoning(newest_state, b, lk, age, phi)
     else:
         nw = r_newest[b, lk]
         n_fc = int(est[E_N])

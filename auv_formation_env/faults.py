@@ -168,7 +168,7 @@ def pack_faults(faults, edges, n_auv: int, width: int | None = None) -> np.ndarr
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core.step_formation)
+# Inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

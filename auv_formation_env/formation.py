@@ -289,7 +289,7 @@ def shape_offsets(graph: Graph, positions: np.ndarray) -> tuple[Trajectory, ...]
 
 
 # --------------------------------------------------------------------------------------------
-# Inside the simulation kernel (inlined into core.step_formation)
+# Inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

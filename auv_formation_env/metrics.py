@@ -122,7 +122,7 @@ class MetricsConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# Accumulation inside the simulation kernel (inlined into core.step_formation)
+# Accumulation inside the simulation kernel (inlined into kernel.step_formation)
 # --------------------------------------------------------------------------------------------
 
 

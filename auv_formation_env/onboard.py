@@ -264,11 +264,11 @@ def _estimate_point_rate(v: OnboardView) -> np.ndarray:
 
 
 def _message(v: OnboardView) -> np.ndarray:
-    return v._per_slot(v._sim.n_state)
+    return v._per_slot(v._sim.newest_state)
 
 
 def _message_time(v: OnboardView) -> np.ndarray:
-    return v._per_slot(v._sim.n_send)
+    return v._per_slot(v._sim.newest_send)
 
 
 def _message_age(v: OnboardView) -> np.ndarray:

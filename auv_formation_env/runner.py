@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .controllers import C_DECAY, C_GINF, C_START, FS_ZERO, LO, UP, ControllerConfig, funnel
-from .core import Records, Simulation
+from .core import Simulation
 from .estimators import EstimatorConfig
 from .layout import (
     A_EXIT,
@@ -41,6 +41,7 @@ from .layout import (
 )
 from .metrics import AXES, CHANNELS, SUCCESS_INSIDE, MetricsConfig
 from .scenario import Scenario
+from .state import Records
 
 __all__ = [
     "RunResult",
@@ -83,7 +84,7 @@ def available_memory() -> int | None:
 
 
 def record_bytes(n_records: int, b: int, n: int, n_links: int) -> int:
-    """Bytes of :class:`~auv_formation_env.core.Records` of ``n_records`` records of ``b``
+    """Bytes of :class:`~auv_formation_env.state.Records` of ``n_records`` records of ``b``
     formations of ``n`` AUVs with ``n_links`` AUV-to-AUV links (every field, float64)."""
     from dataclasses import fields as dc_fields
 
@@ -141,7 +142,7 @@ class RunResult:
     """The outcome of :func:`run` (formation 0 of the batch).
 
     Attributes:
-        records: the recorded time series (:class:`~auv_formation_env.core.Records`).
+        records: the recorded time series (:class:`~auv_formation_env.state.Records`).
         metrics: the metrics dict of :func:`summarize`.
         params: every setting the run used (scenario, controller, estimator, metrics, seed).
         links: ``"i<-j"`` names of the links, the order of ``records.pred_error``.
@@ -325,8 +326,8 @@ def held_exit_steps(sim: Simulation, b: int, err: np.ndarray, horizon: float) ->
         tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
     else:
         tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
-    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0m (N, 3, 2)
-    width, _ = funnel(tf[:, :, None, None], sim.g0m[b][None], ctl[C_GINF], ctl[C_DECAY])
+    # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0_scored (N, 3, 2)
+    width, _ = funnel(tf[:, :, None, None], sim.g0_scored[b][None], ctl[C_GINF], ctl[C_DECAY])
     e = err[None]
     return int(np.count_nonzero((e >= width[..., UP]) | (e <= -width[..., LO])))
 

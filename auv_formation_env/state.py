@@ -21,9 +21,19 @@ from typing import Any
 
 import numpy as np
 
+from .dynamics import N_STATE
 from .layout import N_ACC, N_FACC, N_LACC
 
-__all__ = ["Sizes", "Plant", "ControlState", "LinkState", "EstimatorState", "Outputs", "GROUPS"]
+__all__ = [
+    "Records",
+    "Sizes",
+    "Plant",
+    "ControlState",
+    "LinkState",
+    "EstimatorState",
+    "Outputs",
+    "GROUPS",
+]
 
 
 @dataclass(frozen=True)
@@ -100,27 +110,27 @@ class Plant(_Group):
 
 @dataclass
 class ControlState(_Group):
-    """The reference controller's state (group ``ctrl``).
+    """The reference controller's state (group ``control``).
 
     | array | shape | unit | meaning |
     |---|---|---|---|
     | `u_ref` | `(B, N, 3)` | N, N m, N m | the reference controller's command of the step |
     | `g0` | `(B, N, 3, 2)` | m | the controller's funnel: initial half-widths (upper, lower) |
-    | `g0m` | `(B, N, 3, 2)` | m | the metrics' funnel: the same, from the true initial error |
+    | `g0_scored` | `(B, N, 3, 2)` | m | the scored funnel: the same, from the true initial error |
     | `zeta0` | `(B, N, 3)` | m/s, rad/s, rad/s | Levant differentiator's estimate of zeta (26) |
     | `zeta1` | `(B, N, 3)` | m/s^2, rad/s^2, rad/s^2 | its second state |
     | `fresh` | `(B, N)` | s | when the AUV had heard all neighbours since the start (-1: not yet) |
-    | `foff` | `(B, N, 3)` | s | funnel time of each channel's last recovery (guards; 0: none) |
+    | `recovered_at` | `(B, N, 3)` | s | funnel time of each channel's last recovery (0: none) |
     | `aw` | `(B, N)` | m | anti-windup widening of the AUV's funnel (guards) |
     """
 
     u_ref: np.ndarray = _array(("B", "N", 3))
     g0: np.ndarray = _array(("B", "N", 3, 2))
-    g0m: np.ndarray = _array(("B", "N", 3, 2))
+    g0_scored: np.ndarray = _array(("B", "N", 3, 2))
     zeta0: np.ndarray = _array(("B", "N", 3))
     zeta1: np.ndarray = _array(("B", "N", 3))
     fresh: np.ndarray = _array(("B", "N"), reset=-1.0)
-    foff: np.ndarray = _array(("B", "N", 3))
+    recovered_at: np.ndarray = _array(("B", "N", 3))
     aw: np.ndarray = _array(("B", "N"))
 
 
@@ -142,8 +152,8 @@ class LinkState(_Group):
     | `r_send` | `(B, L, R)` | s | its send times |
     | `r_newest` | `(B, L)` | - | ring slot of the newest entry |
     | `r_n` | `(B, L)` | - | valid entries of the ring |
-    | `n_state` | `(B, L, 10)` | state | newest received message (raw) |
-    | `n_send` | `(B, L)` | s | its send time (negative: sent before the start) |
+    | `newest_state` | `(B, L, 10)` | state | newest received message (raw) |
+    | `newest_send` | `(B, L)` | s | its send time (negative: sent before the start) |
     """
 
     q_state: np.ndarray = _array(("B", "L", "Q", 10))
@@ -157,14 +167,14 @@ class LinkState(_Group):
     r_send: np.ndarray = _array(("B", "L", "R"), reset=None)
     r_newest: np.ndarray = _array(("B", "L"), np.int64, None)
     r_n: np.ndarray = _array(("B", "L"), np.int64, None)
-    n_state: np.ndarray = _array(("B", "L", 10), reset=None)
-    n_send: np.ndarray = _array(("B", "L"), reset=None)
+    newest_state: np.ndarray = _array(("B", "L", 10), reset=None)
+    newest_send: np.ndarray = _array(("B", "L"), reset=None)
 
 
 @dataclass
 class EstimatorState(_Group):
     """The RSIOP estimator's adaptive state per link and state component (group
-    ``est_state``).
+    ``estimator``).
 
     | array | shape | unit | meaning |
     |---|---|---|---|
@@ -181,7 +191,7 @@ class EstimatorState(_Group):
 @dataclass
 class Outputs(_Group):
     """What the kernel reports of the last step, and the metrics' accumulators (group
-    ``out``).
+    ``outputs``).
 
     | array | shape | unit | meaning |
     |---|---|---|---|
@@ -222,8 +232,66 @@ class Outputs(_Group):
 #: The state groups by kernel group name, in the kernel's order.
 GROUPS: dict[str, type[_Group]] = {
     "plant": Plant,
-    "ctrl": ControlState,
+    "control": ControlState,
     "links": LinkState,
-    "est_state": EstimatorState,
-    "out": Outputs,
+    "estimator": EstimatorState,
+    "outputs": Outputs,
 }
+
+
+@dataclass
+class Records:
+    """Time series written by :meth:`Simulation.run` at every ``record_every``-th step.
+
+    ``T`` is the number of records, ``L`` the number of AUV-to-AUV links (in the order of the
+    graph's edges that are not from the leader).
+
+    Attributes:
+        t: record times ``(T,)`` [s].
+        state: true states ``(B, T, N, 10)``.
+        error: true formation errors (19) ``(B, T, N, 3)`` [m].
+        seen: the errors each controller saw (with estimated neighbours) ``(B, T, N, 3)`` [m].
+        upper, lower: funnel half-widths ``(B, T, N, 3)`` [m] (the true error should stay in
+            ``(-lower, upper)``).
+        w1: transformed errors ``W1`` ``(B, T, N, 3)``.
+        zeta: virtual control ``zeta`` of eq. (25) ``(B, T, N, 3)`` [m/s, rad/s, rad/s].
+        zeta0: the differentiator's output ``zeta_0`` used by the control law ``(B, T, N, 3)``.
+        command: commanded inputs ``(B, T, N, 3)`` [N, N m, N m].
+        applied: applied inputs after the actuator model ``(B, T, N, 3)``.
+        pred_error: estimate minus truth of each link's neighbour ``(B, T, L, 10)``.
+        age: age of the newest received sample per link ``(B, T, L)`` [s].
+    """
+
+    t: np.ndarray
+    state: np.ndarray
+    error: np.ndarray
+    seen: np.ndarray
+    upper: np.ndarray
+    lower: np.ndarray
+    w1: np.ndarray
+    zeta: np.ndarray
+    zeta0: np.ndarray
+    command: np.ndarray
+    applied: np.ndarray
+    pred_error: np.ndarray
+    age: np.ndarray
+
+    @classmethod
+    def empty(cls, b: int, t: int, n: int, n_links: int) -> Records:
+        """Zero-filled records (``t = 0`` disables recording)."""
+        z = np.zeros
+        return cls(
+            t=z(t),
+            state=z((b, t, n, N_STATE)),
+            error=z((b, t, n, 3)),
+            seen=z((b, t, n, 3)),
+            upper=z((b, t, n, 3)),
+            lower=z((b, t, n, 3)),
+            w1=z((b, t, n, 3)),
+            zeta=z((b, t, n, 3)),
+            zeta0=z((b, t, n, 3)),
+            command=z((b, t, n, 3)),
+            applied=z((b, t, n, 3)),
+            pred_error=z((b, t, n_links, N_STATE)),
+            age=z((b, t, n_links)),
+        )

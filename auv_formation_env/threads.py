@@ -1,7 +1,7 @@
 """Thread policy of the compiled kernels, and the one line that says when they compile.
 
-**No threading layer.** The simulation's compiled body (:func:`auv_formation_env.core.
-step_formation`) steps one formation; its driver (:func:`auv_formation_env.core._kernel`) runs
+**No threading layer.** The simulation's compiled body (:func:`auv_formation_env.kernel.
+step_formation`) steps one formation; its driver (:func:`auv_formation_env.kernel._kernel`) runs
 it over formations, serially, without holding the GIL. A batch runs on :func:`threads_for`
 ``(B)`` threads: below :data:`PARALLEL_FROM` formations the calling thread runs the whole batch
 (nothing is handed off); for a larger batch the calling thread and this module's worker threads
@@ -192,7 +192,7 @@ if hasattr(os, "register_at_fork"):
 
 def call_kernel(driver, args: tuple, n_b: int, batch: int) -> None:
     """Run ``driver(*args, counter, n_b, chunk)`` (compiled beforehand, see
-    ``core._body_address``, which announces the compile) over the formations ``0 .. n_b - 1``
+    ``kernel._body_address``, which announces the compile) over the formations ``0 .. n_b - 1``
     (``batch`` of them active) under the thread policy (module docstring): on the calling
     thread alone, or on it and ``threads_for(batch) - 1`` worker threads at once, each taking
     the next run of ``chunk`` formations from the shared ``counter`` until none is left (runs of

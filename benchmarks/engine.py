@@ -73,7 +73,7 @@ def warm_start(repeat: int) -> float:
 def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
     """``ParallelEnv.step`` calls/s and where a step's time goes [us]."""
     import auv_formation_env as afe
-    from auv_formation_env import core, threads
+    from auv_formation_env import core, kernel, threads
 
     env = afe.parallel_env(scenario="paper")
     env.reset(seed=0)
@@ -106,7 +106,7 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
     sim = env.core.sim
     dispatch = float("nan")
     if sim is not None and sim._body is not None:
-        run = core._run_group(
+        run = kernel._run_group(
             kb=sim.kb,
             active=np.zeros(sim.n_b, np.bool_),
             n_iter=1,
@@ -120,7 +120,7 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
         for _ in range(repeat):
             t0 = time.perf_counter()
             for _ in range(reps):
-                core._kernel(
+                kernel._kernel(
                     sim._body,
                     sim._held,
                     sim._held_no_rec,

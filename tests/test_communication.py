@@ -329,20 +329,20 @@ def test_prestart_packets_follow_the_delay_at_rest_until_the_first_real_packet()
         sc = base.replace(links=tuple(None if j == 0 else link for _, j in base.graph.edges))
         sim = Simulation(sc, estimator=EstimatorConfig(kind="delayed"))
         per_t = link.period_steps(sim.dt) * sim.dt
-        expect = sim.n_send[0].copy()
+        expect = sim.newest_send[0].copy()
         checked = 0
         for _ in range(60):
             sim.advance(1)
             t = sim.t
             for lk in range(sim.n_links):
-                if sim.n_send[0, lk] >= 0.0:
+                if sim.newest_send[0, lk] >= 0.0:
                     continue  # a real packet has arrived
                 i, j = int(sim.link_recv[lk]), int(sim.link_send[lk])
                 tau = cm.delay_at_rest(sim.lrow, sim.lsig, sim.x0, 0, lk, i, j, t)
                 sv = math.floor((t - tau) / per_t + 1e-9) * per_t
                 if expect[lk] < sv < 0.0:
                     expect[lk] = sv
-                assert sim.n_send[0, lk] == pytest.approx(expect[lk], abs=1e-12)
+                assert sim.newest_send[0, lk] == pytest.approx(expect[lk], abs=1e-12)
                 assert sim.o_age[0, lk] == pytest.approx(t - expect[lk], abs=1e-12)
                 checked += 1
-        assert checked > 100 and np.all(expect > sim.n_send[0] - 1.0)
+        assert checked > 100 and np.all(expect > sim.newest_send[0] - 1.0)

@@ -171,11 +171,11 @@ def test_eq21_has_one_implementation_and_the_metrics_funnel_is_it():
     sim = Simulation(PAPER)
     rec = sim.run(n_steps=2000, record_every=50)
     t = rec.t[:, None, None]
-    up, _ = funnel(t, sim.g0m[0, :, :, cn.UP], cfg.g_inf, cfg.decay)
-    lo, _ = funnel(t, sim.g0m[0, :, :, cn.LO], cfg.g_inf, cfg.decay)
+    up, _ = funnel(t, sim.g0_scored[0, :, :, cn.UP], cfg.g_inf, cfg.decay)
+    lo, _ = funnel(t, sim.g0_scored[0, :, :, cn.LO], cfg.g_inf, cfg.decay)
     np.testing.assert_allclose(rec.upper[0], up, rtol=1e-14)
     np.testing.assert_allclose(rec.lower[0], lo, rtol=1e-14)
-    assert set(np.unique(sim.g0m)) == {cfg.g0_small, cfg.g0_large}
+    assert set(np.unique(sim.g0_scored)) == {cfg.g0_small, cfg.g0_large}
 
 
 def test_kernel_codes_are_the_tables():

@@ -11,11 +11,12 @@ import pytest
 from auv_formation_env import scenario as scn
 from auv_formation_env.communication import DelayModel, LinkConfig, LossModel
 from auv_formation_env.controllers import ControllerConfig
-from auv_formation_env.core import Records, Simulation
+from auv_formation_env.core import Simulation
 from auv_formation_env.disturbances import Disturbance
 from auv_formation_env.dynamics import P_ELL
 from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.layout import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
+from auv_formation_env.state import Records
 
 PAPER = scn.paper()
 
@@ -404,7 +405,7 @@ def test_simulation_reset_refuses_seeds_out_of_range(bad):
 
 
 def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
-    """The compiled body takes its arrays in named groups (core.KERNEL_GROUPS), taken from the
+    """The compiled body takes its arrays in named groups (kernel.KERNEL_GROUPS), taken from the
     Simulation by attribute name, and unpacks each by position: ``name = groups[i]`` must be
     group ``i``, every ``name = group[k]`` (or ``borrow(group[k])``) field ``k`` of the group,
     and no group may be reached otherwise."""
@@ -413,11 +414,11 @@ def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
     import inspect
     import textwrap
 
-    from auv_formation_env import core
+    from auv_formation_env import kernel
 
-    fn = ast.parse(textwrap.dedent(inspect.getsource(core.step_formation.py_func))).body[0]
+    fn = ast.parse(textwrap.dedent(inspect.getsource(kernel.step_formation.py_func))).body[0]
     assert [a.arg for a in fn.args.args] == ["b", "groups"]
-    groups = set(core.KERNEL_GROUPS)
+    groups = set(kernel.KERNEL_GROUPS)
     order, unpacked = [], []
     for node in ast.walk(fn):
         if not isinstance(node, ast.Assign):
@@ -435,29 +436,29 @@ def test_kernel_unpacks_every_group_by_the_names_of_its_fields():
             order.append((k, target.id))
         elif value.value.id in groups:
             assert isinstance(target, ast.Name) and isinstance(k, int)
-            assert core.KERNEL_GROUPS[value.value.id][k] == target.id, (value.value.id, k)
+            assert kernel.KERNEL_GROUPS[value.value.id][k] == target.id, (value.value.id, k)
             unpacked.append((value.value.id, k))
-    assert order == list(enumerate(core.KERNEL_GROUPS))
+    assert order == list(enumerate(kernel.KERNEL_GROUPS))
     # each use of a group's name is one of those statements, each field at most once
     uses = [n for n in ast.walk(fn) if isinstance(n, ast.Name) and n.id in groups]
     assert len(uses) == len(unpacked) + len(order)
     assert len(unpacked) == len(set(unpacked))
     assert {g for g, _ in unpacked} == groups  # every group is read
-    assert core.KERNEL_GROUPS["rec"] == tuple("rec_" + f.name for f in dataclasses.fields(Records))
-    run = inspect.signature(core._run_group).parameters
-    assert tuple(run) == core.KERNEL_GROUPS["run"]
-    assert core._run_group(*range(len(run))) == tuple(range(len(run)))
+    rec = tuple("rec_" + f.name for f in dataclasses.fields(Records))
+    assert kernel.KERNEL_GROUPS["rec"] == rec
+    run = inspect.signature(kernel._run_group).parameters
+    assert tuple(run) == kernel.KERNEL_GROUPS["run"]
+    assert kernel._run_group(*range(len(run))) == tuple(range(len(run)))
 
 
 def test_scratch_layout_fits_the_body():
     """scratch_size is what the body carves: the right size steps, a buffer one element short
     is refused with a clear error (the body never writes outside it)."""
-    from auv_formation_env import core
 
     sim = Simulation(lossy(), batch=1)
     sim.advance(3)
     assert sim.k == 3
-    short = core.Simulation(lossy(), batch=1)
+    short = Simulation(lossy(), batch=1)
     short.work_f = short.work_f[:, :-1].copy()
     short._take_groups()
     short._body = None
@@ -467,13 +468,13 @@ def test_scratch_layout_fits_the_body():
 
 def test_kernel_groups_hold_the_simulation_arrays():
     """The groups are taken once, by name; the state is only ever changed in place."""
-    from auv_formation_env import core
+    from auv_formation_env import kernel
 
     def check(sim):
-        assert len(sim._groups) == len(core._GET)
-        for group, g in zip(sim._groups, core._GET, strict=True):
-            assert g in core.KERNEL_GROUPS
-            for arr, name in zip(group, core.KERNEL_GROUPS[g], strict=True):
+        assert len(sim._groups) == len(kernel._GET)
+        for group, g in zip(sim._groups, kernel._GET, strict=True):
+            assert g in kernel.KERNEL_GROUPS
+            for arr, name in zip(group, kernel.KERNEL_GROUPS[g], strict=True):
                 assert arr is getattr(sim, name), name
 
     sim = Simulation(lossy(), batch=2)

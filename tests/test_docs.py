@@ -280,7 +280,12 @@ def test_mkdocs_build_strict(tmp_path):
 
 #: API pages of the docs site and objects each must render (mkdocstrings' heading anchors)
 API_PAGES = {
-    "api/simulation": ("core.Simulation", "core.Simulation.advance", "core.Records"),
+    "api/simulation": (
+        "core.Simulation",
+        "core.Simulation.advance",
+        "state.Records",
+        "state.Plant",
+    ),  # fmt: skip
     "api/scenario": ("scenario.Scenario", "scenario.load", "scenario.generate"),
     "api/controllers": ("controllers.ControllerConfig", "controllers.Guards"),
     "api/estimators": ("estimators.EstimatorConfig",),

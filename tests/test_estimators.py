@@ -353,7 +353,7 @@ def test_dead_reckoning_is_eta_plus_j_nu_age_of_the_newest_sample():
     for _ in range(6):
         sim.advance(157)
         age = sim.o_age[..., None]
-        eta, nu = sim.n_state[..., :IX_U], sim.n_state[..., IX_U:]
+        eta, nu = sim.newest_state[..., :IX_U], sim.newest_state[..., IX_U:]
         want = eta + age * np.einsum("...ij,...j->...i", kinematics_matrix(eta), nu)
         assert np.all(sim.o_age > 0.0)
         np.testing.assert_allclose(sim.o_est[..., :IX_U], want, rtol=1e-13, atol=1e-12)

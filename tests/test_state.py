@@ -8,7 +8,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from auv_formation_env import core, layout
+from auv_formation_env import kernel, layout
 from auv_formation_env.core import Simulation
 from auv_formation_env.scenario import builtin
 from auv_formation_env.state import GROUPS
@@ -40,12 +40,12 @@ def test_each_group_documents_its_arrays_with_their_shapes(sim, name):
         assert arr.shape == want, f.name
         assert arr.dtype == f.metadata["dtype"], f.name
         assert getattr(sim, f.name) is arr, f"Simulation.{f.name} is not the group's array"
-    assert core.KERNEL_GROUPS[name] == cls.names()
+    assert kernel.KERNEL_GROUPS[name] == cls.names()
 
 
 def test_the_simulation_docstring_names_every_kernel_array():
     doc = Simulation.__doc__
-    for group, names in core.KERNEL_GROUPS.items():
+    for group, names in kernel.KERNEL_GROUPS.items():
         if group in ("run", "rec"):  # the call's settings and Records (documented there)
             continue
         for name in names:

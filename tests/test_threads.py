@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import auv_formation_env as afe
-from auv_formation_env import core, threads
+from auv_formation_env import kernel, threads
 from auv_formation_env.core import Simulation
 from auv_formation_env.env_core import FormationCore, RandomizeSpec
 from auv_formation_env.scenario import builtin
@@ -191,7 +191,7 @@ def test_compile_announcement(capsys):
     threads.announce_done("test")
     assert "test kernel compiled in" in capsys.readouterr().err
     # the body is compiled: no line
-    threads.announce_compile(core.step_formation, (np.uint64(0), ()), "simulation")
+    threads.announce_compile(kernel.step_formation, (np.uint64(0), ()), "simulation")
     assert capsys.readouterr().err == ""
 
 
