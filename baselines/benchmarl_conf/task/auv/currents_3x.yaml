@@ -1,0 +1,12 @@
+# BenchMARL task auv/currents_3x: the benchmark tier 'currents_3x' (currents 3x stronger, +-1 m initial offsets).
+# The tier's scenario, N and per-episode draws are baselines.benchmark.TIERS['currents_3x'].
+defaults:
+  - auv_task_config
+  - _self_
+
+tier: currents_3x
+horizon: 300.0  # episode length [s], as the benchmark's standard suite
+control_period: 0.1  # [s]
+residual_authority: 0.2  # fraction of each channel's limit
+reference: guarded  # the controller under the residual: guarded or paper
+state: true  # the global state for the centralised critics (MAPPO, MASAC)
