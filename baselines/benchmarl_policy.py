@@ -92,8 +92,10 @@ def export_policy(
         raise ValueError("a centralised actor is not exportable (each AUV acts on its own obs)")
     weights = {}
     for k, v in mlp.state_dict().items():
-        if isinstance(v, torch.Tensor) and k.startswith("params.") and not k.startswith(
-            "params.__"
+        if (
+            isinstance(v, torch.Tensor)
+            and k.startswith("params.")
+            and not k.startswith("params.__")
         ):
             weights[k[len("params.") :]] = v.detach().to("cpu", torch.float32).clone()
     layers = sorted({int(k.split(".")[0]) for k in weights})

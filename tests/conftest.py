@@ -27,6 +27,7 @@ FAMILIES = {
     "docs": ("test_docs", "test_examples"),
     "rl": (
         "test_baselines",
+        "test_benchmarl",
         "test_benchmark_seeds",
         "test_ray",
         "test_stats",
