@@ -191,16 +191,10 @@ class AuvTaskClass(TaskClass):
 
     @staticmethod
     def log_info(batch) -> dict[str, float]:
-        """The collected batch's mean absolute true error [m] and mean cost per AUV-step."""
-        nxt = batch.get("next")
-        out = {}
-        err = nxt.get((GROUP, "info", "true_error"), None)
-        if err is not None:
-            out["collection/auv/true_error_abs"] = float(err.abs().mean())
-        cost = nxt.get((GROUP, "info", "cost"), None)
-        if cost is not None:
-            out["collection/auv/cost"] = float(cost.mean())
-        return out
+        """The collected batch's mean absolute true error [m] (BenchMARL logs the mean of each
+        info key itself, of the signed error too)."""
+        err = batch.get("next").get((GROUP, "info", "true_error"), None)
+        return {} if err is None else {"collection/auv/true_error_abs": float(err.abs().mean())}
 
 
 def _base(env: EnvBase) -> FormationTorchEnv:

@@ -32,6 +32,16 @@ def test_every_shipped_policy_file_is_package_data():
     assert not missing, f"not in [tool.setuptools.package-data] baselines: {missing}"
 
 
+def test_every_benchmarl_task_config_is_package_data():
+    """The BenchMARL task YAMLs (baselines/benchmarl_conf) ship in the wheel."""
+    patterns = _package_data()["baselines"]
+    conf = ROOT / "baselines" / "benchmarl_conf"
+    files = [p.relative_to(ROOT / "baselines").as_posix() for p in conf.rglob("*.yaml")]
+    assert "benchmarl_conf/task/auv/paper.yaml" in files
+    missing = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
+    assert not missing, f"not in [tool.setuptools.package-data] baselines: {missing}"
+
+
 def test_every_builtin_scenario_is_package_data():
     patterns = _package_data()["auv_formation_env"]
     pkg = ROOT / "auv_formation_env"
