@@ -21,6 +21,7 @@ from baselines.benchmarl_tasks import TASK_DIR, AuvTask, main  # noqa: E402
 TINY = [
     "task.horizon=2",
     "experiment.max_n_iters=2",
+    "experiment.max_n_frames=null",
     "experiment.on_policy_collected_frames_per_batch=80",
     "experiment.on_policy_n_envs_per_worker=4",
     "experiment.on_policy_n_minibatch_iters=1",
@@ -100,7 +101,7 @@ def test_the_export_acts_as_benchmarl_deterministic_policy(tmp_path):
 
     task = AuvTask.LOSS_20.get_task({"tier": "loss_20", "horizon": 1.0})
     cfg = ExperimentConfig.get_from_yaml()
-    cfg.max_n_iters = 1
+    cfg.max_n_iters, cfg.max_n_frames = 1, None
     cfg.on_policy_collected_frames_per_batch = 20
     cfg.on_policy_n_envs_per_worker = 2
     cfg.on_policy_n_minibatch_iters = 1
