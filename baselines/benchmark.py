@@ -36,6 +36,7 @@ from .config import (
     TEST_SEED_BASE,
     fleet_scenario,
 )
+from .policy_io import BENCHMARL_MARKER
 from .ray_backend import evaluator
 from .stats import aggregate, iqm, mean_ci95, per_episode
 
@@ -239,15 +240,20 @@ def _print_row(row: dict[str, Any]) -> None:
 
 
 def _seed_models(path: Path) -> list[Path]:
-    """The ``seed_*/model.zip`` files of a seed group directory, in seed order (empty if none)."""
+    """The members of a seed group directory, in seed order (empty if none): its
+    ``seed_*/model.zip`` files (SB3), or else its ``seed_*/`` BenchMARL export directories."""
     if not path.is_dir():
         return []
 
     def order(p: Path) -> tuple[int, str]:
-        tail = p.parent.name.removeprefix("seed_")
+        seed_dir = p if p.is_dir() else p.parent
+        tail = seed_dir.name.removeprefix("seed_")
         return (int(tail), "") if tail.isdigit() else (1 << 62, tail)
 
-    return sorted(path.glob("seed_*/model.zip"), key=order)
+    zips = sorted(path.glob("seed_*/model.zip"), key=order)
+    if zips:
+        return zips
+    return sorted((m.parent for m in path.glob(f"seed_*/{BENCHMARL_MARKER}")), key=order)
 
 
 def expand_policies(
@@ -273,16 +279,20 @@ def expand_policies(
             # imported here, once, for its label: a load error stops the run before any cell
             ctl = load_controller(pol, controller_args, search_cwd=True)
             out.append((pol, controller_label(ctl), None))
+        elif path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+            out.append((pol, "BenchMARL: " + path.name, None))
         elif path.is_dir():
             models = _seed_models(path)
             if not models:
                 raise ValueError(
-                    f"policy directory {pol} holds no seed_*/model.zip; a policy is a "
-                    f"controller ({', '.join(sorted(CONTROLLERS))}), a .zip file, or a directory "
-                    "of seed_K/model.zip"
+                    f"policy directory {pol} holds no seed_*/model.zip nor BenchMARL export; a "
+                    f"policy is a controller ({', '.join(sorted(CONTROLLERS))}), a .zip file, a "
+                    "BenchMARL export directory, or a directory of seed_K/model.zip or seed_K/ "
+                    "exports"
                 )
             for m in models:
-                label = f"residual RL: {path.name} {m.parent.name}"
+                kind = "BenchMARL" if m.is_dir() else "residual RL"
+                label = f"{kind}: {path.name} {(m if m.is_dir() else m.parent).name}"
                 out.append((str(m), label, path.name))
         elif path.suffix == ".zip" and path.is_file():
             name = path.parent.name if path.stem == "model" else path.stem

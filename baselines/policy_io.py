@@ -352,8 +352,9 @@ def add_policy_flags(p: argparse.ArgumentParser) -> None:
 
 def load_policy(path: str | Path, allow_pickle: bool = False):
     """An SB3 model from a ``.zip`` (PPO or SAC) on the CPU, loaded without unpickling anything
-    (:func:`load_sb3`), or an RLlib checkpoint directory of
-    :mod:`baselines.rllib_ppo`, which is a pickle and loads only with ``allow_pickle``.
+    (:func:`load_sb3`), a BenchMARL export directory (:mod:`baselines.benchmarl_policy`,
+    weights only), or an RLlib checkpoint directory of :mod:`baselines.rllib_ppo`, which is a
+    pickle and loads only with ``allow_pickle``.
 
     Raises:
         FileNotFoundError: no such file.
@@ -363,9 +364,16 @@ def load_policy(path: str | Path, allow_pickle: bool = False):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no policy file {str(path)!r}")
+    if path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+        from .benchmarl_policy import BenchMARLPolicy  # weights only: nothing is unpickled
+
+        return BenchMARLPolicy(path)
     if path.is_dir():
         if not (path / "AUV_FORMATION_RLLIB").exists():
-            raise ValueError(f"{str(path)!r} is a directory, not a policy .zip or RLlib checkpoint")
+            raise ValueError(
+                f"{str(path)!r} is a directory, not a policy .zip, an RLlib checkpoint or a "
+                "BenchMARL export"
+            )
         if not allow_pickle:
             raise UnsafePolicyError(
                 f"{str(path)!r} is an RLlib checkpoint, which is a pickle: loading it can run "
@@ -380,6 +388,11 @@ def load_policy(path: str | Path, allow_pickle: bool = False):
         raise
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a file that is not one
         raise ValueError(f"cannot load {str(path)!r} as an SB3 PPO or SAC model: {exc}") from exc
+
+
+#: The file that marks a BenchMARL export directory (:data:`baselines.benchmarl_policy.MARKER`;
+#: repeated here so that telling one apart does not import torch).
+BENCHMARL_MARKER = "AUV_FORMATION_BENCHMARL"
 
 
 class MissingPolicyConfigError(ValueError):
@@ -407,8 +420,10 @@ def policy_config_path(path: str | Path) -> Path | None:
     level up (``out/checkpoints/*.zip``), or inside an RLlib checkpoint directory; None if
     there is none."""
     path = Path(path)
-    if path.is_dir():
-        cands: tuple[Path, ...] = (path / "config.json",)
+    if path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+        cands: tuple[Path, ...] = (path / "policy.json",)  # its settings travel in it
+    elif path.is_dir():
+        cands = (path / "config.json",)
     else:
         cands = (path.parent / "config.json", path.parent.parent / "config.json")
     return next((c for c in cands if c.is_file()), None)
@@ -425,6 +440,16 @@ def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict
             (:class:`~baselines.config.TrainConfig`).
     """
     cfg = TrainConfig()
+    if Path(path).is_dir() and (Path(path) / BENCHMARL_MARKER).is_file():
+        import json
+
+        try:
+            meta = json.loads((Path(path) / "policy.json").read_text())
+            return {k: meta["env_settings"][k] for k in env_settings(cfg)}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(
+                f"cannot read the BenchMARL export's policy.json in {path}: {exc}"
+            ) from exc
     cand = policy_config_path(path)
     if cand is None and not accept_defaults:
         raise MissingPolicyConfigError(

@@ -35,6 +35,17 @@ TINY = [
 ]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """torch on one thread, as a collector on 2 cores runs: with more, its OpenMP runtime
+    starts a parallel region, and a process that has run one aborts on fork() (the suite's
+    later fork tests, tests/test_threads.py, share this process)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def test_one_task_per_tier_with_its_yaml():
     assert [t.name.lower() for t in AuvTask] == list(TIERS)
     assert sorted(p.stem for p in TASK_DIR.glob("*.yaml")) == sorted(TIERS)
@@ -61,7 +72,6 @@ def test_a_task_refuses_unknown_settings_and_test_seeds():
 def test_mappo_two_iterations_export_and_evaluate(tmp_path, monkeypatch):
     """The documented command (2 MAPPO iterations), its exported actor acting as BenchMARL's
     deterministic policy, and ``evaluate`` scoring it on the tier like an SB3 model."""
-    from baselines import evaluate as ev
 
     monkeypatch.chdir(tmp_path)  # hydra's outputs/ and BenchMARL's experiment folder
     out = tmp_path / "policy"
@@ -76,17 +86,27 @@ def test_mappo_two_iterations_export_and_evaluate(tmp_path, monkeypatch):
     act, _ = pol.predict(obs, deterministic=True)
     assert act.shape == (12, 3) and np.all(np.abs(act) <= 1) and np.isfinite(act).all()
 
-    # evaluate scores it (until evaluate loads BenchMARL directories itself: its loader
-    # replaced, the settings passed as the export records them)
-    monkeypatch.setattr(ev, "load_policy", lambda path, allow_pickle=False: BenchMARLPolicy(path))
-    s = pol.env_settings
-    res = ev.evaluate(
+    # evaluate loads the export directory itself, at the settings it records
+    from baselines.benchmark import expand_policies
+    from baselines.scoring import evaluate
+
+    res = evaluate(
         str(out), TIERS["paper"].scenario(), episodes=2, seed=1_000_000_000, horizon=2.0,
         randomize=TIERS["paper"].randomize, record=False,
-        residual_authority=s["residual_authority"], control_period=s["control_period"],
     )  # fmt: skip
+    s = pol.env_settings
     assert res["controller"] == "ppc-guarded" and len(res["episodes"]) == 2
+    assert res["control_period"] == pytest.approx(s["control_period"])
+    assert res["residual_authority"] == pytest.approx(s["residual_authority"])
     assert np.isfinite(res["summary"]["iae_total"]["mean"])
+    # and the benchmark takes it as a row, or a seed_K/ group of them as a seed group
+    assert expand_policies([str(out)]) == [(str(out), "BenchMARL: policy", None)]
+    group = tmp_path / "group"
+    (group / "seed_0").mkdir(parents=True)
+    for f in out.iterdir():
+        (group / "seed_0" / f.name).write_bytes(f.read_bytes())
+    rows = expand_policies([str(group)])
+    assert rows == [(str(group / "seed_0"), "BenchMARL: group seed_0", "group")]
 
 
 def test_the_export_acts_as_benchmarl_deterministic_policy(tmp_path):
@@ -127,3 +147,10 @@ def test_the_export_acts_as_benchmarl_deterministic_policy(tmp_path):
     pol.n_auv = 8
     with pytest.raises(ValueError, match="per-AUV parameters"):
         pol.predict(obs.reshape(-1, 40).numpy())
+
+
+def test_the_marker_is_one_name():
+    from baselines.benchmarl_policy import MARKER
+    from baselines.policy_io import BENCHMARL_MARKER
+
+    assert BENCHMARL_MARKER == MARKER
