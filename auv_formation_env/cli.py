@@ -167,20 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
         "from the current folder or the installed packages: importing it runs its code, load "
         "only code you trust (default: %(default)s)",
     )
-    s.add_argument(
-        "--controller-args",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a .toml or .json table of keyword arguments for a Python controller's "
-        "constructor (default: none)",
-    )
-    s.add_argument(
-        "--oracle-view",
-        action="store_true",
-        help="give a Python controller the true neighbour states in its view (an upper bound; "
-        "the run is labelled oracle) (default: off)",
-    )
+    add_controller_flags(s)
     s.add_argument(
         "--estimator",
         choices=("rsiop", "delayed", "dead-reckoning", "oracle"),
@@ -350,6 +337,26 @@ def _cmd_reproduce(args) -> int:
     if gone:
         return _diverged_error("reproduce", args.out, gone, "metrics.json and report.md")
     return 0
+
+
+def add_controller_flags(parser: argparse.ArgumentParser, oracle: bool = True) -> None:
+    """The command lines' options for a Python controller: ``--controller-args FILE`` and
+    (with ``oracle``) ``--oracle-view``, on an ``argparse`` parser."""
+    parser.add_argument(
+        "--controller-args",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a .toml or .json table of keyword arguments for a Python controller's "
+        "constructor (default: none)",
+    )
+    if oracle:
+        parser.add_argument(
+            "--oracle-view",
+            action="store_true",
+            help="give a Python controller the true neighbour states in its view (an upper "
+            "bound; the results record it) (default: off)",
+        )
 
 
 #: ``simulate --controller``'s built-in names.

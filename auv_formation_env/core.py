@@ -6,19 +6,11 @@ arrived messages, the estimators' and controllers' states, the Gauss-Markov curr
 metric accumulators. The paper reproduction, ``simulate``, the PettingZoo env and the vector env
 all drive this one core.
 
-One step at ``t_k = k dt`` has two phases.
-
-A. *Sense and decide at* ``t_k``: every link whose period divides ``k`` sends the sender's state
-   ``x_j(t_k)`` (unless the packet is lost); packets whose arrival time is ``<= t_k`` are
-   delivered (in send order: an acoustic modem is a FIFO channel, a packet never overtakes an
-   earlier one); each receiver's estimator gives ``Phi_hat_j(t_k)``; the controllers compute the
-   reference command ``u_ref(t_k)``; true formation errors feed the metrics and the recorder.
-B. *Act over* ``[t_k, t_k+1)``: the command (``u_ref``, ``u_ref + residual`` or a direct action)
-   goes through the actuator model; the vehicles advance one RK4 step with the input and the
-   disturbance held (zero-order hold).
-
-:meth:`Simulation.reset` runs phase A at ``t_0``; :meth:`Simulation.advance` runs ``n`` times
-(B, then A at the new time), so the observation is always current.
+One step at ``t_k = k dt`` has two phases, A (sense and decide at ``t_k``) and B (act over
+``[t_k, t_k+1)``), run by the compiled body of :mod:`auv_formation_env.kernel` (its docstring
+gives them in full). :meth:`Simulation.reset` runs phase A at ``t_0``;
+:meth:`Simulation.advance` runs ``n`` times B, then A at the new time, so the observation is
+always current.
 
 Delays are *receive-time* delays as in the paper: at time ``t`` a link delivers the state sent at
 ``t - tau(t)`` (to the step's resolution), i.e. a packet sent at ``s`` arrives at the ``a`` with

@@ -626,7 +626,7 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
 
 
 def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
-    from auv_formation_env.cli import HelpFormatter
+    from auv_formation_env.cli import HelpFormatter, add_controller_flags
 
     from .policy_io import PICKLE_WARNING, add_policy_flags
 
@@ -660,14 +660,7 @@ def build_parser(prog: str = "benchmark") -> argparse.ArgumentParser:
         "controller package.module:Class (docs/controllers.md; importing it runs its code); "
         "repeatable (default: the shipped seed group baselines/policies/ppo_guarded_iae)",
     )
-    p.add_argument(
-        "--controller-args",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a .toml or .json table of keyword arguments for the Python controllers' "
-        "constructors (default: none)",
-    )
+    add_controller_flags(p, oracle=False)
     p.add_argument(
         "--episodes", type=int, default=None, help="test episodes per tier (default: the suite's)"
     )

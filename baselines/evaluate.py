@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env import atomic
-from auv_formation_env.cli import nonnegative_int
+from auv_formation_env.cli import add_controller_flags, nonnegative_int
 
 from .config import CONTROLLERS
 from .policy_io import PICKLE_WARNING, add_policy_flags, policy_config_path
@@ -108,20 +108,7 @@ def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
         "(docs/controllers.md; imported from the current folder or the installed packages: "
         "importing it runs its code, name only code you trust)",
     )
-    p.add_argument(
-        "--controller-args",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a .toml or .json table of keyword arguments for a Python controller's "
-        "constructor (default: none)",
-    )
-    p.add_argument(
-        "--oracle-view",
-        action="store_true",
-        help="give a Python controller the true neighbour states in its view (an upper "
-        "bound, recorded in results.json) (default: off)",
-    )
+    add_controller_flags(p)
     p.add_argument(
         "--scenario",
         default="paper",
