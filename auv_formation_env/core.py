@@ -561,13 +561,21 @@ class Simulation:
             self.u_ext[...] = a
         self._call(int(n_steps), prepare=False, records=records, record_every=record_every)
 
-    def advance_with_u_ext(self, n_steps: int) -> None:
-        """Advance every formation ``n_steps`` steps of ``dt`` with the external input as it
-        stands in ``u_ext (B, N, 3)`` [N, N m, N m] (the envs write it in place, checked, before
-        each control period; :meth:`advance` takes the input as an argument instead)."""
+    def advance_with_u_ext(self, n_steps: int, active: np.ndarray | None = None) -> None:
+        """Advance every formation (or those of the boolean mask ``active (B,)``; the others
+        stay as they are) ``n_steps`` steps of ``dt`` with the external input as it stands in
+        ``u_ext (B, N, 3)`` [N, N m, N m] (the envs write it in place, checked, before each
+        control period; :meth:`advance` takes the input as an argument instead)."""
         if not is_count(n_steps):
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        self._call(int(n_steps), prepare=False, records=None)
+        if active is not None:
+            active = np.asarray(active)
+            if active.dtype != np.bool_ or active.shape != (self.n_b,):
+                raise ValueError(
+                    f"active must be a boolean mask of shape ({self.n_b},), got dtype "
+                    f"{active.dtype} and shape {active.shape}"
+                )
+        self._call(int(n_steps), prepare=False, records=None, active=active)
 
     def check(self) -> None:
         """Raise ``FloatingPointError`` naming the formations whose state became non-finite."""

@@ -594,14 +594,16 @@ class FormationCore:
         self._apply(action, force, np.empty((self.num_envs, self.n_auv)))
         return force
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Advance every formation one control period with ``action (B, N, 3)``."""
+    def step(self, action: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+        """Advance every formation one control period with ``action (B, N, 3)``; with the
+        boolean mask ``active (B,)`` only those formations move (the others' rows of the result
+        describe their unchanged state; the batched TorchRL env's variable N uses it)."""
         s = self.sim
         nb_, n = self.num_envs, self.n_auv
         sat0 = np.empty((nb_, n))
         # the action goes straight into the simulation's input (validated first)
         self._apply(action, s.u_ext, sat0)
-        s.advance_with_u_ext(self.n_sub)
+        s.advance_with_u_ext(self.n_sub, active=active)
         return self._finish(sat0)
 
     def step_forces(self, forces: np.ndarray) -> StepResult:

@@ -40,6 +40,18 @@ _INFO = {
 _NUMPY_DTYPE = {torch.float32: np.float32, torch.bool: np.bool_, torch.int64: np.int64}
 
 
+def _sized_core(n: int, num_envs: int, kwargs: dict[str, Any]) -> FormationCore:
+    """The core of a generated layered formation of ``n`` AUVs, as the PettingZoo env makes it
+    for an episode of ``n`` (``pettingzoo_env.FormationParallelEnv._make_core``)."""
+    from .env_core import resolve_scenario
+    from .scenario import generate
+
+    kw = dict(kwargs)
+    base = resolve_scenario(kw.pop("scenario", None))
+    sc = generate(n, graph="layered", horizon=kw.get("horizon") or base.horizon, dt=base.dt)
+    return FormationCore(scenario=sc, num_envs=num_envs, **kw)
+
+
 class FormationTorchEnv(EnvBase):
     """``num_envs`` AUV formations as one batched TorchRL env (``batch_size=[num_envs]``).
 
@@ -55,7 +67,7 @@ class FormationTorchEnv(EnvBase):
     | `("auv", "observation")` | `(B, N, 24 + 8K)` | float32 | each AUV's on-board observation |
     | `("auv", "action")` | `(B, N, 3)` | float32 | the action in `[-1, 1]` (residual by default) |
     | `("auv", "reward")` | `(B, N, 1)` | float32 | each AUV's reward |
-    | `("auv", "mask")` | `(B, N)` | bool | the AUV is present (all True: N is fixed) |
+    | `("auv", "mask")` | `(B, N)` | bool | the AUV is present (all True unless N varies) |
     | `("auv", "info", k)` | `(B, N, ...)` | | the PettingZoo env's info key `k` per agent |
     | `"state"` | `(B, 1 + 20N)` | float32 | the global true state (`FormationCore.state`) |
     | `"done"`, `"terminated"`, `"truncated"` | `(B, 1)` | bool | formation-wide episode end |
@@ -81,13 +93,23 @@ class FormationTorchEnv(EnvBase):
     - `device`: torch device of the outputs (default `"cpu"`; the simulation runs on the CPU).
     - every other keyword is the PettingZoo env's (`scenario`, `control_period`, `action_mode`,
       `residual_authority`, `controller`, `estimator`, `reward`, `terminate_on_exit`,
-      `randomize`, `horizon`, `max_neighbours`, `faults`). A `randomize` with `n_auv` choices
-      is refused: one batch steps one N (for a variable N use TorchRL's `PettingZooWrapper` on
-      the PettingZoo env with `use_mask=True, done_on_any=False`).
+      `randomize`, `horizon`, `max_neighbours`, `faults`).
+
+    ## A variable number of AUVs
+
+    With `randomize=RandomizeSpec(n_auv=(3, 4, 6), ...)` each episode of each formation has
+    the N the PettingZoo env would draw for its seed (a generated layered formation, as there),
+    and the group has `N = max(n_auv)` agents: the AUVs above an episode's N are absent,
+    `("auv", "mask")` is False for them and their observation, reward and info are zero (their
+    action is ignored). The state keeps its per-AUV blocks at the same indices for every N. The
+    env holds one core per N choice and steps, in each, only the formations whose episode has
+    that N; `max_neighbours` defaults to 2, as in the PettingZoo env. Rollouts equal the
+    PettingZoo env's (a test), padded.
 
     ## Version History
 
-    - v1 (0.2.0): first version, over the v1 reference (`ControllerConfig.guarded()`).
+    - v1 (0.2.0): first version, over the v1 reference (`ControllerConfig.guarded()`); a
+      variable N (`randomize`'s `n_auv`) since 0.3.0.
     """
 
     batch_locked = True
@@ -100,21 +122,24 @@ class FormationTorchEnv(EnvBase):
         spec = kwargs.get("randomize")
         if spec is True:
             spec = kwargs["randomize"] = RandomizeSpec()
-        if isinstance(spec, RandomizeSpec) and spec.n_auv:
-            raise ValueError(
-                "FormationTorchEnv steps one N per batch, so randomize's n_auv must be empty "
-                f"(got {spec.n_auv}); for a variable N use torchrl's PettingZooWrapper on "
-                "auv_formation_env.parallel_env(randomize=...) with use_mask=True, "
-                "done_on_any=False"
-            )
         for k in ("render_mode", "max_cycles", "num_envs"):
             if k in kwargs:
                 raise ValueError(f"FormationTorchEnv takes no {k!r} argument")
         super().__init__(batch_size=torch.Size([int(num_envs)]), device=device)
-        self.core = FormationCore(num_envs=int(num_envs), **kwargs)
+        b = int(num_envs)
+        self._choices = tuple(spec.n_auv) if isinstance(spec, RandomizeSpec) else ()
+        if self._choices:
+            kwargs = {**kwargs, "max_neighbours": kwargs.get("max_neighbours", 2)}
+            self.cores = {n: _sized_core(n, b, kwargs) for n in sorted(set(self._choices))}
+            self.core = self.cores[max(self.cores)]  # the largest N: the group's size
+        else:
+            self.core = FormationCore(num_envs=b, **kwargs)
+            self.cores = {self.core.n_auv: self.core}
+        #: each formation's N in its current episode
+        self._n = np.full(b, self.core.n_auv, dtype=np.int64)
         self._with_state = bool(state)
         self._seed = 0
-        self._rngs: list[np.random.Generator | None] = [None] * int(num_envs)
+        self._rngs: list[np.random.Generator | None] = [None] * b
         self._make_specs()
 
     # ------------------------------------------------------------------------------ specs
@@ -215,28 +240,108 @@ class FormationTorchEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(self.num_envs).cpu().numpy().astype(bool)
         sel = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
         if sel.size:
-            self.core.reset(seeds=self._next_seeds(sel), only=None if mask is None else mask)
-        obs = self.core.observe()
-        info = self.core.reset_info()
+            seeds = self._next_seeds(sel)
+            if self._choices:  # each episode's N, by the PettingZoo env's rule
+                for b, s in zip(sel, seeds, strict=True):
+                    self._n[b] = int(np.random.default_rng([s, 5]).choice(self._choices))
+            for n, core in self.cores.items():
+                pick = self._n[sel] == n
+                if pick.any():
+                    only = np.zeros(self.num_envs, dtype=bool)
+                    only[sel[pick]] = True
+                    seeds_n = [s for s, p in zip(seeds, pick, strict=True) if p]
+                    core.reset(seeds=seeds_n, only=None if len(self.cores) == 1 and mask is None
+                               else only)  # fmt: skip
+        obs = self._gather(lambda c: c.observe(), self.core.obs_dim)
+        info = self._gather_info(lambda c: c.reset_info())
         false = torch.zeros((self.num_envs, 1), dtype=torch.bool, device=self.device)
         out = {GROUP: self._group(obs, info), "done": false, "terminated": false.clone()}
         out["truncated"] = false.clone()
         if self._with_state:
-            out["state"] = self._tensor(self.core.state())
+            out["state"] = self._tensor(self._state())
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((GROUP, "action"))
         a = action.detach().cpu().numpy()
-        r = self.core.step(a)
-        group = self._group(r.obs, r.info)
-        group["reward"] = self._tensor(r.reward[..., None].astype(np.float32))
-        term = self._tensor(r.terminated[:, None])
-        trunc = self._tensor(r.truncated[:, None])
+        if len(self.cores) == 1:
+            results = {self.core.n_auv: self.core.step(a)}
+        else:
+            results = {}
+            for n, core in self.cores.items():
+                here = self._n == n
+                if here.any():
+                    results[n] = core.step(np.ascontiguousarray(a[:, :n]), active=here)
+        obs = self._gather(lambda c: results[c.n_auv].obs, self.core.obs_dim, results)
+        info = self._gather_info(lambda c: results[c.n_auv].info, results)
+        reward = self._gather(lambda c: results[c.n_auv].reward, None, results)
+        term = self._per_formation(lambda c: results[c.n_auv].terminated, results)
+        trunc = self._per_formation(lambda c: results[c.n_auv].truncated, results)
+        group = self._group(obs, info)
+        group["reward"] = self._tensor(reward[..., None].astype(np.float32))
+        term, trunc = self._tensor(term[:, None]), self._tensor(trunc[:, None])
         out = {GROUP: group, "done": term | trunc, "terminated": term, "truncated": trunc}
         if self._with_state:
-            out["state"] = self._tensor(self.core.state())
+            out["state"] = self._tensor(self._state())
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    # ------------------------------------------------------------------ variable N plumbing
+
+    def _cores_in_use(self, results: dict | None = None):
+        """``(n, core, rows)`` for each core with formations in it (``results``' cores)."""
+        for n, core in self.cores.items():
+            if results is not None and n not in results:
+                continue
+            rows = self._n == n
+            if rows.any():
+                yield n, core, rows
+
+    def _gather(self, get, width: int | None, results: dict | None = None) -> np.ndarray:
+        """Per-agent arrays ``(B, n, ...)`` of each core into ``(B, N, ...)``, zero for absent
+        AUVs (one core: its array as it is)."""
+        if len(self.cores) == 1:
+            return get(self.core)
+        out = None
+        for n, core, rows in self._cores_in_use(results):
+            v = get(core)
+            if out is None:
+                out = np.zeros((self.num_envs, self.core.n_auv, *v.shape[2:]), dtype=v.dtype)
+            out[rows, :n] = v[rows]
+        return out
+
+    def _per_formation(self, get, results: dict | None = None) -> np.ndarray:
+        if len(self.cores) == 1:
+            return get(self.core)
+        out = None
+        for _, core, rows in self._cores_in_use(results):
+            v = get(core)
+            if out is None:
+                out = np.zeros((self.num_envs, *v.shape[1:]), dtype=v.dtype)
+            out[rows] = v[rows]
+        return out
+
+    def _gather_info(self, get, results: dict | None = None) -> dict[str, np.ndarray]:
+        if len(self.cores) == 1:
+            return get(self.core)
+        infos = {n: get(core) for n, core, _ in self._cores_in_use(results)}
+        out = {}
+        for k in _INFO:
+            per_agent = next(iter(infos.values()))[k].ndim >= 2
+            if per_agent:
+                out[k] = self._gather(lambda c, k=k: infos[c.n_auv][k], None, infos)
+            else:
+                out[k] = self._per_formation(lambda c, k=k: infos[c.n_auv][k], infos)
+        return out
+
+    def _state(self) -> np.ndarray:
+        """The global state ``(B, 1 + 20 N)`` (per-AUV blocks at fixed indices)."""
+        n_max = self.core.n_auv
+        if len(self.cores) == 1:
+            return self.core.state()
+        out = np.zeros((self.num_envs, self.core.state_dim), dtype=np.float32)
+        for _, core, rows in self._cores_in_use():
+            out[rows] = core.state(n_max)[rows]
+        return out
 
     # ------------------------------------------------------------------------------ helpers
 
@@ -252,7 +357,10 @@ class FormationTorchEnv(EnvBase):
             if v.ndim == 1:  # the formation's: one per agent
                 v = np.repeat(v[:, None], n, axis=1)
             tinfo[k] = self._tensor(v.astype(_NUMPY_DTYPE[dt], copy=False))
-        mask = torch.ones((b, n), dtype=torch.bool, device=self.device)
+        if len(self.cores) == 1:
+            mask = torch.ones((b, n), dtype=torch.bool, device=self.device)
+        else:
+            mask = self._tensor(np.arange(n)[None, :] < self._n[:, None])
         return TensorDict(
             {
                 "observation": self._tensor(obs),

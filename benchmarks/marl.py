@@ -9,6 +9,11 @@
 - **PettingZooWrapper**: ``PettingZooWrapper(parallel_env())`` rollouts the same way (one
   formation), agent-steps/s = ``N * T`` over the wall time.
 
+- **BenchMARL MAPPO** (``--benchmarl``, the ``benchmarl`` extra): frames/s of its collector
+  on the ``auv/paper`` task with BenchMARL's default on-policy settings (6,000 frames per
+  batch from 10 envs), the best of ``--repeat`` batches after a first one; a frame is one
+  formation-step (all its AUVs), as BenchMARL counts.
+
 One torch thread (``torch.set_num_threads(1)``), as a collector on a 2-core machine would run;
 the kernel still splits the batch over its own threads. ``--busy`` runs a busy loop in another
 process beside the timed parts. Needs the ``marl`` extra (torchrl).
@@ -45,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=50, help="steps per rollout")
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--benchmarl", action="store_true", help="also BenchMARL MAPPO's collection")
     args = ap.parse_args(argv)
 
     import torch
@@ -82,7 +88,41 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"PettingZooWrapper(parallel_env()), 1 formation ({label}): {w:,.0f} agent-steps/s")
         print(f"ratio: {a / w:.1f}x")
+        if args.benchmarl:
+            fps = benchmarl_collection(args.repeat)
+            print(f"BenchMARL MAPPO collection, auv/paper ({label}): {fps:,.0f} frames/s")
     return 0
+
+
+def benchmarl_collection(repeat: int) -> float:
+    """Best frames/s of BenchMARL MAPPO's collector over ``repeat`` batches (after one)."""
+    import tempfile
+
+    from benchmarl.algorithms import MappoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models.mlp import MlpConfig
+
+    from baselines.benchmarl_tasks import AuvTask
+
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.evaluation, cfg.render, cfg.loggers, cfg.create_json = False, False, [], False
+    cfg.save_folder = tempfile.mkdtemp(prefix="bm-bench-")
+    cfg.sampling_device = cfg.train_device = "cpu"
+    model = MlpConfig.get_from_yaml()
+    exp = Experiment(
+        task=AuvTask.PAPER.get_from_yaml(), algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=model, critic_model_config=model, seed=0, config=cfg,
+    )  # fmt: skip
+    frames = cfg.on_policy_collected_frames_per_batch
+    best, it = 0.0, iter(exp.collector)
+    next(it)  # the first batch: compile and warm-up
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        batch = next(it)
+        best = max(best, batch.numel() / (time.perf_counter() - t0))
+    exp.collector.shutdown()
+    assert frames > 0
+    return best
 
 
 if __name__ == "__main__":

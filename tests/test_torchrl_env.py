@@ -77,8 +77,6 @@ def test_partial_reset_restarts_only_the_masked_formations():
 
 
 def test_refusals_name_what_is_allowed():
-    with pytest.raises(ValueError, match="n_auv must be empty"):
-        FormationTorchEnv(num_envs=2, randomize=RandomizeSpec(n_auv=(3, 4)))
     with pytest.raises(ValueError, match="num_envs must be an integer"):
         FormationTorchEnv(num_envs=0)
     with pytest.raises(ValueError, match="render_mode"):
@@ -90,3 +88,55 @@ def test_refusals_name_what_is_allowed():
     td["auv", "action"] = torch.full((2, 4, 3), float("nan"))
     with pytest.raises(ValueError, match="NaN or inf"):
         env.step(td)
+
+
+VARIABLE = RandomizeSpec(n_auv=(3, 4, 6))
+
+
+def test_variable_n_specs_pass_torchrl_check():
+    env = FormationTorchEnv(num_envs=4, randomize=VARIABLE, **SHORT)
+    check_env_specs(env)
+    assert env.n_agents == 6 and env.observation_spec["state"].shape == (4, 1 + 20 * 6)
+
+
+def test_variable_n_rollout_equals_pettingzoo_envs_padded():
+    """With n_auv choices, formation b is the PettingZoo env of the same choices seeded 7 + b:
+    each episode's N is the one it draws, the present AUVs' observations, rewards and infos
+    are its, the absent ones are masked out and zero, and the state is its state."""
+    env = FormationTorchEnv(num_envs=4, randomize=VARIABLE, **SHORT)
+    env.set_seed(7)
+    steps = 25
+    td = env.rollout(steps, break_when_any_done=False)
+    seen_n = set()
+    for b in range(4):
+        pz = afe.parallel_env(randomize=VARIABLE, **SHORT)
+        obs, infos = pz.reset(seed=7 + b)
+        for k in range(steps):
+            got = td[b, k]
+            n = len(pz.agents)
+            seen_n.add(n)
+            mask = got["auv", "mask"].numpy()
+            assert mask.tolist() == [i < n for i in range(6)]
+            np.testing.assert_array_equal(
+                got["auv", "observation"].numpy()[:n], np.stack([obs[a] for a in pz.agents])
+            )
+            assert not got["auv", "observation"].numpy()[n:].any()
+            np.testing.assert_array_equal(got["state"].numpy(), pz.state())
+            act = got["auv", "action"].numpy()
+            present = list(pz.agents)  # a step that ends the episode empties pz.agents
+            obs, rew, term, trunc, infos = pz.step({a: act[i] for i, a in enumerate(present)})
+            nxt = got["next"]
+            r = nxt["auv", "reward"].numpy()[:, 0]
+            np.testing.assert_array_equal(r[:n], np.array([rew[a] for a in present], np.float32))
+            assert not r[n:].any()
+            np.testing.assert_array_equal(
+                nxt["auv", "observation"].numpy()[:n], np.stack([obs[a] for a in present])
+            )
+            err = nxt["auv", "info", "true_error"].numpy()
+            want = np.array([infos[a]["true_error"] for a in present], np.float32)
+            np.testing.assert_array_equal(err[:n], want)
+            done = all(term.values()) or all(trunc.values())
+            assert bool(nxt["done"]) == done
+            if done:
+                obs, infos = pz.reset()
+    assert len(seen_n) >= 2, "the rollout should meet more than one N"
