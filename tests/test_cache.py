@@ -86,9 +86,10 @@ def test_user_cache_dir_is_respected(tmp_path):
 
 def test_digest_covers_every_compiled_module():
     names = {p.name for p in _cache._compiled_sources()}
-    for must in ("core.py", "dynamics.py", "estimators.py", "signals.py", "env_core.py"):
+    for must in ("kernel.py", "dynamics.py", "estimators.py", "signals.py", "env_core.py"):
         assert must in names
-    assert "cli.py" not in names  # no numba function there: editing it recompiles nothing
+    for free in ("cli.py", "core.py", "state.py", "onboard.py"):  # no numba function there:
+        assert free not in names  # editing them recompiles nothing
 
 
 def test_a_corrupt_cache_entry_is_rebuilt(tmp_path):
