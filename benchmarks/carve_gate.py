@@ -38,12 +38,28 @@ import numpy as np
 # ---------------------------------------------------------------------------- digests
 
 
+#: Arrays renamed since the gate's first baseline (issue 26: new name -> old name), hashed
+#: under their old names so that trees before and after the rename compare.
+_OLD_NAME = {
+    "newest_state": "n_state",
+    "newest_send": "n_send",
+    "g0_scored": "g0m",
+    "recovered_at": "foff",
+}
+#: Output arrays added since (issue 25's on-board views): not hashed, so that the older trees,
+#: which do not have them, compare on everything they share.
+_ADDED = frozenset({"o_lead", "o_off"})
+
+
 def _hash_arrays(h, obj) -> None:
-    for name in sorted(vars(obj)):
-        v = getattr(obj, name)
-        if isinstance(v, np.ndarray):
-            h.update(name.encode())
-            h.update(np.ascontiguousarray(v).tobytes())
+    arrays = {
+        _OLD_NAME.get(name, name): v
+        for name, v in vars(obj).items()
+        if isinstance(v, np.ndarray) and name not in _ADDED
+    }
+    for name in sorted(arrays):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(arrays[name]).tobytes())
 
 
 def _cases():
