@@ -134,7 +134,8 @@ class Simulation:
             zeta0, zeta1, fresh, recovered_at, aw), ``links`` (q_state, q_send, q_arr, q_head,
             q_cnt, last_arr, ge_bad, r_state, r_send, r_newest, r_n, newest_state, newest_send),
             ``estimator`` (beta, qbeta, p_sel) and ``outputs`` (o_err, o_seen, o_fun, o_w1,
-            o_zeta, o_est, o_age, o_rel, o_cmd, o_app, acc, lacc, facc, o_lead, o_off).
+            o_zeta, o_est, o_age, o_rel, o_cmd, o_app, acc, lacc, facc, o_lead, o_off; the last
+            two stored in direct mode only).
 
     The arrays set up once from the scenarios (kernel groups ``topology`` and ``params``; ``E``
     edges, ``L`` links, ``F`` faults, ``S`` terms of a packed signal, ``T`` table rows):

@@ -421,12 +421,13 @@ def step_formation(b, groups):
         # ========== phase A: sense and decide at t_k ==========
         t = k * dt
         references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), t, y0, y0d, offv)
-        for c in range(3):  # the references now, for on-board views (onboard.py)
-            o_lead[b, TR_POS + c] = y0[c]
-            o_lead[b, TR_VEL + c] = y0d[c]
-        for ed in range(n_edges):
-            for c in range(6):
-                o_off[b, ed, c] = offv[ed, c]
+        if mode == MODE_DIRECT:  # the references now, for on-board views (onboard.py)
+            for c in range(3):
+                o_lead[b, TR_POS + c] = y0[c]
+                o_lead[b, TR_VEL + c] = y0d[c]
+            for ed in range(n_edges):
+                for c in range(6):
+                    o_off[b, ed, c] = offv[ed, c]
         lkey = keys[b] ^ LINK_KEY
         dt_adapt = 0.0 if prepare else dt
         aic_now = not prepare and k % aic_steps == 0

@@ -102,13 +102,19 @@ class OnboardView:
     | `true_error` | `(B, N, 3)` | m | the true formation error (19), as scored |
 
     Args:
-        sim: the simulation to view (any mode; a Python controller runs it in ``"direct"``).
+        sim: the simulation to view, in ``mode="direct"`` (a Python controller's).
         oracle: add the oracle fields.
     """
 
     def __init__(self, sim: Simulation, oracle: bool = False) -> None:
         if not isinstance(oracle, bool):
             raise ValueError(f"oracle must be True or False, got {oracle!r}")
+        if sim.mode != "direct":
+            raise ValueError(
+                "an OnboardView needs a Simulation in mode='direct' (the mode of Python "
+                "controllers, where the kernel stores the references the view shows), got "
+                f"mode={sim.mode!r}"
+            )
         self._sim = sim
         self.oracle = oracle
         n = sim.n_auv

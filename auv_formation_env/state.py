@@ -191,7 +191,9 @@ class EstimatorState(_Group):
 @dataclass
 class Outputs(_Group):
     """What the kernel reports of the last step, and the metrics' accumulators (group
-    ``outputs``).
+    ``outputs``). ``o_lead`` and ``o_off`` are stored in ``mode="direct"`` only, where Python
+    controllers read them through :class:`~auv_formation_env.onboard.OnboardView` (0 in the
+    other modes: their stores would cost the other modes about 3 % of a step).
 
     | array | shape | unit | meaning |
     |---|---|---|---|
@@ -208,8 +210,8 @@ class Outputs(_Group):
     | `acc` | `(B, N, N_ACC)` | - | per-AUV metric accumulators (layout `A_*`) |
     | `lacc` | `(B, L, N_LACC)` | - | per-link accumulators (layout `LK_*`) |
     | `facc` | `(B, N_FACC)` | - | per-formation accumulators (layout `FA_*`) |
-    | `o_lead` | `(B, 6)` | m, m/s | the leader's point `y_0` and its rate now |
-    | `o_off` | `(B, E, 6)` | m, m/s | per edge the offset `d_ij` and its rate now |
+    | `o_lead` | `(B, 6)` | m, m/s | the leader's point `y_0` and its rate now (direct mode) |
+    | `o_off` | `(B, E, 6)` | m, m/s | per edge the offset `d_ij` and its rate (direct mode) |
     """
 
     o_err: np.ndarray = _array(("B", "N", 3))

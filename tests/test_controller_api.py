@@ -101,6 +101,8 @@ def test_view_fields_are_read_only_and_oracle_fields_need_oracle():
         view.nope  # noqa: B018
     with pytest.raises(ValueError, match="oracle must be True or False"):
         OnboardView(sim, oracle=1)
+    with pytest.raises(ValueError, match="needs a Simulation in mode='direct'"):
+        OnboardView(Simulation(builtin("paper")))
 
 
 def test_view_slots_follow_the_graph_and_rebuild_the_kernels_error():
