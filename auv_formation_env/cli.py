@@ -435,7 +435,7 @@ def _cmd_simulate(args) -> int:
             record_every=args.record_every,
             seed=args.seed,
             progress=not args.quiet,
-            oracle=bool(python and args.oracle_view),
+            oracle=args.oracle_view,  # refused above unless python
         )
         if args.horizon is not None:
             scenario = scenario.replace(horizon=args.horizon)

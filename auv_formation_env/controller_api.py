@@ -46,17 +46,12 @@ __all__ = [
     "ControllerError",
     "ControllerLoadError",
     "ControllerDriver",
-    "CODE_WARNING",
+    "missing_methods",
     "controller_label",
     "controller_period",
     "is_controller_spec",
     "load_controller",
 ]
-
-#: The warning the command lines print beside ``module:Class`` options.
-CODE_WARNING = (
-    "importing a controller's module runs its code: load only code you trust (as for pickles)"
-)
 
 
 @runtime_checkable
@@ -76,6 +71,18 @@ class ControllerError(RuntimeError):
 
 class ControllerLoadError(ValueError):
     """A ``module:Class`` that does not import or build, or a bad arguments file."""
+
+
+def missing_methods(obj: Any) -> list[str]:
+    """The controller methods (``reset``, ``act``) that ``obj`` lacks (empty: it is one)."""
+    return [m for m in ("reset", "act") if not callable(getattr(obj, m, None))]
+
+
+def search_current_folder() -> None:
+    """Put the current folder first on ``sys.path`` (as ``python -m`` does), where the command
+    lines look for a ``package.module:Class`` first."""
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
 
 
 def controller_label(controller: Any) -> str:
@@ -167,8 +174,8 @@ def load_controller(
         raise ControllerLoadError(f"a controller is named 'package.module:Class', got {spec!r}")
     mod_name, attr = spec.split(":")
     kwargs = _read_args(args)
-    if search_cwd and "" not in sys.path and os.getcwd() not in sys.path:
-        sys.path.insert(0, os.getcwd())
+    if search_cwd:
+        search_current_folder()
     try:
         module = importlib.import_module(mod_name)
     except Exception as exc:  # noqa: BLE001 - any error of the user's module, named
@@ -188,7 +195,7 @@ def load_controller(
         raise ControllerLoadError(
             f"controller {spec!r}: {attr}(**{sorted(kwargs)}) failed: {type(exc).__name__}: {exc}"
         ) from exc
-    missing = [m for m in ("reset", "act") if not callable(getattr(ctl, m, None))]
+    missing = missing_methods(ctl)
     if missing:
         raise ControllerLoadError(
             f"controller {spec!r}: the object has no {' or '.join(missing)} method "
@@ -212,7 +219,7 @@ class ControllerDriver:
             raise ValueError(
                 f"a Python controller drives a Simulation in mode='direct', got {sim.mode!r}"
             )
-        missing = [m for m in ("reset", "act") if not callable(getattr(controller, m, None))]
+        missing = missing_methods(controller)
         if missing:
             raise TypeError(
                 f"{controller_label(controller)} is not a controller: it has no "

@@ -19,7 +19,8 @@ sends no messages); padding slots hold NaN (0 in ``history_count``).
 
 The arrays are read-only and valid for the current step only: the simulation's buffers change
 in place when it advances (copy what you keep). Fields computed from the buffers (slot
-gathers, points) are computed on first access in a step and cached until the next one.
+gathers, points) are computed on first access in a step and cached until the next one; fields
+computed from other fields read those through the cache.
 """
 
 from __future__ import annotations
@@ -130,8 +131,7 @@ class OnboardView:
             slot_edge[i, : deg[i]] = order[ptr[i] : ptr[i + 1]]
         used = slot_edge >= 0
         edge = np.where(used, slot_edge, 0)
-        sender = np.where(used, sim.edge_send[edge], EMPTY)
-        sender = np.where(sender < 0, np.where(used, LEADER, EMPTY), sender)
+        sender = np.where(used, sim.edge_send[edge], EMPTY)  # edge_send: -1 (LEADER) for it
         link = np.where(used, sim.edge_link[edge], -1)
         self._edge = edge  # (N, K) edge of each slot (0 where unused: masked)
         self._used = used
@@ -167,7 +167,7 @@ class OnboardView:
 
     def _get(self, name: str, make: Callable[[], np.ndarray]) -> np.ndarray:
         stamp = int(self._sim.kb.sum())  # changes whenever any formation advances or resets
-        if stamp != self._stamp or self._sim.kb.shape[0] == 0:
+        if stamp != self._stamp:
             self._cache.clear()
             self._stamp = stamp
         out = self._cache.get(name)
@@ -260,13 +260,11 @@ def _leader_on_slots(v: OnboardView, per_link: np.ndarray, c0: int) -> np.ndarra
 
 
 def _estimate_point(v: OnboardView) -> np.ndarray:
-    est = v._per_slot(v._sim.o_est)
-    return _leader_on_slots(v, point(est[..., :5], _sender_ell(v)), TR_POS)
+    return _leader_on_slots(v, point(v.estimate[..., :5], v.slot_ell), TR_POS)
 
 
 def _estimate_point_rate(v: OnboardView) -> np.ndarray:
-    est = v._per_slot(v._sim.o_est)
-    return _leader_on_slots(v, point_rate(est, _sender_ell(v)), TR_VEL)
+    return _leader_on_slots(v, point_rate(v.estimate, v.slot_ell), TR_VEL)
 
 
 def _message(v: OnboardView) -> np.ndarray:
@@ -278,7 +276,7 @@ def _message_time(v: OnboardView) -> np.ndarray:
 
 
 def _message_age(v: OnboardView) -> np.ndarray:
-    return _time(v)[:, None, None] - _message_time(v)
+    return v.time[:, None, None] - v.message_time
 
 
 def _history_index(v: OnboardView) -> tuple[np.ndarray, np.ndarray]:
@@ -310,7 +308,7 @@ def _history_count(v: OnboardView) -> np.ndarray:
 def _true_slot_state(v: OnboardView) -> np.ndarray:
     s = v._sim
     true = s.x[:, v._sender]
-    return np.where((v._is_link & v._used)[..., None], true, np.nan)
+    return np.where(v._is_link[..., None], true, np.nan)
 
 
 _COMPUTED: dict[str, Callable[[OnboardView], np.ndarray]] = {

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .controller_api import ControllerDriver, missing_methods
 from .controllers import C_DECAY, C_GINF, C_START, FS_ZERO, LO, UP, ControllerConfig, funnel
 from .core import Simulation
 from .estimators import EstimatorConfig
@@ -203,7 +204,7 @@ def run(
             returned bad forces (the message names it, the step and the formation).
     """
     python = controller is not None and not isinstance(controller, ControllerConfig)
-    if python and not (callable(getattr(controller, "act", None))):
+    if python and missing_methods(controller):
         raise TypeError(
             "controller must be a ControllerConfig or a Python controller with reset(view, "
             f"seed) and act(view), got {type(controller).__name__}"
@@ -217,9 +218,10 @@ def run(
     n_links = sum(1 for _, j in scenario.graph.edges if j != 0)
     check_record_memory(scenario.n_steps, record_every, scenario.n_auv, n_links)
     user = controller if python else None
-    controller = ControllerConfig() if controller is None or python else controller
     if python:
         controller = ControllerConfig(kind="none")  # Table 4's funnel for the metrics
+    elif controller is None:
+        controller = ControllerConfig()
     estimator = EstimatorConfig() if estimator is None else estimator
     metrics = MetricsConfig() if metrics is None else metrics
     sim = Simulation(
@@ -232,8 +234,6 @@ def run(
     )
     driver = None
     if user is not None:
-        from .controller_api import ControllerDriver
-
         driver = ControllerDriver(user, sim, oracle=oracle)
         driver.reset()
     t0 = time.perf_counter()

@@ -4,8 +4,9 @@ Each group of arrays the compiled kernel changes is a dataclass here: its fields
 (in the kernel's argument order), each with its shape, dtype and value after a reset in the
 field's metadata and a row of its class docstring's table (shape, unit, meaning; a test ties the
 tables to the fields). ``Simulation`` allocates every group with ``zeros(sizes)``, restarts
-formations with ``clear(sel)``, passes ``astuple()`` to the kernel and exposes each array under
-its field name; the kernel unpacks the same order by position (tests/test_core.py ties the
+formations with ``clear(sel)`` and exposes each array under its field name;
+:data:`~auv_formation_env.kernel.KERNEL_GROUPS` takes the field order, and the kernel unpacks
+the same order by position (tests/test_core.py ties the
 unpacked names to the fields).
 
 Shapes use ``B`` formations, ``N`` AUVs, ``L`` AUV-to-AUV links, ``E`` edges of the graph
@@ -56,7 +57,7 @@ def _array(shape: tuple, dtype: Any = np.float64, reset: float | None = 0.0) -> 
 
 
 class _Group:
-    """``zeros``, ``clear`` and ``astuple`` of a state group (a dataclass of arrays)."""
+    """``zeros``, ``clear`` and ``names`` of a state group (a dataclass of arrays)."""
 
     @classmethod
     def zeros(cls, sizes: Sizes):
@@ -77,10 +78,6 @@ class _Group:
             fill = f.metadata["reset"]
             if fill is not None:
                 getattr(self, f.name)[sel] = fill
-
-    def astuple(self) -> tuple:
-        """The arrays in field order (the kernel's argument group; not copies)."""
-        return tuple(getattr(self, f.name) for f in fields(self))  # type: ignore[arg-type]
 
     @classmethod
     def names(cls) -> tuple[str, ...]:

@@ -249,11 +249,10 @@ class FormationTorchEnv(EnvBase):
                 if pick.any():
                     only = np.zeros(self.num_envs, dtype=bool)
                     only[sel[pick]] = True
-                    seeds_n = [s for s, p in zip(seeds, pick, strict=True) if p]
-                    core.reset(seeds=seeds_n, only=None if len(self.cores) == 1 and mask is None
-                               else only)  # fmt: skip
-        obs = self._gather(lambda c: c.observe(), self.core.obs_dim)
-        info = self._gather_info(lambda c: c.reset_info())
+                    core.reset(seeds=[s for s, p in zip(seeds, pick, strict=True) if p], only=only)
+        in_use = self._cores_in_use()
+        obs = self._merge({n: c.observe() for n, c in in_use.items()})
+        info = self._merge_info({n: c.reset_info() for n, c in in_use.items()})
         false = torch.zeros((self.num_envs, 1), dtype=torch.bool, device=self.device)
         out = {GROUP: self._group(obs, info), "done": false, "terminated": false.clone()}
         out["truncated"] = false.clone()
@@ -272,11 +271,11 @@ class FormationTorchEnv(EnvBase):
                 here = self._n == n
                 if here.any():
                     results[n] = core.step(np.ascontiguousarray(a[:, :n]), active=here)
-        obs = self._gather(lambda c: results[c.n_auv].obs, self.core.obs_dim, results)
-        info = self._gather_info(lambda c: results[c.n_auv].info, results)
-        reward = self._gather(lambda c: results[c.n_auv].reward, None, results)
-        term = self._per_formation(lambda c: results[c.n_auv].terminated, results)
-        trunc = self._per_formation(lambda c: results[c.n_auv].truncated, results)
+        obs = self._merge({n: r.obs for n, r in results.items()})
+        info = self._merge_info({n: r.info for n, r in results.items()})
+        reward = self._merge({n: r.reward for n, r in results.items()})
+        term = self._merge({n: r.terminated for n, r in results.items()}, per_agent=False)
+        trunc = self._merge({n: r.truncated for n, r in results.items()}, per_agent=False)
         group = self._group(obs, info)
         group["reward"] = self._tensor(reward[..., None].astype(np.float32))
         term, trunc = self._tensor(term[:, None]), self._tensor(trunc[:, None])
@@ -287,61 +286,43 @@ class FormationTorchEnv(EnvBase):
 
     # ------------------------------------------------------------------ variable N plumbing
 
-    def _cores_in_use(self, results: dict | None = None):
-        """``(n, core, rows)`` for each core with formations in it (``results``' cores)."""
-        for n, core in self.cores.items():
-            if results is not None and n not in results:
-                continue
+    def _cores_in_use(self) -> dict[int, FormationCore]:
+        """The cores that hold a formation's current episode, by N."""
+        return {n: c for n, c in self.cores.items() if (self._n == n).any()}
+
+    def _merge(self, parts: dict[int, np.ndarray], per_agent: bool = True) -> np.ndarray:
+        """Each core's array (``(B, n, ...)`` per agent, else ``(B, ...)``), by N, into one:
+        the rows of the formations whose episode has that N, zero for absent AUVs (one core:
+        its array as it is)."""
+        if len(self.cores) == 1:
+            return next(iter(parts.values()))
+        first = next(iter(parts.values()))
+        lead = (self.num_envs, self.core.n_auv) if per_agent else (self.num_envs,)
+        out = np.zeros(lead + first.shape[len(lead) :], dtype=first.dtype)
+        for n, v in parts.items():
             rows = self._n == n
-            if rows.any():
-                yield n, core, rows
-
-    def _gather(self, get, width: int | None, results: dict | None = None) -> np.ndarray:
-        """Per-agent arrays ``(B, n, ...)`` of each core into ``(B, N, ...)``, zero for absent
-        AUVs (one core: its array as it is)."""
-        if len(self.cores) == 1:
-            return get(self.core)
-        out = None
-        for n, core, rows in self._cores_in_use(results):
-            v = get(core)
-            if out is None:
-                out = np.zeros((self.num_envs, self.core.n_auv, *v.shape[2:]), dtype=v.dtype)
-            out[rows, :n] = v[rows]
-        return out
-
-    def _per_formation(self, get, results: dict | None = None) -> np.ndarray:
-        if len(self.cores) == 1:
-            return get(self.core)
-        out = None
-        for _, core, rows in self._cores_in_use(results):
-            v = get(core)
-            if out is None:
-                out = np.zeros((self.num_envs, *v.shape[1:]), dtype=v.dtype)
-            out[rows] = v[rows]
-        return out
-
-    def _gather_info(self, get, results: dict | None = None) -> dict[str, np.ndarray]:
-        if len(self.cores) == 1:
-            return get(self.core)
-        infos = {n: get(core) for n, core, _ in self._cores_in_use(results)}
-        out = {}
-        for k in _INFO:
-            per_agent = next(iter(infos.values()))[k].ndim >= 2
             if per_agent:
-                out[k] = self._gather(lambda c, k=k: infos[c.n_auv][k], None, infos)
+                out[rows, :n] = v[rows]
             else:
-                out[k] = self._per_formation(lambda c, k=k: infos[c.n_auv][k], infos)
+                out[rows] = v[rows]
         return out
+
+    def _merge_info(self, parts: dict[int, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """:meth:`_merge` of each info key (per agent, or per formation for ``time``,
+        ``diverged`` and ``faults_active``)."""
+        if len(self.cores) == 1:
+            return next(iter(parts.values()))
+        first = next(iter(parts.values()))
+        return {
+            k: self._merge({n: p[k] for n, p in parts.items()}, per_agent=first[k].ndim >= 2)
+            for k in _INFO
+        }
 
     def _state(self) -> np.ndarray:
         """The global state ``(B, 1 + 20 N)`` (per-AUV blocks at fixed indices)."""
         n_max = self.core.n_auv
-        if len(self.cores) == 1:
-            return self.core.state()
-        out = np.zeros((self.num_envs, self.core.state_dim), dtype=np.float32)
-        for _, core, rows in self._cores_in_use():
-            out[rows] = core.state(n_max)[rows]
-        return out
+        parts = {n: c.state(n_max) for n, c in self._cores_in_use().items()}
+        return self._merge(parts, per_agent=False)
 
     # ------------------------------------------------------------------------------ helpers
 
