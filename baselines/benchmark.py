@@ -27,6 +27,8 @@ from auv_formation_env.env_core import RandomizeSpec
 from auv_formation_env.scenario import Scenario
 
 from . import scoring
+from .benchmarl_policy import MARKER as BENCHMARL_MARKER
+from .benchmarl_policy import is_benchmarl_policy
 from .config import (
     BENCHMARK_CONTROLLERS,
     CONTROLLERS,
@@ -36,7 +38,6 @@ from .config import (
     TEST_SEED_BASE,
     fleet_scenario,
 )
-from .policy_io import BENCHMARL_MARKER
 from .ray_backend import evaluator
 from .stats import aggregate, iqm, mean_ci95, per_episode
 
@@ -279,7 +280,7 @@ def expand_policies(
             # imported here, once, for its label: a load error stops the run before any cell
             ctl = load_controller(pol, controller_args, search_cwd=True)
             out.append((pol, controller_label(ctl), None))
-        elif path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+        elif is_benchmarl_policy(path):
             out.append((pol, "BenchMARL: " + path.name, None))
         elif path.is_dir():
             models = _seed_models(path)

@@ -26,7 +26,14 @@ import numpy as np
 
 from auv_formation_env import atomic
 
-__all__ = ["MARKER", "FORMAT", "BenchMARLPolicy", "export_policy", "is_benchmarl_policy"]
+__all__ = [
+    "MARKER",
+    "FORMAT",
+    "BenchMARLPolicy",
+    "export_policy",
+    "exported_env_settings",
+    "is_benchmarl_policy",
+]
 
 #: The file that marks an exported BenchMARL policy directory.
 MARKER = "AUV_FORMATION_BENCHMARL"
@@ -39,6 +46,18 @@ ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU", "Sigmoid", "M
 def is_benchmarl_policy(path: str | Path) -> bool:
     """Whether ``path`` is a directory written by :func:`export_policy`."""
     return (Path(path) / MARKER).is_file()
+
+
+def exported_env_settings(path: str | Path) -> dict[str, Any]:
+    """The env settings an exported policy acted under (``policy.json``'s ``env_settings``:
+    ``residual_authority``, ``control_period`` [s], ``reference``), read without torch;
+    ``ValueError`` naming the file when it cannot be read."""
+    try:
+        return dict(json.loads((Path(path) / "policy.json").read_text())["env_settings"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"cannot read the BenchMARL export's policy.json in {path}: {exc}"
+        ) from exc
 
 
 def _actor_mlp(experiment: Any, group: str):

@@ -128,19 +128,14 @@ def controller_digest(spec: str, args: str | Path | dict | None = None) -> dict[
     the module's source file (found without importing it, or None when it has none) and of its
     constructor arguments (a file's bytes, or a dict's canonical JSON)."""
     import importlib.util
-    import sys
 
-    mod = spec.split(":")[0]
+    from auv_formation_env.controller_api import search_current_folder
+
+    search_current_folder()  # where the command lines look for the module first
     try:
-        found = importlib.util.find_spec(mod)
+        found = importlib.util.find_spec(spec.split(":")[0])
     except (ImportError, ValueError):
         found = None
-    if found is None and "" not in sys.path:  # the command lines search the current folder
-        sys.path.insert(0, "")
-        try:
-            found = importlib.util.find_spec(mod)
-        except (ImportError, ValueError):
-            found = None
     origin = getattr(found, "origin", None)
     source = sha256_file(origin) if origin and Path(origin).is_file() else None
     if args is None:

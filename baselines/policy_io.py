@@ -36,6 +36,7 @@ import numpy as np
 
 from auv_formation_env.env_core import OWN, SLOT, obs_slots
 
+from .benchmarl_policy import exported_env_settings, is_benchmarl_policy
 from .config import TrainConfig
 from .rundir import checkpoint_info
 
@@ -364,7 +365,7 @@ def load_policy(path: str | Path, allow_pickle: bool = False):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no policy file {str(path)!r}")
-    if path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+    if is_benchmarl_policy(path):
         from .benchmarl_policy import BenchMARLPolicy  # weights only: nothing is unpickled
 
         return BenchMARLPolicy(path)
@@ -388,11 +389,6 @@ def load_policy(path: str | Path, allow_pickle: bool = False):
         raise
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a file that is not one
         raise ValueError(f"cannot load {str(path)!r} as an SB3 PPO or SAC model: {exc}") from exc
-
-
-#: The file that marks a BenchMARL export directory (:data:`baselines.benchmarl_policy.MARKER`;
-#: repeated here so that telling one apart does not import torch).
-BENCHMARL_MARKER = "AUV_FORMATION_BENCHMARL"
 
 
 class MissingPolicyConfigError(ValueError):
@@ -420,7 +416,7 @@ def policy_config_path(path: str | Path) -> Path | None:
     level up (``out/checkpoints/*.zip``), or inside an RLlib checkpoint directory; None if
     there is none."""
     path = Path(path)
-    if path.is_dir() and (path / BENCHMARL_MARKER).is_file():
+    if is_benchmarl_policy(path):
         cands: tuple[Path, ...] = (path / "policy.json",)  # its settings travel in it
     elif path.is_dir():
         cands = (path / "config.json",)
@@ -440,16 +436,12 @@ def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict
             (:class:`~baselines.config.TrainConfig`).
     """
     cfg = TrainConfig()
-    if Path(path).is_dir() and (Path(path) / BENCHMARL_MARKER).is_file():
-        import json
-
-        try:
-            meta = json.loads((Path(path) / "policy.json").read_text())
-            return {k: meta["env_settings"][k] for k in env_settings(cfg)}
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ValueError(
-                f"cannot read the BenchMARL export's policy.json in {path}: {exc}"
-            ) from exc
+    if is_benchmarl_policy(path):  # its settings travel in its policy.json
+        exported = exported_env_settings(path)
+        missing = [k for k in env_settings(cfg) if k not in exported]
+        if missing:
+            raise ValueError(f"the BenchMARL export's policy.json in {path} lacks {missing}")
+        return {k: exported[k] for k in env_settings(cfg)}
     cand = policy_config_path(path)
     if cand is None and not accept_defaults:
         raise MissingPolicyConfigError(

@@ -25,6 +25,7 @@ from auv_formation_env.controller_api import (
     controller_period,
     is_controller_spec,
     load_controller,
+    missing_methods,
 )
 from auv_formation_env.env_core import FormationCore, RandomizeSpec, resolve_scenario
 from auv_formation_env.estimators import EstimatorConfig
@@ -63,7 +64,7 @@ def is_python_controller(policy: Any) -> bool:
     if isinstance(policy, str):
         spec = policy not in CONTROLLERS and is_controller_spec(policy)
         return spec and not Path(policy).exists()
-    return callable(getattr(policy, "act", None)) and callable(getattr(policy, "reset", None))
+    return not missing_methods(policy)
 
 
 def evaluate(
@@ -129,7 +130,8 @@ def evaluate(
                 f"{controller_label(user)} is a Python controller: it acts at its own period "
                 "and commands the forces (no control_period or residual_authority)"
             )
-        control_period = controller_period(user, resolve_scenario(scenario).dt)[1]
+        scenario = resolve_scenario(scenario)  # once: its dt sets the period, the core takes it
+        control_period = controller_period(user, scenario.dt)[1]
         ck, ek, mode = "none", "rsiop", "direct"
     elif policy in CONTROLLERS:
         ck, ek = CONTROLLERS[policy].controller, CONTROLLERS[policy].estimator

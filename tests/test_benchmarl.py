@@ -147,10 +147,3 @@ def test_the_export_acts_as_benchmarl_deterministic_policy(tmp_path):
     pol.n_auv = 8
     with pytest.raises(ValueError, match="per-AUV parameters"):
         pol.predict(obs.reshape(-1, 40).numpy())
-
-
-def test_the_marker_is_one_name():
-    from baselines.benchmarl_policy import MARKER
-    from baselines.policy_io import BENCHMARL_MARKER
-
-    assert BENCHMARL_MARKER == MARKER
