@@ -374,6 +374,10 @@ class StepResult:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+#: Upper bound (excluded) of the episode seeds a reset without seeds draws, by default.
+DEFAULT_SEED_HIGH = 2**31 - 1
+
+
 class FormationCore:
     """B formations as multi-agent RL environments (the adapters' shared engine).
 
@@ -395,6 +399,11 @@ class FormationCore:
             in-degree).
         faults: extra :class:`~auv_formation_env.faults.Fault` injections (objects or dicts of
             their fields, as in a scenario file's ``[[faults]]``), added to the scenario's.
+        episode_seed_high: a reset without seeds draws each formation's next episode seed
+            from ``[0, episode_seed_high)`` of its own stream (default ``2**31 - 1``, the
+            range of every run before it existed). A training keeps its episodes out of an
+            evaluation's seed range with it (``baselines.train --tier``: below the
+            validation seeds).
     """
 
     def __init__(
@@ -412,7 +421,13 @@ class FormationCore:
         horizon: float | None = None,
         max_neighbours: int | None = None,
         faults: Sequence[Any] | None = None,
+        episode_seed_high: int = DEFAULT_SEED_HIGH,
     ) -> None:
+        if not (is_seed(episode_seed_high) and episode_seed_high >= 1):
+            raise ValueError(
+                f"episode_seed_high must be an integer in [1, 2**62), got {episode_seed_high!r}"
+            )
+        self.episode_seed_high = int(episode_seed_high)
         base = resolve_scenario(scenario)
         if faults is not None:
             from .faults import Fault
@@ -534,7 +549,7 @@ class FormationCore:
                 )
             sel = np.flatnonzero(mask)
         if seeds is None:
-            seeds = [int(self._rngs[b].integers(0, 2**31 - 1)) for b in sel]
+            seeds = [int(self._rngs[b].integers(0, self.episode_seed_high)) for b in sel]
         if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__len__"):
             raise ValueError(f"reset needs a sequence of {sel.size} seeds, got {seeds!r}")
         # checked before any state is touched: a refused reset leaves the formations' seed

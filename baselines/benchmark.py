@@ -16,36 +16,44 @@ import argparse
 import hashlib
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from auv_formation_env import atomic
-from auv_formation_env.env_core import RandomizeSpec
-from auv_formation_env.scenario import Scenario
 
 from . import scoring
 from .benchmarl_policy import MARKER as BENCHMARL_MARKER
-from .benchmarl_policy import is_benchmarl_policy
+from .benchmarl_policy import exported_env_settings, is_benchmarl_policy
 from .config import (
     BENCHMARK_CONTROLLERS,
     CONTROLLERS,
     GAP_BOUND,
     GAP_REFERENCE,
+    REFERENCES,
     SHIPPED_GROUP,
+    SPECIALISTS,
     TEST_SEED_BASE,
-    fleet_scenario,
+    TIERS,
+    Tier,
+    TrainConfig,
 )
+from .policy_io import policy_config_path
 from .ray_backend import evaluator
 from .stats import aggregate, iqm, mean_ci95, per_episode
 
 __all__ = [
     "Tier",
+    "TIERS",
     "SUITES",
+    "run_tier",
     "expand_policies",
     "gap_closed",
+    "harmful_rows",
+    "policy_tier",
+    "reference_label",
+    "shipped_specialists",
     "run_benchmark",
     "main",
 ]
@@ -54,67 +62,23 @@ __all__ = [
 AGGREGATED = ("iae_total", "iae_held_total", "funnel_exit_steps_held", "inside_funnel", "success")
 
 
-@dataclass(frozen=True)
-class Tier:
-    """A benchmark tier: a base scenario and what is drawn per test episode."""
-
-    name: str
-    description: str
-    n_auv: int = 4
-    randomize: RandomizeSpec | None = None
-
-    def scenario(self) -> Scenario:
-        return fleet_scenario(self.n_auv)
-
-    def run(self, policy: str, episodes: int, seed: int, horizon: float, run_eval=None, **kw):
-        """``episodes`` episodes of ``policy`` on this tier, from ``seed`` up, ``horizon`` [s]
-        each, without traces: :func:`baselines.scoring.evaluate`'s result (or ``run_eval``'s,
-        the same signature, e.g. :func:`baselines.ray_backend.evaluator`'s; ``kw`` go to it)."""
-        return (run_eval or scoring.evaluate)(
-            policy,
-            self.scenario(),
-            episodes=episodes,
-            seed=seed,
-            horizon=horizon,
-            randomize=self.randomize,
-            record=False,
-            **kw,
-        )
-
-
-def _spec(**kw: Any) -> RandomizeSpec:
-    base = dict(
-        delay=None, loss=(0.0, 0.0), current_scale=(1.0, 1.0), shapes=(), initial_spread=0.0
+def run_tier(
+    tier: Tier, policy: str, episodes: int, seed: int, horizon: float, run_eval=None, **kw
+) -> dict[str, Any]:
+    """``episodes`` episodes of ``policy`` on ``tier``, from ``seed`` up, ``horizon`` [s]
+    each, without traces: :func:`baselines.scoring.evaluate`'s result (or ``run_eval``'s, the
+    same signature, e.g. :func:`baselines.ray_backend.evaluator`'s; ``kw`` go to it)."""
+    return (run_eval or scoring.evaluate)(
+        policy,
+        tier.scenario(),
+        episodes=episodes,
+        seed=seed,
+        horizon=horizon,
+        randomize=tier.randomize,
+        record=False,
+        **kw,
     )
-    base.update(kw)
-    return RandomizeSpec(**base)
 
-
-TIERS = {
-    "paper": Tier("paper", "the paper's scenario (Section 5)"),
-    "long_delays": Tier("long_delays", "delays 3-5 s", randomize=_spec(delay=(3.0, 5.0))),
-    "loss_20": Tier("loss_20", "20 % bursty packet loss", randomize=_spec(loss=(0.2, 0.2))),
-    "loss_50": Tier("loss_50", "50 % bursty packet loss", randomize=_spec(loss=(0.5, 0.5))),
-    # the +-1 m initial offsets make its episodes differ (3x currents alone are deterministic,
-    # and ten copies of one trajectory would show a CI of 0 on a tier this sensitive)
-    "currents_3x": Tier(
-        "currents_3x",
-        "currents 3x stronger, +-1 m initial offsets",
-        randomize=_spec(current_scale=(3.0, 3.0), initial_spread=1.0),
-    ),
-    "n8": Tier("n8", "N = 8 (wedge, layered graph)", n_auv=8, randomize=_spec(initial_spread=1.0)),
-    "n16": Tier(
-        "n16", "N = 16 (wedge, layered graph)", n_auv=16, randomize=_spec(initial_spread=1.0)
-    ),
-    "combined": Tier(
-        "combined",
-        "N = 8, delays 3-5 s, 50 % loss, currents 3x",
-        n_auv=8,
-        randomize=_spec(
-            delay=(3.0, 5.0), loss=(0.5, 0.5), current_scale=(3.0, 3.0), initial_spread=1.0
-        ),
-    ),
-}
 
 #: suite name -> (tiers, episodes per tier, horizon [s])
 SUITES = {
@@ -149,6 +113,7 @@ def run_benchmark(
         policies = list(BENCHMARK_CONTROLLERS)
         if _seed_models(SHIPPED_GROUP):
             policies.append(str(SHIPPED_GROUP))
+        policies += [str(g) for g in shipped_specialists()]
     # refuses what is neither a controller, a Python controller, a .zip nor a seed group
     expanded = expand_policies(policies, controller_args)
     python = [p for p, _, _ in expanded if scoring.is_python_controller(p)]
@@ -168,6 +133,14 @@ def run_benchmark(
         )  # fmt: skip
         _write(rows, oset.staging, suite, hor)
         oset.commit()
+    for h in harmful_rows(rows):
+        print(
+            f"benchmark: WARNING: {h['policy']} is harmful on {h['tier']}: IQM held IAE "
+            f"{h['iqm']:.1f} [{h['iqm_ci95'][0]:.1f}, {h['iqm_ci95'][1]:.1f}] is above its "
+            f"reference {h['reference']}'s {h['reference_iqm']:.1f} "
+            f"[{h['reference_iqm_ci95'][0]:.1f}, {h['reference_iqm_ci95'][1]:.1f}] beyond both "
+            "intervals (worse than a zero residual)"
+        )
     print(
         f"benchmark: suite {suite!r}, {len(tiers)} tiers x {len(policies)} policies x {n_ep} "
         f"episodes in {time.perf_counter() - t_start:.0f} s wall"
@@ -189,6 +162,8 @@ def _run_cells(
         tier = TIERS[tname]
         groups: dict[str, list[dict[str, Any]]] = {}
         for pol, label, group in expand_policies(policies, controller_args):
+            if policy_tier(pol) not in (None, tname):
+                continue  # a specialist is scored on its own tier only
             python = scoring.is_python_controller(pol)
             key = _cell_key(suite, tier, pol, n_ep, hor, controller_args if python else None)
             key["accept_default_settings"] = bool(accept_default_settings)
@@ -199,7 +174,8 @@ def _run_cells(
                 trust = dict(
                     allow_pickle=allow_pickle, accept_default_settings=accept_default_settings
                 )
-                res = tier.run(
+                res = run_tier(
+                    tier,
                     pol,
                     n_ep,
                     TEST_SEED_BASE,
@@ -217,14 +193,16 @@ def _run_cells(
                     "wall_s": time.perf_counter() - t0,
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
-            row = dict(row, policy=label)  # the label of this run (a cell may be reused)
+            # the label of this run (a cell may be reused) and the reference it rides on
+            row = dict(row, policy=label, reference=reference_label(pol))
             rows.append(row)
             _print_row(row)
             if group is not None:
                 groups.setdefault(group, []).append(row)
         for group, members in groups.items():
             if len(members) > 1:
-                rows.append(aggregate_seeds(members, group))
+                agg = aggregate_seeds(members, group, specialist=policy_tier(group))
+                rows.append(dict(agg, reference=members[0]["reference"]))
                 _print_row(rows[-1])
     return rows
 
@@ -238,6 +216,80 @@ def _print_row(row: dict[str, Any]) -> None:
         f"{s['success']['mean']:.2f}  diverged {s['diverged']['mean']:.2f}",
         flush=True,
     )
+
+
+def shipped_specialists() -> list[Path]:
+    """The shipped specialist seed groups (:data:`baselines.config.SPECIALISTS`), by name."""
+    if not SPECIALISTS.is_dir():
+        return []
+    return [g for g in sorted(SPECIALISTS.iterdir()) if _seed_models(g)]
+
+
+def policy_tier(policy: str | Path) -> str | None:
+    """The tier a learned policy is a specialist of (its training config's ``tier``; for a seed
+    group, its seeds' one tier), or None: a controller, a generalist, or a policy without a
+    training config. ``ValueError`` when a group's seeds were trained on different tiers."""
+    path = Path(policy)
+    if str(policy) in CONTROLLERS or scoring.is_python_controller(str(policy)):
+        return None
+    if path.is_dir() and not is_benchmarl_policy(path):
+        tiers = {policy_tier(m) for m in _seed_models(path)}
+        if len(tiers) > 1:
+            raise ValueError(
+                f"the seeds of {path} were trained on different tiers {sorted(map(str, tiers))}: "
+                "a seed group is one design on one distribution"
+            )
+        return tiers.pop() if tiers else None
+    config = policy_config_path(path)
+    if config is None or config.name != "config.json":
+        return None
+    return TrainConfig.load(config).tier
+
+
+def reference_label(policy: str | Path) -> str | None:
+    """The row label of the reference controller a learned policy's residual rides on (its
+    training config's ``reference``; the guarded one when it has no config), None for a
+    controller: a learned row is *harmful* when it scores worse than this row."""
+    if str(policy) in CONTROLLERS or scoring.is_python_controller(str(policy)):
+        return None
+    config = policy_config_path(policy)
+    ref = "guarded"
+    if config is not None and config.name == "config.json":
+        ref = TrainConfig.load(config).reference
+    elif config is not None:  # a BenchMARL export's policy.json
+        ref = exported_env_settings(Path(policy)).get("reference", ref)
+    name = REFERENCES[ref]
+    return next(
+        c.label for c in CONTROLLERS.values() if c.controller == name and c.estimator == "rsiop"
+    )
+
+
+def harmful_rows(rows: list[dict[str, Any]], metric: str = "iae_held_total") -> list[dict]:
+    """The learned rows that do harm: whose IQM of ``metric`` is above their reference's (the
+    controller their residual rides on, the same policy with a zero residual) beyond both 95 %
+    intervals, i.e. the row's interval lies wholly above the reference's. Returns per such row
+    its tier, label, IQM and interval, and the reference's."""
+    out = []
+    for tier in dict.fromkeys(r["tier"] for r in rows):
+        here = {r["policy"]: r for r in rows if r["tier"] == tier}
+        for label, r in here.items():
+            ref = here.get(r.get("reference") or "")
+            if r.get("training_seeds", 0) == 0 or ref is None:
+                continue
+            mine, theirs = r["summary"][metric], ref["summary"][metric]
+            if mine["iqm_ci95"][0] > theirs["iqm_ci95"][1]:
+                out.append(
+                    {
+                        "tier": tier,
+                        "policy": label,
+                        "iqm": mine["iqm"],
+                        "iqm_ci95": list(mine["iqm_ci95"]),
+                        "reference": ref["policy"],
+                        "reference_iqm": theirs["iqm"],
+                        "reference_iqm_ci95": list(theirs["iqm_ci95"]),
+                    }
+                )
+    return out
 
 
 def _seed_models(path: Path) -> list[Path]:
@@ -260,7 +312,7 @@ def _seed_models(path: Path) -> list[Path]:
 def expand_policies(
     policies: list[str], controller_args: str | Path | None = None
 ) -> list[tuple[str, str, str | None]]:
-    """``(policy, row label, seed group or None)`` for each benchmark row that is run.
+    """``(policy, row label, seed group's directory or None)`` for each benchmark row.
 
     A policy is a reference controller's name (:data:`baselines.config.CONTROLLERS`), a Python
     controller ``package.module:Class`` (:mod:`auv_formation_env.controller_api`, built with
@@ -268,6 +320,8 @@ def expand_policies(
     ``.zip``, or a *seed group*: a directory of ``seed_K/model.zip`` (one training seed
     each), which gives one row per seed ("residual RL: NAME seed_K") and, for two or more seeds,
     an aggregate row over the seeds ("residual RL: NAME (K seeds)", :func:`aggregate_seeds`).
+    A specialist (:func:`policy_tier`) is labelled so: "residual RL: NAME seed_K (specialist)"
+    and "residual RL: NAME (specialist, K seeds)"; the benchmark scores it on its tier only.
     """
     out: list[tuple[str, str, str | None]] = []
     for pol in policies:
@@ -291,13 +345,15 @@ def expand_policies(
                     "BenchMARL export directory, or a directory of seed_K/model.zip or seed_K/ "
                     "exports"
                 )
+            tag = " (specialist)" if policy_tier(path) is not None else ""
             for m in models:
                 kind = "BenchMARL" if m.is_dir() else "residual RL"
-                label = f"{kind}: {path.name} {(m if m.is_dir() else m.parent).name}"
-                out.append((str(m), label, path.name))
+                label = f"{kind}: {path.name} {(m if m.is_dir() else m.parent).name}{tag}"
+                out.append((str(m), label, str(path)))
         elif path.suffix == ".zip" and path.is_file():
             name = path.parent.name if path.stem == "model" else path.stem
-            out.append((pol, "residual RL: " + name, None))
+            tag = " (specialist)" if policy_tier(path) is not None else ""
+            out.append((pol, "residual RL: " + name + tag, None))
         else:
             raise ValueError(
                 f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), a "
@@ -311,13 +367,18 @@ def expand_policies(
     return out
 
 
-def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]:
+def aggregate_seeds(
+    members: list[dict[str, Any]], group: str, specialist: str | None = None
+) -> dict[str, Any]:
     """The aggregate row of a seed group's rows on one tier: every metric's mean over all
     seeds' test episodes (equal episodes per seed, so also the mean of the seeds' means) with
     the pooled 95 % half-width, and for :data:`AGGREGATED` the median, IQM and their
     stratified-bootstrap intervals of the ``(episodes, seeds)`` matrix (strata = seeds,
     :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
-    highest per-seed mean and IQM."""
+    highest per-seed mean and IQM. ``group`` is the group's directory (its name labels the
+    row); ``specialist`` the tier of a specialist group (labelled so), None for a generalist."""
+    name = Path(group).name
+    kind = "specialist, " if specialist is not None else ""
     n_ep = {m["episodes"] for m in members}
     if len(n_ep) != 1:
         raise ValueError(f"the seeds of {group} ran different episode counts {sorted(n_ep)}")
@@ -337,7 +398,7 @@ def aggregate_seeds(members: list[dict[str, Any]], group: str) -> dict[str, Any]
             }
     return {
         "tier": members[0]["tier"],
-        "policy": f"residual RL: {group} ({len(members)} seeds)",
+        "policy": f"residual RL: {name} ({kind}{len(members)} seeds)",
         "summary": summary,
         "episodes": members[0]["episodes"],
         "training_seeds": len(members),
@@ -511,6 +572,12 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
         else r
         for r in rows
     ]
+    harm = harmful_rows(rows)
+    flagged = {(h["tier"], h["policy"]) for h in harm}
+    rows = [
+        dict(r, harmful=(r["tier"], r["policy"]) in flagged) if r.get("training_seeds") else r
+        for r in rows
+    ]
     atomic.write_text(out / "results.json", json.dumps(rows, indent=1, allow_nan=False))
     keys = [
         "iae_x",
@@ -558,13 +625,30 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
     for r in rows:
         s = r["summary"]
         h = s["iae_held_total"]
+        mark = " (**harmful**)" if r.get("harmful") else ""
         lines.append(
-            f"| {r['tier']} | {r['policy']} | {h['iqm']:.1f} [{h['iqm_ci95'][0]:.1f}, "
+            f"| {r['tier']} | {r['policy']}{mark} | {h['iqm']:.1f} [{h['iqm_ci95'][0]:.1f}, "
             f"{h['iqm_ci95'][1]:.1f}] | {h['mean']:.1f} +- {h['ci95']:.1f} | "
             f"{s['success']['mean']:.2f} | {s['inside_funnel']['mean']:.3f} | "
             f"{s['funnel_exit_steps_held']['mean']:.0f} | {s['recoveries']['mean']:.1f} | "
             f"{s['diverged']['mean']:.2f} |"
         )
+    if harm:
+        lines += [
+            "",
+            "**Harmful rows**: these learned rows score worse than their own reference "
+            "(the controller their residual rides on, i.e. a zero residual) beyond both 95 % "
+            "intervals of the IQM held IAE. Do not ship them for these tiers.",
+            "",
+            "| tier | policy | IQM IAE held [m s] | reference | reference IQM [m s] |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {h['tier']} | {h['policy']} | {h['iqm']:.1f} [{h['iqm_ci95'][0]:.1f}, "
+            f"{h['iqm_ci95'][1]:.1f}] | {h['reference']} | {h['reference_iqm']:.1f} "
+            f"[{h['reference_iqm_ci95'][0]:.1f}, {h['reference_iqm_ci95'][1]:.1f}] |"
+            for h in harm
+        ]
     if gaps:
         lines += [
             "",
@@ -599,17 +683,15 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
     ax = fig.add_subplot()
     width = 0.8 / len(pols)
     for k, pol in enumerate(pols):
-        vals = [
-            next(r for r in rows if r["tier"] == t and r["policy"] == pol)["summary"][
-                "iae_held_total"
-            ]
-            for t in tiers
-        ]
+        # a specialist has a row on its own tier only: a bar where the policy has a row
+        mine = {r["tier"]: r["summary"]["iae_held_total"] for r in rows if r["policy"] == pol}
+        at = np.array([i for i, t in enumerate(tiers) if t in mine])
+        vals = [mine[tiers[i]] for i in at]
         mid = np.array([v["iqm"] for v in vals])
         lo = np.array([v["iqm_ci95"][0] for v in vals])
         hi = np.array([v["iqm_ci95"][1] for v in vals])
         ax.bar(
-            np.arange(len(tiers)) + k * width,
+            at + k * width,
             mid,
             width,
             # a bootstrap percentile interval need not contain the point estimate (the IQM of a

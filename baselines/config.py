@@ -13,11 +13,17 @@ from typing import NamedTuple
 
 from auv_formation_env import atomic
 from auv_formation_env.checks import is_count, is_nonnegative
+from auv_formation_env.env_core import RandomizeSpec
+from auv_formation_env.scenario import Scenario
 
 __all__ = [
     "TrainConfig",
     "TRAIN_SEED_BASE",
+    "TRAIN_SEED_HIGH",
+    "VALIDATION_SEED_BASE",
     "TEST_SEED_BASE",
+    "Tier",
+    "TIERS",
     "ControllerPolicy",
     "CONTROLLERS",
     "BENCHMARK_CONTROLLERS",
@@ -27,6 +33,7 @@ __all__ = [
     "V0_POLICY",
     "V0_POLICY_A03",
     "SHIPPED_GROUP",
+    "SPECIALISTS",
     "controller_config",
     "reference_controller",
     "HELP",
@@ -83,6 +90,9 @@ V0_POLICY_A03 = _POLICIES / "ppo_residual_a03" / "model.zip"
 #: policies above, and ``policies/ppo_guarded``, trained on the guarded reference with the
 #: envs' reward, are scored only when named with ``--policy``.)
 SHIPPED_GROUP = _POLICIES / "ppo_guarded_iae"
+#: The shipped specialists (``train --tier NAME``): one seed group per directory here, each
+#: scored by the benchmark on its own tier only ("residual RL: NAME (specialist, K seeds)").
+SPECIALISTS = _POLICIES / "specialists"
 
 
 def controller_config(name: str):
@@ -104,6 +114,15 @@ def reference_controller(name: str):
     return controller_config(REFERENCES[name])
 
 
+def train_distribution() -> RandomizeSpec:
+    """The training distribution: the paper's formation (its time-varying offsets) with delays
+    0.5-5 s, 0-50 % bursty loss, currents 0-3x and +-1 m initial offsets. The benchmark draws its
+    test scenarios from seeds training never uses (:data:`TEST_SEED_BASE`)."""
+    return RandomizeSpec(
+        delay=(0.5, 5.0), loss=(0.0, 0.5), current_scale=(0.0, 3.0), shapes=(), initial_spread=1.0
+    )
+
+
 #: The paper's formation size; :func:`fleet_scenario` gives the other sizes' scenarios.
 PAPER_N = 4
 #: A size's vector env seeds its formations from ``seed + k * SIZE_SEED_STRIDE`` (``k``: its
@@ -122,10 +141,65 @@ def fleet_scenario(n: int):
     return generate(n, shape="wedge", graph="layered", name=f"wedge{n}")
 
 
-#: Training episodes draw their seeds below this; the benchmark's test seeds start at
-#: TEST_SEED_BASE, so the split is fixed and training never sees a test scenario.
+#: Training episodes draw their seeds below :data:`TRAIN_SEED_HIGH`; the validation split
+#: (``benchmarks/validate.py``, checkpoint selection) starts at VALIDATION_SEED_BASE and the
+#: benchmark's test seeds at TEST_SEED_BASE, so the three splits are fixed and disjoint.
+#: (Runs without ``tier``, made before the bound existed, draw later episodes from
+#: ``[0, 2**31 - 1)`` as they always did: their trajectories are kept bit for bit.)
 TRAIN_SEED_BASE = 0
+TRAIN_SEED_HIGH = 500_000_000
+VALIDATION_SEED_BASE = 500_000_000
 TEST_SEED_BASE = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Tier:
+    """A benchmark tier: a base scenario and what is drawn per test episode."""
+
+    name: str
+    description: str
+    n_auv: int = 4
+    randomize: RandomizeSpec | None = None
+
+    def scenario(self) -> Scenario:
+        """The tier's base scenario (:func:`fleet_scenario` of its size)."""
+        return fleet_scenario(self.n_auv)
+
+
+def _spec(**kw) -> RandomizeSpec:
+    base = dict(
+        delay=None, loss=(0.0, 0.0), current_scale=(1.0, 1.0), shapes=(), initial_spread=0.0
+    )
+    base.update(kw)
+    return RandomizeSpec(**base)
+
+
+#: The benchmark's tiers (name -> :class:`Tier`); a specialist trains on one (``TrainConfig.tier``).
+TIERS = {
+    "paper": Tier("paper", "the paper's scenario (Section 5)"),
+    "long_delays": Tier("long_delays", "delays 3-5 s", randomize=_spec(delay=(3.0, 5.0))),
+    "loss_20": Tier("loss_20", "20 % bursty packet loss", randomize=_spec(loss=(0.2, 0.2))),
+    "loss_50": Tier("loss_50", "50 % bursty packet loss", randomize=_spec(loss=(0.5, 0.5))),
+    # the +-1 m initial offsets make its episodes differ (3x currents alone are deterministic,
+    # and ten copies of one trajectory would show a CI of 0 on a tier this sensitive)
+    "currents_3x": Tier(
+        "currents_3x",
+        "currents 3x stronger, +-1 m initial offsets",
+        randomize=_spec(current_scale=(3.0, 3.0), initial_spread=1.0),
+    ),
+    "n8": Tier("n8", "N = 8 (wedge, layered graph)", n_auv=8, randomize=_spec(initial_spread=1.0)),
+    "n16": Tier(
+        "n16", "N = 16 (wedge, layered graph)", n_auv=16, randomize=_spec(initial_spread=1.0)
+    ),
+    "combined": Tier(
+        "combined",
+        "N = 8, delays 3-5 s, 50 % loss, currents 3x",
+        n_auv=8,
+        randomize=_spec(
+            delay=(3.0, 5.0), loss=(0.5, 0.5), current_scale=(3.0, 3.0), initial_spread=1.0
+        ),
+    ),
+}
 
 
 #: Bounds of the integer settings (name, lowest, highest): checked before anything is written.
@@ -206,6 +280,11 @@ class TrainConfig:
         reward_abs: ``RewardConfig.w_abs`` [1/m] (sum of the absolute true error: the IAE's
             integrand). The defaults of the four are the envs' reward; configs saved before
             these fields existed mean them.
+        tier: a benchmark tier (a key of :data:`TIERS`) to train a *specialist* on: its
+            base scenario and its per-episode draws (``scenario`` stays ``"randomized"`` and
+            ``sizes`` at its default or the tier's N), every episode seeded in
+            ``[0, TRAIN_SEED_HIGH)``, below the validation and test seeds. ``None`` (the
+            default, and configs saved before it existed): a generalist on ``scenario``.
         run_id: the run's identity (set by :func:`baselines.train.train`: a fresh run draws
             one, a resumed run keeps its own); every checkpoint carries it, and ``--resume
             auto`` only resumes checkpoints of the run in ``out``.
@@ -241,6 +320,7 @@ class TrainConfig:
     reward_effort: float = 0.1
     reward_exit: float = 10.0
     reward_abs: float = 0.0
+    tier: str | None = None
     run_id: str | None = None
 
     def __post_init__(self) -> None:
@@ -290,6 +370,45 @@ class TrainConfig:
             v = getattr(self, name)
             if not is_nonnegative(v):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.tier is not None:
+            self._check_tier()
+
+    def _check_tier(self) -> None:
+        """A specialist's settings: a known tier, its own scenario and size, and first-episode
+        seeds (``seed + formation``) inside the training range."""
+        if self.tier not in TIERS:
+            raise ValueError(f"tier must be one of {list(TIERS)}, got {self.tier!r}")
+        n = TIERS[self.tier].n_auv
+        if self.scenario != "randomized":
+            raise ValueError(
+                f"tier {self.tier!r} brings its own scenarios: leave scenario at 'randomized', "
+                f"got {self.scenario!r}"
+            )
+        if self.sizes not in ([PAPER_N], [n]):
+            raise ValueError(
+                f"tier {self.tier!r} has N = {n}: sizes must be [{n}] (or left at its default), "
+                f"got {self.sizes!r}"
+            )
+        self.sizes = [n]
+        last = self.seed + self.formations_per_size()[n]
+        if last > TRAIN_SEED_HIGH:
+            raise ValueError(
+                f"seed {self.seed}: a specialist's first episodes (seed .. seed + formations) "
+                f"must stay below the validation seeds {TRAIN_SEED_HIGH}"
+            )
+
+    def episodes(self) -> tuple[Scenario | None, RandomizeSpec | None, int]:
+        """``(scenario, randomize, episode_seed_high)`` of the training env: the tier's for a
+        specialist (``None`` scenario: :attr:`scenario` and the size's); else ``scenario`` with
+        the training distribution when ``"randomized"``, and the unbounded seed range of the
+        runs made before tiers existed (their trajectories are kept)."""
+        from auv_formation_env.env_core import DEFAULT_SEED_HIGH
+
+        if self.tier is not None:
+            t = TIERS[self.tier]
+            return t.scenario(), t.randomize, TRAIN_SEED_HIGH
+        spec = train_distribution() if self.scenario == "randomized" else None
+        return None, spec, DEFAULT_SEED_HIGH
 
     def formations_per_size(self) -> dict[int, int]:
         """``{N: formations}`` of :attr:`sizes` (the same AUV-slot count for every size)."""
@@ -388,6 +507,9 @@ HELP = {
     "(default: %(default)s)",
     "reward_abs": "reward weight of the sum of the absolute true error [1/m], the IAE's "
     "integrand (default: %(default)s, off)",
+    "tier": "train a specialist on this benchmark tier's own episodes (its scenario, size and "
+    "draws; seeds below the validation range): one of " + ", ".join(TIERS) + " "
+    "(default: a generalist on --scenario)",
     "reference": "the reference controller the residual rides on: guarded (PPC + RSIOP with "
     "the guards, the v1 envs' reference) or paper (the paper's PPC + RSIOP) "
     "(default: %(default)s)",

@@ -25,9 +25,16 @@ from pathlib import Path
 from typing import Any
 
 from auv_formation_env import atomic
-from auv_formation_env.env_core import RandomizeSpec
+from auv_formation_env.env_core import DEFAULT_SEED_HIGH
 
-from .config import PAPER_N, SIZE_SEED_STRIDE, TrainConfig, fleet_scenario
+from .config import (
+    PAPER_N,
+    SIZE_SEED_STRIDE,
+    TIERS,
+    TrainConfig,
+    fleet_scenario,
+    train_distribution,
+)
 from .policy_io import (
     UnsafePolicyError,
     load_replay_buffer,
@@ -61,19 +68,12 @@ def set_threads(n: int) -> None:
         _THREADS_SET = True
 
 
-def train_distribution() -> RandomizeSpec:
-    """The training distribution: the paper's formation (its time-varying offsets) with delays
-    0.5-5 s, 0-50 % bursty loss, currents 0-3x and +-1 m initial offsets. The benchmark draws its
-    test scenarios from seeds training never uses (:data:`config.TEST_SEED_BASE`)."""
-    return RandomizeSpec(
-        delay=(0.5, 5.0), loss=(0.0, 0.5), current_scale=(0.0, 3.0), shapes=(), initial_spread=1.0
-    )
-
-
 def make_env(cfg: TrainConfig):
-    """The SB3 VecEnv of a config."""
+    """The SB3 VecEnv of a config: its episodes (:meth:`TrainConfig.episodes`: a tier's for a
+    specialist), one vector env per formation size."""
     from .sb3_vec_env import ConcatSB3VecEnv, FormationSB3VecEnv
 
+    scenario, spec, seed_high = cfg.episodes()
     kwargs: dict[str, Any] = dict(
         horizon=cfg.horizon,
         control_period=cfg.control_period,
@@ -81,10 +81,18 @@ def make_env(cfg: TrainConfig):
         action_mode="residual",
         controller=cfg.controller(),
         reward=cfg.reward(),
+        randomize=spec,
     )
-    if cfg.scenario == "randomized":
-        kwargs["randomize"] = train_distribution()
-    else:
+    if seed_high != DEFAULT_SEED_HIGH:
+        kwargs["episode_seed_high"] = seed_high
+    if scenario is not None:  # a tier's: one size
+        return FormationSB3VecEnv(
+            num_formations=cfg.formations_per_size()[cfg.sizes[0]],
+            seed=cfg.seed,
+            scenario=scenario,
+            **kwargs,
+        )
+    if cfg.scenario != "randomized":
         kwargs["scenario"] = cfg.scenario
     if cfg.sizes == [PAPER_N]:
         return FormationSB3VecEnv(num_formations=cfg.num_formations, seed=cfg.seed, **kwargs)
@@ -408,6 +416,8 @@ def build_parser(prog: str = "train") -> argparse.ArgumentParser:
             p.add_argument(name, type=int, nargs="+", default=default, help=text)
         elif f.name == "resume":
             p.add_argument(name, type=str, default=None, help=text)
+        elif f.name == "tier":
+            p.add_argument(name, default=None, choices=list(TIERS), metavar="TIER", help=text)
         else:
             p.add_argument(name, type=type(default), default=default, help=text)
     p.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")

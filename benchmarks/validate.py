@@ -21,6 +21,9 @@ every ``SEED_DIR/checkpoints/*_steps.zip`` and the final model are scored on
 
     python benchmarks/validate.py --out runs/validation \\
         --select baselines/policies/ppo_guarded_iae/seed_0
+
+A specialist (``train --tier NAME``) is selected on its own tier's validation episodes;
+``--tier NAME`` selects on that tier instead.
 """
 
 from __future__ import annotations
@@ -35,14 +38,17 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.benchmark import AGGREGATED, TIERS, gap_closed
-from baselines.config import CONTROLLERS, GAP_BOUND, GAP_REFERENCE, TrainConfig
+from baselines.benchmark import AGGREGATED, TIERS, gap_closed, run_tier
+from baselines.config import (
+    CONTROLLERS,
+    GAP_BOUND,
+    GAP_REFERENCE,
+    VALIDATION_SEED_BASE,
+    TrainConfig,
+)
 from baselines.rundir import checkpoint_steps, companion_file
 from baselines.stats import iqm, per_episode
 
-#: Validation episodes are seeded from here (training's first episodes use small seeds, the
-#: benchmark's test episodes start at 1e9).
-VALIDATION_SEED_BASE = 500_000_000
 #: The reference rows of every tier: the two ends of the "gap closed".
 REFERENCES = (GAP_REFERENCE, GAP_BOUND)
 #: The tiers a checkpoint is selected on: the randomised ones of four AUVs (what training draws
@@ -67,7 +73,7 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
         if doc["key"] == key:
             return doc["row"]
     t0 = time.perf_counter()
-    res = TIERS[tier].run(policy, episodes, VALIDATION_SEED_BASE, horizon)
+    res = run_tier(TIERS[tier], policy, episodes, VALIDATION_SEED_BASE, horizon)
     per = {k: per_episode(res, k) for k in AGGREGATED}
     row = {
         "tier": tier,
@@ -83,10 +89,29 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
     return row
 
 
-def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0) -> dict:
+def selection_tiers(seed_dir: Path, tier: str | None = None) -> tuple[str, ...]:
+    """The tiers a run's checkpoints are selected on: ``tier`` if given, else the run's own
+    tier (a specialist, ``TrainConfig.tier``), else :data:`SELECT_TIERS` (a generalist)."""
+    if tier is None:
+        tier = TrainConfig.load(seed_dir / "config.json").tier
+    if tier is None:
+        return SELECT_TIERS
+    if tier not in TIERS:
+        raise KeyError(f"unknown tier {tier!r}; tiers: {', '.join(TIERS)}")
+    return (tier,)
+
+
+def select(
+    seed_dir: Path,
+    out: Path,
+    episodes: int = 10,
+    horizon: float = 300.0,
+    tier: str | None = None,
+) -> dict:
     """Early stopping on the validation split: score every checkpoint of ``seed_dir`` and its
-    final model on :data:`SELECT_TIERS` and make the best one ``seed_dir/model.zip`` (module
-    docstring). Returns the record written to ``selection.json``."""
+    final model on :func:`selection_tiers` (the run's tier for a specialist, else
+    :data:`SELECT_TIERS`) and make the best one ``seed_dir/model.zip`` (module docstring).
+    Returns the record written to ``selection.json``."""
     final = seed_dir / "model_final.zip"
     if not final.exists():  # first selection: keep the final model under its own name
         if not (seed_dir / "model.zip").is_file():
@@ -99,12 +124,11 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
     if not ckpts:
         raise FileNotFoundError(f"{seed_dir}/checkpoints holds no *_steps.zip to select from")
     stats = json.loads((seed_dir / "train_stats.json").read_text())
+    tiers = selection_tiers(seed_dir, tier)
     candidates = []
     for path, steps in [*((c, checkpoint_steps(c)) for c in ckpts), (final, stats["timesteps"])]:
         rows = [
-            cell(t, pol, episodes, horizon, out)
-            for t in SELECT_TIERS
-            for pol in (*REFERENCES, str(path))
+            cell(t, pol, episodes, horizon, out) for t in tiers for pol in (*REFERENCES, str(path))
         ]
         gaps = {g["tier"]: g["gap_closed"] for g in gap_closed(rows)}
         candidates.append(
@@ -128,7 +152,7 @@ def select(seed_dir: Path, out: Path, episodes: int = 10, horizon: float = 300.0
     shutil.copy2(norm, seed_dir / "model.vecnormalize.json")
     record = {
         "rule": "highest mean gap closed (IQM held IAE) over the selection tiers",
-        "tiers": list(SELECT_TIERS),
+        "tiers": list(tiers),
         "episodes": episodes,
         "horizon": horizon,
         "seed_base": VALIDATION_SEED_BASE,
@@ -146,6 +170,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="directory of the cells")
     p.add_argument("--policy", action="append", default=[], help="a learned .zip (repeatable)")
     p.add_argument("--tiers", nargs="+", default=list(TIERS), choices=list(TIERS))
+    p.add_argument(
+        "--tier", default=None, choices=list(TIERS),
+        help="--select: select on this tier only (default: the run's own tier for a "
+        "specialist, train --tier; else the selection tiers)",
+    )  # fmt: skip
     p.add_argument("--episodes", type=int, default=10, help="episodes per tier (default: 10)")
     p.add_argument("--horizon", type=float, default=300.0, help="episode length [s] (300)")
     p.add_argument(
@@ -155,8 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.select is not None:
         try:
-            select(args.select, Path(args.out), args.episodes, args.horizon)
-        except (FileNotFoundError, KeyError) as exc:
+            select(args.select, Path(args.out), args.episodes, args.horizon, args.tier)
+        except (FileNotFoundError, KeyError, ValueError) as exc:
             print(f"validate: {exc}", file=sys.stderr)
             return 2
         return 0

@@ -92,7 +92,7 @@ def test_expand_policies_rows_and_refusals(tmp_path):
         "residual RL: grp seed_2",  # numeric seed order
         "residual RL: grp seed_10",
     ]
-    assert [r[2] for r in rows] == [None, "grp", "grp"]
+    assert [r[2] for r in rows] == [None, str(group), str(group)]  # the group: its directory
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="holds no seed_"):
         bm.expand_policies([str(tmp_path / "empty")])

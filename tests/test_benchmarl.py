@@ -106,7 +106,7 @@ def test_mappo_two_iterations_export_and_evaluate(tmp_path, monkeypatch):
     for f in out.iterdir():
         (group / "seed_0" / f.name).write_bytes(f.read_bytes())
     rows = expand_policies([str(group)])
-    assert rows == [(str(group / "seed_0"), "BenchMARL: group seed_0", "group")]
+    assert rows == [(str(group / "seed_0"), "BenchMARL: group seed_0", str(group))]
 
 
 def test_the_export_acts_as_benchmarl_deterministic_policy(tmp_path):

@@ -1,0 +1,230 @@
+"""Issue 30: specialists (``train --tier``) on their tier's own episodes and seed range, their
+benchmark track, and the no-harm flag (a learned row worse than its own reference)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytestmark = pytest.mark.rl
+
+from auv_formation_env.env_core import DEFAULT_SEED_HIGH, FormationCore  # noqa: E402
+from auv_formation_env.randomize import draw_scenario  # noqa: E402
+from baselines import benchmark as bm  # noqa: E402
+from baselines.config import (  # noqa: E402
+    TEST_SEED_BASE,
+    TIERS,
+    TRAIN_SEED_HIGH,
+    VALIDATION_SEED_BASE,
+    TrainConfig,
+)
+from baselines.digest import scenario_digest  # noqa: E402
+from baselines.train import main as train_main  # noqa: E402
+from baselines.train import make_env  # noqa: E402
+
+
+def test_the_three_seed_ranges_are_disjoint():
+    assert TRAIN_SEED_HIGH <= VALIDATION_SEED_BASE < TEST_SEED_BASE
+    # the validation split takes at most this many episodes before reaching the test seeds
+    assert TEST_SEED_BASE - VALIDATION_SEED_BASE >= 10**6
+
+
+def test_train_tier_draws_training_seeds_of_the_tier_only():
+    """Every episode of a specialist's env (first and later) is seeded below the validation
+    range, is the tier's draw for that seed, and has the tier's size; a generalist keeps the
+    unbounded range of the runs made before tiers existed."""
+    cfg = TrainConfig(tier="long_delays", num_formations=3, horizon=0.2, seed=5)
+    env = make_env(cfg)
+    core = env.core
+    assert core.episode_seed_high == TRAIN_SEED_HIGH and core.n_auv == 4
+    env.reset()
+    tier = TIERS["long_delays"]
+    base = core.base  # the tier's scenario at the training horizon
+    assert scenario_digest(base) == scenario_digest(tier.scenario().replace(horizon=0.2))
+    seen: set[int] = set(core.sim.seeds.tolist())
+    assert seen == {5, 6, 7}  # seed + formation
+    zero = np.zeros((env.num_envs, 3), dtype=np.float32)
+    for _ in range(40):  # 0.2 s episodes: 20 restarts of each formation
+        env.step_async(zero)
+        env.step_wait()
+        seen |= set(core.sim.seeds.tolist())
+    assert len(seen) > 40
+    assert all(0 <= s < TRAIN_SEED_HIGH for s in seen)
+    for b in range(core.num_envs):  # the scenario is the tier's draw for the episode's seed
+        s = int(core.sim.seeds[b])
+        want = draw_scenario(base, tier.randomize, np.random.default_rng([s, 1]))
+        assert scenario_digest(core.sim.scenarios[b]) == scenario_digest(want)
+    big = make_env(TrainConfig(tier="n16", num_formations=32, horizon=0.2))
+    assert big.core.n_auv == 16 and big.core.num_envs == 8  # as many slots as 32 x 4
+    assert make_env(TrainConfig(horizon=0.2)).core.episode_seed_high == DEFAULT_SEED_HIGH
+
+
+def test_episode_seed_high_bounds_the_drawn_seeds_and_is_checked():
+    core = FormationCore("paper", num_envs=2, horizon=0.1, episode_seed_high=3)
+    drawn = set()
+    for _ in range(30):
+        core.reset()
+        drawn |= set(core.sim.seeds.tolist())
+    assert drawn <= {0, 1, 2} and len(drawn) > 1
+    for bad in (0, -1, 1.5, True, 2**62 + 1):
+        with pytest.raises(ValueError, match="episode_seed_high must be an integer"):
+            FormationCore("paper", episode_seed_high=bad)
+
+
+def test_train_tier_refuses_unknown_tiers_and_contradictions(capsys):
+    with pytest.raises(SystemExit) as exc:
+        train_main(["--tier", "n32", "--steps", "1"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'n32'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="tier must be one of"):
+        TrainConfig(tier="n32")
+    with pytest.raises(ValueError, match="leave scenario at 'randomized'"):
+        TrainConfig(tier="n8", scenario="paper")
+    with pytest.raises(ValueError, match="sizes must be \\[8\\]"):
+        TrainConfig(tier="n8", sizes=[4, 8])
+    with pytest.raises(ValueError, match="below the validation seeds"):
+        TrainConfig(tier="paper", seed=TRAIN_SEED_HIGH - 2, num_formations=4)
+    assert TrainConfig(tier="n8").sizes == [8]
+    # a config saved before tiers existed is a generalist
+    doc = TrainConfig().to_dict()
+    doc.pop("tier")
+    assert TrainConfig(**doc).tier is None
+
+
+def _row(tier, policy, iqm, lo, hi, seeds=1, reference="PPC + RSIOP (guarded)"):
+    return {
+        "tier": tier,
+        "policy": policy,
+        "training_seeds": seeds,
+        "reference": reference if seeds else None,
+        "summary": {"iae_held_total": {"iqm": iqm, "iqm_ci95": [lo, hi]}},
+    }
+
+
+def test_harmful_rows_are_those_wholly_above_their_reference():
+    ref = _row("n16", "PPC + RSIOP (guarded)", 100.0, 95.0, 105.0, seeds=0)
+    rows = [
+        ref,
+        _row("n16", "above", 120.0, 106.0, 130.0),  # harmful
+        _row("n16", "overlaps", 110.0, 104.0, 116.0),  # within the intervals: not flagged
+        _row("n16", "better", 80.0, 70.0, 90.0),
+        _row("n8", "elsewhere", 500.0, 490.0, 510.0),  # no reference row on n8: no verdict
+    ]
+    flagged = bm.harmful_rows(rows)
+    assert [h["policy"] for h in flagged] == ["above"]
+    assert flagged[0]["reference"] == "PPC + RSIOP (guarded)"
+    assert flagged[0]["reference_iqm_ci95"] == [95.0, 105.0]
+
+
+def _constant_policy(tmp_path, name: str, value: float, tier: str | None = None):
+    """A PPO residual policy whose deterministic action is ``value`` on every channel (zero
+    weights into its mean, bias ``value``), with a training config beside it."""
+    import torch
+    from stable_baselines3 import PPO
+
+    out = tmp_path / name
+    cfg = TrainConfig(
+        out=str(out), num_formations=1, horizon=1.0, n_steps=8, batch_size=8,
+        tensorboard=False, tier=tier,
+    )  # fmt: skip
+    model = PPO("MlpPolicy", make_env(cfg), n_steps=8, batch_size=8, device="cpu", seed=0)
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.fill_(value)
+    out.mkdir(parents=True)
+    model.save(out / "model.zip")
+    cfg.save(out / "config.json")
+    return out / "model.zip"
+
+
+def test_the_benchmark_flags_a_constant_residual_and_not_a_zero_one(tmp_path, capsys):
+    harm = _constant_policy(tmp_path, "push", -1.0)  # full reverse surge, pitch and yaw
+    zero = _constant_policy(tmp_path, "zero", 0.0)
+    rows = bm.run_benchmark(
+        "quick",
+        ["ppc-guarded", str(harm), str(zero)],
+        out=tmp_path / "bench",
+    )
+    by = {r["policy"]: r for r in rows if r["tier"] == "paper"}
+    ref = by["PPC + RSIOP (guarded)"]["summary"]["iae_held_total"]["iqm"]
+    assert by["residual RL: zero"]["summary"]["iae_held_total"]["iqm"] == pytest.approx(
+        ref, rel=1e-9
+    )
+    assert by["residual RL: push"]["summary"]["iae_held_total"]["iqm"] > ref
+    flagged = bm.harmful_rows(rows)
+    assert [(h["tier"], h["policy"]) for h in flagged] == [
+        ("paper", "residual RL: push"),
+        ("loss_50", "residual RL: push"),
+    ]
+    out = capsys.readouterr().out
+    assert "WARNING: residual RL: push is harmful on paper" in out
+    assert "residual RL: zero is harmful" not in out
+    table = (tmp_path / "bench" / "table.md").read_text()
+    assert "residual RL: push (**harmful**)" in table and "**Harmful rows**" in table
+    saved = json.loads((tmp_path / "bench" / "results.json").read_text())
+    assert {
+        (r["tier"], r["policy"]): r["harmful"]
+        for r in saved
+        if r["tier"] == "paper"
+        if r.get("training_seeds")
+    } == {("paper", "residual RL: push"): True, ("paper", "residual RL: zero"): False}
+
+
+def test_a_specialist_group_is_scored_on_its_tier_only(tmp_path):
+    """A seed group trained with --tier is labelled a specialist and has rows on its tier
+    only; a group mixing tiers is refused."""
+    group = tmp_path / "spec_loss50"
+    for s in (0, 1):
+        m = _constant_policy(tmp_path / f"s{s}", "run", 0.0, tier="loss_50")
+        (group / f"seed_{s}").mkdir(parents=True)
+        for f in m.parent.iterdir():
+            shutil.copy(f, group / f"seed_{s}" / f.name)
+    assert bm.policy_tier(group) == "loss_50"
+    rows = bm.run_benchmark("quick", ["ppc-guarded", str(group)], out=tmp_path / "bench")
+    labels = {(r["tier"], r["policy"]) for r in rows}
+    assert ("loss_50", "residual RL: spec_loss50 (specialist, 2 seeds)") in labels
+    assert ("loss_50", "residual RL: spec_loss50 seed_0 (specialist)") in labels
+    assert not any(t == "paper" and "spec_loss50" in p for t, p in labels)
+    assert ("paper", "PPC + RSIOP (guarded)") in labels
+    other = _constant_policy(tmp_path / "s2", "run", 0.0, tier="paper")
+    (group / "seed_2").mkdir()
+    for f in other.parent.iterdir():
+        shutil.copy(f, group / "seed_2" / f.name)
+    with pytest.raises(ValueError, match="trained on different tiers"):
+        bm.expand_policies([str(group)])
+
+
+def _validate_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "validate.py"
+    spec = importlib.util.spec_from_file_location("validate", path)
+    val = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(val)
+    return val
+
+
+def test_a_specialist_is_selected_on_its_own_tier(tmp_path):
+    """validate.py --select picks a specialist's checkpoint on its tier's validation episodes
+    (a generalist on SELECT_TIERS); --tier overrides; an unknown tier is refused."""
+    from baselines.train import train
+
+    val = _validate_module()
+    cfg = TrainConfig(
+        steps=256, out=str(tmp_path / "run"), num_formations=1, horizon=2.0, tier="loss_50",
+        checkpoint_every=128, n_steps=32, batch_size=64, tensorboard=False,
+    )  # fmt: skip
+    train(cfg, progress=False)
+    run = tmp_path / "run"
+    assert val.selection_tiers(run) == ("loss_50",)
+    assert val.selection_tiers(run, "n8") == ("n8",)
+    with pytest.raises(KeyError, match="unknown tier"):
+        val.selection_tiers(run, "n32")
+    rec = val.select(run, tmp_path / "cells", episodes=1, horizon=1.0)
+    assert rec["tiers"] == ["loss_50"]
+    assert all(set(c["gap_closed"]) == {"loss_50"} for c in rec["candidates"])
