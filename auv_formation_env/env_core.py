@@ -112,18 +112,25 @@ class RewardConfig:
             ranks errors far outside the funnel (where the first term is clipped) and during
             the wide-funnel transient (where it is small). 0 by default (the v0 and v1 envs'
             reward).
+        team: share of the formation's mean reward in each AUV's, in ``[0, 1]``:
+            ``r_i <- (1 - team) r_i + team * mean_j r_j`` over the formation's AUVs (a
+            cooperative credit: an AUV upstream in the graph is paid for the errors it causes
+            downstream). 0 by default (each AUV's own reward, the v0 and v1 envs').
     """
 
     w_error: float = 1.0
     w_effort: float = 0.1
     exit_penalty: float = 10.0
     w_abs: float = 0.0
+    team: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("w_error", "w_effort", "exit_penalty", "w_abs"):
             v = getattr(self, name)
             if not is_nonnegative(v):
                 raise ValueError(f"reward '{name}' must be a finite number >= 0, got {v!r}")
+        if not (is_nonnegative(self.team) and self.team <= 1.0):
+            raise ValueError(f"reward 'team' must be a number in [0, 1], got {self.team!r}")
 
 
 def resolve_scenario(scenario: Scenario | str | Path | None) -> Scenario:
@@ -658,6 +665,10 @@ class FormationCore:
                 self.terminate_on_exit, self.obs_dim,
             )
         )  # fmt: skip
+        if rc.team != 0.0:  # (a zero share leaves the per-AUV reward's bits untouched)
+            reward = (
+                (1.0 - rc.team) * reward + rc.team * reward.mean(axis=1, keepdims=True)
+            ).astype(reward.dtype)
         info = self._info(te, fu, fl, cost, sat, pred, diverged, n_faults)
         return StepResult(obs, reward, terminated, truncated, info)
 

@@ -317,7 +317,9 @@ class FormationEnv(_GymBase):
 
     and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
     (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
-    exit_penalty=10, w_abs=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
+    exit_penalty=10, w_abs=0, team=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
+    With `team > 0` each AUV gets `(1 - team) r_i + team * mean_j r_j`, the formation's mean
+    mixed in (off by default).
 
     ## Infos
 
@@ -493,7 +495,9 @@ class FormationSingleEnv(_GymBase):
 
     and `r = -10 * exit_penalty` (-100 by default) for every AUV once the formation has diverged
     (non-finite state or a pitch of 90 deg). Weights `RewardConfig(w_error=1, w_effort=0.1,
-    exit_penalty=10, w_abs=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
+    exit_penalty=10, w_abs=0, team=0)` (`w_abs` [1/m], the IAE's integrand, is off by default).
+    With `team > 0` each AUV gets `(1 - team) r_i + team * mean_j r_j`, the formation's mean
+    mixed in (off by default).
 
     ## Infos
 

@@ -280,6 +280,9 @@ class TrainConfig:
         reward_abs: ``RewardConfig.w_abs`` [1/m] (sum of the absolute true error: the IAE's
             integrand). The defaults of the four are the envs' reward; configs saved before
             these fields existed mean them.
+        reward_team: ``RewardConfig.team``: share of the formation's mean reward in each
+            AUV's, in ``[0, 1]`` (0, each AUV's own, by default and in configs saved before it
+            existed).
         tier: a benchmark tier (a key of :data:`TIERS`) to train a *specialist* on: its
             base scenario and its per-episode draws (``scenario`` stays ``"randomized"`` and
             ``sizes`` at its default or the tier's N), every episode seeded in
@@ -320,6 +323,7 @@ class TrainConfig:
     reward_effort: float = 0.1
     reward_exit: float = 10.0
     reward_abs: float = 0.0
+    reward_team: float = 0.0
     tier: str | None = None
     run_id: str | None = None
 
@@ -370,6 +374,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not is_nonnegative(v):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not (is_nonnegative(self.reward_team) and self.reward_team <= 1.0):
+            raise ValueError(f"reward_team must be a number in [0, 1], got {self.reward_team!r}")
         if self.tier is not None:
             self._check_tier()
 
@@ -423,6 +429,7 @@ class TrainConfig:
             w_effort=self.reward_effort,
             exit_penalty=self.reward_exit,
             w_abs=self.reward_abs,
+            team=self.reward_team,
         )
 
     def controller(self):
@@ -507,6 +514,8 @@ HELP = {
     "(default: %(default)s)",
     "reward_abs": "reward weight of the sum of the absolute true error [1/m], the IAE's "
     "integrand (default: %(default)s, off)",
+    "reward_team": "share of the formation's mean reward in each AUV's reward, in [0, 1] "
+    "(default: %(default)s, each AUV's own)",
     "tier": "train a specialist on this benchmark tier's own episodes (its scenario, size and "
     "draws; seeds below the validation range): one of " + ", ".join(TIERS) + " "
     "(default: a generalist on --scenario)",

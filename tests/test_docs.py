@@ -208,6 +208,29 @@ def test_documented_reward_formula(oracle_kwargs):
             assert inf["cost"] == float(outside)
 
 
+def test_documented_team_reward(oracle_kwargs):
+    """``team``: each AUV's reward is ``(1 - team) r_i + team * mean_j r_j`` of the per-AUV
+    rewards of the same step (same seed, same actions); a share outside [0, 1] is refused."""
+    from auv_formation_env.env_core import RewardConfig
+
+    own = FormationParallelEnv(**oracle_kwargs, reward=RewardConfig(w_abs=0.3))
+    mixed = FormationParallelEnv(**oracle_kwargs, reward=RewardConfig(w_abs=0.3, team=0.4))
+    own.reset(seed=2)
+    mixed.reset(seed=2)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        acts = {a: rng.uniform(-1, 1, 3) for a in own.agents}
+        r_own = own.step(acts)[1]
+        r_mix = mixed.step(acts)[1]
+        mean = np.mean([r_own[a] for a in own.possible_agents])
+        for a in own.possible_agents:
+            assert r_mix[a] == pytest.approx(0.6 * r_own[a] + 0.4 * mean, rel=1e-6)
+        assert len({round(float(r_own[a]), 9) for a in own.possible_agents}) > 1
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="reward 'team' must be a number in \\[0, 1\\]"):
+            RewardConfig(team=bad)
+
+
 # ------------------------------------------------------------------ the command line
 
 
