@@ -202,6 +202,8 @@ TIERS = {
 }
 
 
+#: Largest LSTM of a recurrent policy [cells].
+MAX_LSTM = 4096
 #: Bounds of the integer settings (name, lowest, highest): checked before anything is written.
 #: ``batch_size`` >= 2 (PPO normalises advantages over a minibatch); ``seed`` < 2**32 (numpy's
 #: legacy seeding in SB3); ``threads`` at most 256 (torch crashed at 100,000).
@@ -217,6 +219,7 @@ _INT_RANGES = (
     ("learning_starts", 0, 10**12),
     ("train_freq", 1, 1 << 24),
     ("seed", 0, 2**32 - 1),
+    ("lstm_hidden_size", 1, MAX_LSTM),
 )
 #: Bounds of the real settings (name, lowest, highest, lowest excluded).
 _REAL_RANGES = (
@@ -228,6 +231,8 @@ _REAL_RANGES = (
     ("log_std_init", -20.0, 5.0, False),
 )
 MAX_LAYERS, MAX_WIDTH = 16, 4096
+#: The training algorithms (``TrainConfig.algo``).
+ALGOS = ("ppo", "sac", "recurrent_ppo")
 
 
 @dataclass
@@ -235,7 +240,10 @@ class TrainConfig:
     """A residual-RL training run.
 
     Attributes:
-        algo: ``"ppo"`` or ``"sac"`` (stable-baselines3).
+        algo: ``"ppo"`` or ``"sac"`` (stable-baselines3), or ``"recurrent_ppo"``
+            (sb3-contrib's ``RecurrentPPO`` with an LSTM of :attr:`lstm_hidden_size` cells
+            before the actor's and critic's layers: a policy with memory, for the partial
+            observability of stale messages).
         scenario: ``"randomized"`` (the training distribution of :func:`train_distribution`),
             ``"paper"``, or a scenario TOML path.
         steps: total training timesteps (AUV-steps: one slot advanced one control period).
@@ -280,6 +288,8 @@ class TrainConfig:
         reward_abs: ``RewardConfig.w_abs`` [1/m] (sum of the absolute true error: the IAE's
             integrand). The defaults of the four are the envs' reward; configs saved before
             these fields existed mean them.
+        lstm_hidden_size: LSTM cells of a ``recurrent_ppo`` policy (one LSTM for the actor,
+            one for the critic; unused by the other algorithms).
         reward_team: ``RewardConfig.team``: share of the formation's mean reward in each
             AUV's, in ``[0, 1]`` (0, each AUV's own, by default and in configs saved before it
             existed).
@@ -324,12 +334,13 @@ class TrainConfig:
     reward_exit: float = 10.0
     reward_abs: float = 0.0
     reward_team: float = 0.0
+    lstm_hidden_size: int = 64
     tier: str | None = None
     run_id: str | None = None
 
     def __post_init__(self) -> None:
-        if self.algo not in ("ppo", "sac"):
-            raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
         for name, lo, hi in _INT_RANGES:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -468,7 +479,9 @@ class TrainConfig:
 #: One command-line help line per :class:`TrainConfig` field (``train --help``; the docstring
 #: above says more). argparse fills in ``%(default)s``.
 HELP = {
-    "algo": "stable-baselines3 algorithm: ppo or sac (default: %(default)s)",
+    "algo": "algorithm: ppo or sac (stable-baselines3), or recurrent_ppo (sb3-contrib's "
+    "RecurrentPPO, an LSTM policy) (default: %(default)s)",
+    "lstm_hidden_size": "LSTM cells of a recurrent_ppo policy (default: %(default)s)",
     "scenario": "training scenarios: randomized (the paper's formation with delays 0.5-5 s, "
     "0-50 %% bursty loss, currents 0-3x, +-1 m initial offsets), paper, or a scenario TOML path "
     "(default: %(default)s)",

@@ -118,11 +118,44 @@ def _data(raw: bytes, path: Path) -> dict[str, Any]:
     return data
 
 
+#: The policy class module of each algorithm a model file may hold (its ``policy_class``).
+_POLICY_MODULES = {
+    "ppo": "stable_baselines3.common.policies",
+    "sac": "stable_baselines3.sac.policies",
+    "recurrent_ppo": "sb3_contrib.common.recurrent.policies",
+}
+
+
 def sb3_algo(data: dict[str, Any]) -> str:
-    """``"ppo"`` or ``"sac"`` from a model's plain ``policy_class`` entry."""
+    """``"ppo"``, ``"sac"`` or ``"recurrent_ppo"`` (sb3-contrib's ``RecurrentPPO``) from a
+    model's plain ``policy_class`` entry."""
     pc = data.get("policy_class")
     module = str(pc.get("__module__", "")) if isinstance(pc, dict) else ""
+    if module.startswith("sb3_contrib.common.recurrent"):
+        return "recurrent_ppo"
     return "sac" if ".sac." in module else "ppo"
+
+
+def sb3_class(algo: str):
+    """The SB3 (or sb3-contrib) algorithm class of ``algo``; ``ValueError`` naming the extra
+    when sb3-contrib is missing for ``"recurrent_ppo"``."""
+    if algo == "recurrent_ppo":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError as exc:
+            raise ValueError(
+                "a recurrent_ppo policy needs sb3-contrib (pip install 'auv-formation-env[rl]')"
+            ) from exc
+        return RecurrentPPO
+    from stable_baselines3 import PPO, SAC
+
+    return {"ppo": PPO, "sac": SAC}[algo]
+
+
+def is_recurrent(model: Any) -> bool:
+    """``model`` keeps a hidden state between calls (sb3-contrib's ``RecurrentPPO``): its
+    ``predict`` takes ``state`` and ``episode_start``."""
+    return type(model).__name__ == "RecurrentPPO"
 
 
 def _literal_list(text: Any, what: str) -> list[float]:
@@ -253,17 +286,21 @@ def _replacements(
     from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
     from stable_baselines3.sac.policies import SACPolicy
 
+    if algo == "recurrent_ppo":
+        from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+
+        classes = {"recurrent_ppo": RecurrentActorCriticPolicy}
+    else:
+        classes = {"ppo": ActorCriticPolicy, "sac": SACPolicy}
+
     out: dict[str, Any] = {}
     for key, entry in data.items():
         if not (isinstance(entry, dict) and ":serialized:" in entry):
             continue
         if key == "policy_class":
-            want = "stable_baselines3.sac.policies" if algo == "sac" else (
-                "stable_baselines3.common.policies"
-            )  # fmt: skip
-            if entry.get("__module__") != want:
+            if entry.get("__module__") != _POLICY_MODULES[algo]:
                 raise ValueError(f"its policy class comes from {entry.get('__module__')!r}")
-            out[key] = SACPolicy if algo == "sac" else ActorCriticPolicy
+            out[key] = classes[algo]
         elif key in ("observation_space", "action_space"):
             space = None if env is None else getattr(env, key)
             out[key] = _box(entry, key, space)
@@ -287,11 +324,12 @@ def load_sb3(
     train_freq: int = 1,
     **kwargs: Any,
 ):
-    """An SB3 PPO or SAC model from ``path`` on the CPU, without unpickling anything.
+    """An SB3 PPO or SAC model (or sb3-contrib's RecurrentPPO) from ``path`` on the CPU,
+    without unpickling anything.
 
     Args:
         path: the model ``.zip``.
-        algo: ``"ppo"`` or ``"sac"`` (default: from the file).
+        algo: ``"ppo"``, ``"sac"`` or ``"recurrent_ppo"`` (default: from the file).
         env: the environment to attach (training; its spaces replace the stored ones).
         allow_pickle: load as SB3 does, unpickling the file's entries (trusted files only).
         training: the model will be trained on: its schedules must be recoverable.
@@ -302,15 +340,13 @@ def load_sb3(
         UnsafePolicyError: an entry can only be unpickled (and ``allow_pickle`` is False).
         ValueError: not an SB3 model, or of another algorithm than ``algo``.
     """
-    from stable_baselines3 import PPO, SAC
-
     path = Path(path)
     raw = _read_zip(path)
     data = _data(raw, path)
     stored = sb3_algo(data)
     if algo is not None and algo != stored:
         raise ValueError(f"{str(path)!r} is a {stored} model, not {algo}")
-    cls = {"ppo": PPO, "sac": SAC}[stored]
+    cls = sb3_class(stored)
     n = parameter_count(data, repr(str(path)))
     if n > MAX_POLICY_PARAMETERS:
         raise ValueError(

@@ -32,7 +32,13 @@ from auv_formation_env.estimators import EstimatorConfig
 from auv_formation_env.runner import held_metrics, summarize
 
 from .config import CONTROLLERS, REFERENCES, TrainConfig, controller_config
-from .policy_io import check_policy_spaces, env_settings, load_policy, policy_env_settings
+from .policy_io import (
+    check_policy_spaces,
+    env_settings,
+    is_recurrent,
+    load_policy,
+    policy_env_settings,
+)
 from .stats import summarize_episodes
 
 __all__ = ["evaluate", "is_python_controller", "policy_threads"]
@@ -180,6 +186,10 @@ def evaluate(
     if user is not None:
         driver = ControllerDriver(user, core.sim, oracle=oracle_view)
         driver.reset()
+    # a recurrent policy (RecurrentPPO): every episode starts together from a zero hidden
+    # state, and no episode restarts before the horizon (a diverged one runs on, unscored)
+    recurrent = model is not None and is_recurrent(model)
+    hidden, starts = None, np.ones(b * n, dtype=bool)
     returns = np.zeros(b)
     cost = np.zeros(b)
     alive = np.ones(b, dtype=bool)
@@ -194,7 +204,14 @@ def evaluate(
                 if model is None:
                     act = zero
                 else:
-                    act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
+                    if recurrent:  # one hidden state per AUV slot, zero at the episodes' start
+                        act, hidden = model.predict(
+                            obs.reshape(b * n, -1), state=hidden, episode_start=starts,
+                            deterministic=True,
+                        )  # fmt: skip
+                        starts = np.zeros(b * n, dtype=bool)
+                    else:
+                        act, _ = model.predict(obs.reshape(b * n, -1), deterministic=True)
                     act = np.asarray(act, dtype=np.float64).reshape(b, n, 3)
                 r = core.step(act)
             obs = r.obs

@@ -118,8 +118,9 @@ def normalize(cfg: TrainConfig, env):
 
 
 def new_model(cfg: TrainConfig, env, tensorboard_log: str | None = None):
-    """A fresh SB3 PPO or SAC model with every setting of the config, on the CPU."""
-    from stable_baselines3 import PPO, SAC
+    """A fresh SB3 PPO or SAC model (or sb3-contrib's RecurrentPPO) with every setting of the
+    config, on the CPU."""
+    from .policy_io import sb3_class
 
     common: dict[str, Any] = dict(
         seed=cfg.seed,
@@ -131,10 +132,16 @@ def new_model(cfg: TrainConfig, env, tensorboard_log: str | None = None):
         verbose=0,
         device="cpu",
     )
-    if cfg.algo == "ppo":
+    if cfg.algo in ("ppo", "recurrent_ppo"):
         common["policy_kwargs"]["log_std_init"] = cfg.log_std_init
-        return PPO("MlpPolicy", env, n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
-    return SAC(
+        policy = "MlpPolicy"
+        if cfg.algo == "recurrent_ppo":
+            common["policy_kwargs"]["lstm_hidden_size"] = cfg.lstm_hidden_size
+            policy = "MlpLstmPolicy"
+        return sb3_class(cfg.algo)(
+            policy, env, n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common
+        )
+    return sb3_class("sac")(
         "MlpPolicy",
         env,
         buffer_size=cfg.buffer_size,
@@ -148,7 +155,7 @@ def planned_timesteps(cfg: TrainConfig, start: int, n_envs: int) -> int:
     """The step count a run of ``cfg`` from ``start`` ends at: SB3 stops at the first whole
     rollout (PPO: ``n_steps`` per slot) or collection (SAC: ``train_freq`` steps of every slot)
     at or past ``cfg.steps``."""
-    unit = n_envs * (cfg.n_steps if cfg.algo == "ppo" else cfg.train_freq)
+    unit = n_envs * (cfg.train_freq if cfg.algo == "sac" else cfg.n_steps)
     remaining = max(0, cfg.steps - start)
     return start + -(-remaining // unit) * unit
 

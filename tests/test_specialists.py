@@ -228,3 +228,38 @@ def test_a_specialist_is_selected_on_its_own_tier(tmp_path):
     rec = val.select(run, tmp_path / "cells", episodes=1, horizon=1.0)
     assert rec["tiers"] == ["loss_50"]
     assert all(set(c["gap_closed"]) == {"loss_50"} for c in rec["candidates"])
+
+
+def test_a_recurrent_policy_trains_and_scores_through_evaluate_and_benchmark(tmp_path):
+    """algo=recurrent_ppo: RecurrentPPO trains, loads without unpickling, and evaluates with
+    one hidden state per AUV slot from zero at each episode's start: a batch of episodes
+    scores each as it scores alone, and scoring twice gives the same bits."""
+    pytest.importorskip("sb3_contrib")
+    from baselines.policy_io import is_recurrent, load_policy
+    from baselines.scoring import evaluate
+    from baselines.train import train
+
+    cfg = TrainConfig(
+        algo="recurrent_ppo", steps=128, out=str(tmp_path / "lstm"), num_formations=1,
+        horizon=2.0, n_steps=32, batch_size=64, lstm_hidden_size=8, tensorboard=False,
+        checkpoint_every=64,
+    )  # fmt: skip
+    path = train(cfg, progress=False)
+    model = load_policy(path)
+    assert is_recurrent(model) and type(model).__name__ == "RecurrentPPO"
+    kw = dict(scenario=TIERS["loss_50"].scenario(), horizon=3.0, record=False)
+    kw["randomize"] = TIERS["loss_50"].randomize
+    both = evaluate(str(path), episodes=2, seed=7, **kw)
+    first = evaluate(str(path), episodes=1, seed=7, **kw)
+    second = evaluate(str(path), episodes=1, seed=8, **kw)
+
+    def iae(res):
+        return [sum(e["iae"].values()) for e in res["episodes"]]
+
+    assert iae(both) == pytest.approx(iae(first) + iae(second), rel=1e-9)
+    assert iae(evaluate(str(path), episodes=2, seed=7, **kw)) == iae(both)
+    rows = bm.run_benchmark("quick", [str(path)], out=tmp_path / "bench", episodes=1, horizon=2.0)
+    assert {r["policy"] for r in rows} == {"residual RL: lstm"}
+    assert TrainConfig.load(tmp_path / "lstm" / "config.json").algo == "recurrent_ppo"
+    with pytest.raises(ValueError, match="algo must be one of"):
+        TrainConfig(algo="lstm")
