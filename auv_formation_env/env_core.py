@@ -74,11 +74,15 @@ SB_PRESENT, SB_X, SB_ERR, SB_FUN = 0, 1, 1 + N_STATE, 4 + N_STATE
 STATE_PER_AUV = SB_FUN + 3 * 2
 
 
-def obs_slots(obs_dim: int) -> int | None:
+def obs_slots(obs_dim: int, slot_history: int = 0) -> int | None:
     """The number of neighbour slots ``K`` of an observation of length ``obs_dim = OWN + SLOT
-    K`` (``K >= 1``); None when no ``K`` fits."""
-    k, r = divmod(obs_dim - OWN, SLOT)
+    K (1 + slot_history)`` (``K >= 1``); None when no ``K`` fits."""
+    k, r = divmod(obs_dim - OWN, SLOT * (1 + slot_history))
     return k if r == 0 and k >= 1 else None
+
+
+#: Bounds of ``FormationCore``'s slot history: past blocks, and control periods between two.
+MAX_SLOT_HISTORY, MAX_SLOT_HISTORY_STRIDE = 64, 10_000
 
 
 #: Infos of one AUV: true error (19) and the funnel's half-widths, each (3,) [m], at the end of the
@@ -406,6 +410,12 @@ class FormationCore:
             in-degree).
         faults: extra :class:`~auv_formation_env.faults.Fault` injections (objects or dicts of
             their fields, as in a scenario file's ``[[faults]]``), added to the scenario's.
+        slot_history: ``H >= 0``: the observation also holds every neighbour slot's block as
+            it was ``j * slot_history_stride`` control periods ago, ``j = 1 ... H`` (zeros
+            before the episode's start; the env classes' tables). 0 (the default): the v1
+            observation.
+        slot_history_stride: control periods between two blocks of the history (default 10:
+            1 s at the default period).
         episode_seed_high: a reset without seeds draws each formation's next episode seed
             from ``[0, episode_seed_high)`` of its own stream (default ``2**31 - 1``, the
             range of every run before it existed). A training keeps its episodes out of an
@@ -429,7 +439,21 @@ class FormationCore:
         max_neighbours: int | None = None,
         faults: Sequence[Any] | None = None,
         episode_seed_high: int = DEFAULT_SEED_HIGH,
+        slot_history: int = 0,
+        slot_history_stride: int = 10,
     ) -> None:
+        if not is_count(slot_history, 0) or slot_history > MAX_SLOT_HISTORY:
+            raise ValueError(
+                f"slot_history must be an integer in [0, {MAX_SLOT_HISTORY}] (past slot blocks), "
+                f"got {slot_history!r}"
+            )
+        if not is_count(slot_history_stride) or slot_history_stride > MAX_SLOT_HISTORY_STRIDE:
+            raise ValueError(
+                f"slot_history_stride must be an integer in [1, {MAX_SLOT_HISTORY_STRIDE}] "
+                f"(control periods), got {slot_history_stride!r}"
+            )
+        self.slot_history = int(slot_history)
+        self.slot_history_stride = int(slot_history_stride)
         if not (is_seed(episode_seed_high) and episode_seed_high >= 1):
             raise ValueError(
                 f"episode_seed_high must be an integer in [1, 2**62), got {episode_seed_high!r}"
@@ -505,7 +529,9 @@ class FormationCore:
                 "not fit this scenario)"
             )
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
-        self.obs_dim = OWN + SLOT * self.n_slots
+        #: the v1 observation's length; the history's blocks follow it
+        self.obs_base = OWN + SLOT * self.n_slots
+        self.obs_dim = self.obs_base + self.slot_history * SLOT * self.n_slots
         mode = action_mode
         scs = [base] * self.num_envs
         buffer = None
@@ -528,6 +554,11 @@ class FormationCore:
         self._last_action = np.zeros((self.num_envs, self.n_auv, 3))
         self._rngs = [np.random.default_rng(i) for i in range(self.num_envs)]
         self._held: Held | None = None  # the arrays _finish_step reads (on the first step)
+        # the slot blocks of the last slot_history * stride periods and now, a ring: entry
+        # _ring_at is now, entry (_ring_at - j * stride) % length is j * stride periods ago
+        n_ring = self.slot_history * self.slot_history_stride + 1 if self.slot_history else 0
+        self._ring = np.zeros((n_ring, self.num_envs, self.n_auv, SLOT * self.n_slots), np.float32)
+        self._ring_at = 0
 
     @staticmethod
     def _ptr(sc: Scenario) -> np.ndarray:
@@ -576,17 +607,48 @@ class FormationCore:
         self.u_max[sel] = self.sim.act[sel, :, :3]
         self.steps[sel] = 0
         self._last_action[sel] = 0.0
-        return self.observe()
+        now = self._observe_now()
+        self._push_slots(now, sel)
+        return self._with_history(now)
 
     def observe(self) -> np.ndarray:
         """Observations ``(B, N, obs_dim)`` float32 (module docstring)."""
+        return self._with_history(self._observe_now())
+
+    def _observe_now(self) -> np.ndarray:
+        """The v1 observation ``(B, N, obs_base)`` float32 now (:func:`_observe`)."""
         s = self.sim
-        obs = np.empty((self.num_envs, self.n_auv, self.obs_dim), dtype=np.float32)
+        obs = np.empty((self.num_envs, self.n_auv, self.obs_base), dtype=np.float32)
         _observe(
             s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_age, s.act, s.o_rel, s.auv_ptr,
             s.auv_edges, s.edge_send, s.edge_link, self.controller.g0_large, self.n_slots, obs,
         )  # fmt: skip
         return obs
+
+    def _with_history(self, obs: np.ndarray) -> np.ndarray:
+        """``obs (B, N, obs_base)`` followed by the slot history's blocks (``slot_history``
+        of them, the ring's entries ``j * stride`` periods before now)."""
+        if not self.slot_history:
+            return obs
+        n = self._ring.shape[0]
+        past = [
+            self._ring[(self._ring_at - j * self.slot_history_stride) % n]
+            for j in range(1, self.slot_history + 1)
+        ]
+        return np.concatenate([obs, *past], axis=2)
+
+    def _push_slots(self, obs: np.ndarray, sel: np.ndarray | None = None) -> None:
+        """Record the slot blocks of ``obs (B, N, obs_base)`` as now: after a step, for every
+        formation (the ring moves on one period); after a reset, for ``sel`` only, whose past
+        is cleared first (zeros: before the episode's start)."""
+        if not self.slot_history:
+            return
+        if sel is None:
+            self._ring_at = (self._ring_at + 1) % self._ring.shape[0]
+            self._ring[self._ring_at] = obs[:, :, OWN : self.obs_base]
+        else:
+            self._ring[:, sel] = 0.0
+            self._ring[self._ring_at, sel] = obs[sel, :, OWN : self.obs_base]
 
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action)
@@ -662,9 +724,12 @@ class FormationCore:
             _finish_step(
                 self._held, sat0, self.controller.g0_large, self.n_slots, rc.w_error,
                 rc.w_effort, rc.exit_penalty, rc.w_abs, self.n_sub, s.dt, self.max_steps,
-                self.terminate_on_exit, self.obs_dim,
+                self.terminate_on_exit, self.obs_base,
             )
         )  # fmt: skip
+        if self.slot_history:
+            self._push_slots(obs)
+            obs = self._with_history(obs)
         if rc.team != 0.0:  # (a zero share leaves the per-AUV reward's bits untouched)
             reward = (
                 (1.0 - rc.team) * reward + rc.team * reward.mean(axis=1, keepdims=True)

@@ -151,7 +151,7 @@ class FormationParallelEnv(ParallelEnv):
 
     ## Observation Space
 
-    `Box(-10, 10, (24 + 8K,), float32)` per agent (40 entries in the
+    `Box(-10, 10, (24 + 8K (1 + H),), float32)` per agent (40 entries in the
     paper's graph: K = 2):
 
     | index | quantity | meaning |
@@ -171,6 +171,11 @@ class FormationParallelEnv(ParallelEnv):
     | 27-29 + 8k | `v_rel / 2` | slot k: `y_hat_j_dot + d_ij_dot - y_i_dot` [m/s] over 2 m/s |
     | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
     | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
+    | 24 + 8K j + 8k + c | slot history | entry `24 + 8k + c` as it was `j * stride` periods ago |
+
+    The slot history rows exist only with `slot_history=H` (0 by default: the observation ends at
+    `24 + 8K`): for `j = 1 ... H` and `c = 0 ... 7`, slot k's entry `c` as it was
+    `j * slot_history_stride` control periods ago (zeros before the episode's start).
 
     `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
     neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).

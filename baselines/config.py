@@ -220,6 +220,8 @@ _INT_RANGES = (
     ("train_freq", 1, 1 << 24),
     ("seed", 0, 2**32 - 1),
     ("lstm_hidden_size", 1, MAX_LSTM),
+    ("slot_history", 0, 64),
+    ("slot_history_stride", 1, 10_000),
 )
 #: Bounds of the real settings (name, lowest, highest, lowest excluded).
 _REAL_RANGES = (
@@ -288,6 +290,11 @@ class TrainConfig:
         reward_abs: ``RewardConfig.w_abs`` [1/m] (sum of the absolute true error: the IAE's
             integrand). The defaults of the four are the envs' reward; configs saved before
             these fields existed mean them.
+        slot_history: the observation's slot history (``FormationCore(slot_history=)``): the
+            neighbour slots as they were ``j * slot_history_stride`` control periods ago, ``j =
+            1 ... slot_history``, after the v1 observation. 0 (the default, and configs saved
+            before it existed): the v1 observation.
+        slot_history_stride: control periods between two blocks of the history.
         lstm_hidden_size: LSTM cells of a ``recurrent_ppo`` policy (one LSTM for the actor,
             one for the critic; unused by the other algorithms).
         reward_team: ``RewardConfig.team``: share of the formation's mean reward in each
@@ -334,6 +341,8 @@ class TrainConfig:
     reward_exit: float = 10.0
     reward_abs: float = 0.0
     reward_team: float = 0.0
+    slot_history: int = 0
+    slot_history_stride: int = 10
     lstm_hidden_size: int = 64
     tier: str | None = None
     run_id: str | None = None
@@ -481,6 +490,10 @@ class TrainConfig:
 HELP = {
     "algo": "algorithm: ppo or sac (stable-baselines3), or recurrent_ppo (sb3-contrib's "
     "RecurrentPPO, an LSTM policy) (default: %(default)s)",
+    "slot_history": "past neighbour-slot blocks in the observation (the slots as they were j * "
+    "stride control periods ago, j = 1 ... H; 0: the v1 observation) (default: %(default)s)",
+    "slot_history_stride": "control periods between two blocks of --slot-history "
+    "(default: %(default)s)",
     "lstm_hidden_size": "LSTM cells of a recurrent_ppo policy (default: %(default)s)",
     "scenario": "training scenarios: randomized (the paper's formation with delays 0.5-5 s, "
     "0-50 %% bursty loss, currents 0-3x, +-1 m initial offsets), paper, or a scenario TOML path "

@@ -431,17 +431,18 @@ class MissingPolicyConfigError(ValueError):
     """A learned policy without the training ``config.json`` that fixes its settings."""
 
 
-def check_policy_spaces(model: Any, policy: str) -> int:
-    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K``
-    numbers, :func:`~auv_formation_env.env_core.obs_slots`);
+def check_policy_spaces(model: Any, policy: str, slot_history: int = 0) -> int:
+    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K (1 +
+    slot_history)`` numbers, :func:`~auv_formation_env.env_core.obs_slots`);
     ``ValueError`` naming both shapes if the policy was not trained on this environment."""
     obs = tuple(getattr(getattr(model, "observation_space", None), "shape", None) or ())
     act = tuple(getattr(getattr(model, "action_space", None), "shape", None) or ())
-    slots = obs_slots(obs[0]) if len(obs) == 1 else None
+    slots = obs_slots(obs[0], slot_history) if len(obs) == 1 else None
     if slots is None or act != (3,):
+        width = f"{SLOT} K" if not slot_history else f"{SLOT} K x {1 + slot_history}"
         raise ValueError(
             f"policy {policy!r} was not trained on this environment: it observes shape {obs} "
-            f"and acts with shape {act}; the environment observes ({OWN} + {SLOT} K,) with K >= 1 "
+            f"and acts with shape {act}; the environment observes ({OWN} + {width},) with K >= 1 "
             "neighbour slots and acts with (3,)"
         )
     return slots
@@ -473,7 +474,7 @@ def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict
     """
     cfg = TrainConfig()
     if is_benchmarl_policy(path):  # its settings travel in its policy.json
-        exported = exported_env_settings(path)
+        exported = {**OPTIONAL_SETTINGS, **exported_env_settings(path)}
         missing = [k for k in env_settings(cfg) if k not in exported]
         if missing:
             raise ValueError(f"the BenchMARL export's policy.json in {path} lacks {missing}")
@@ -514,14 +515,21 @@ def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
         )
 
 
+#: Env settings a policy may lack (exported before they existed): their value then.
+OPTIONAL_SETTINGS = {"slot_history": 0, "slot_history_stride": 10}
+
+
 def env_settings(cfg: TrainConfig) -> dict[str, Any]:
     """The env settings of a training config: ``residual_authority`` (a fraction of each
-    channel's limit), ``control_period`` [s] and ``reference`` (a name of
-    :data:`baselines.config.REFERENCES`)."""
+    channel's limit), ``control_period`` [s], ``reference`` (a name of
+    :data:`baselines.config.REFERENCES`), and the observation's ``slot_history`` and
+    ``slot_history_stride`` (:class:`~auv_formation_env.env_core.FormationCore`)."""
     return {
         "residual_authority": cfg.residual_authority,
         "control_period": cfg.control_period,
         "reference": cfg.reference,
+        "slot_history": cfg.slot_history,
+        "slot_history_stride": cfg.slot_history_stride,
     }
 
 

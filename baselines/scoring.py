@@ -150,7 +150,7 @@ def evaluate(
         ek = "rsiop"
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
-        slots = check_policy_spaces(model, str(policy))
+        slots = check_policy_spaces(model, str(policy), settings["slot_history"])
         if hasattr(model, "n_auv"):
             model.n_auv = None  # set below, once the formation size is known
     core = FormationCore(
@@ -166,6 +166,7 @@ def evaluate(
         ),
         control_period=settings["control_period"] if control_period is None else control_period,
         max_neighbours=slots,
+        **{k: settings[k] for k in ("slot_history", "slot_history_stride") if k in settings},
     )
     b, n = core.num_envs, core.n_auv
     if record:  # traces (3) and funnel (6) floats per AUV, formation and control step

@@ -83,6 +83,8 @@ def make_env(cfg: TrainConfig):
         reward=cfg.reward(),
         randomize=spec,
     )
+    if cfg.slot_history:  # (the v1 observation passes nothing new)
+        kwargs.update(slot_history=cfg.slot_history, slot_history_stride=cfg.slot_history_stride)
     if seed_high != DEFAULT_SEED_HIGH:
         kwargs["episode_seed_high"] = seed_high
     if scenario is not None:  # a tier's: one size

@@ -163,6 +163,46 @@ def test_parallel_env_observation_is_the_documented_one(oracle_kwargs):
             obs, *_ = env.step(acts)
 
 
+HISTORY_ROW = (
+    "| 24 + 8K j + 8k + c | slot history | entry `24 + 8k + c` as it was `j * stride` periods ago |"
+)
+HISTORY_TEXT = "`j * slot_history_stride` control periods ago (zeros before the episode's start)"
+
+
+def test_the_slot_history_is_the_documented_one(oracle_kwargs):
+    """slot_history=H: every env class documents the row; entry ``24 + 8K j + 8k + c`` equals
+    entry ``24 + 8k + c`` of the v1 observation ``j * stride`` periods before (same seed, same
+    actions, an env without history beside it), zeros before the start, also after a restart."""
+    for cls in ENV_CLASSES:
+        assert HISTORY_ROW in (inspect.getdoc(cls) or ""), f"{cls.__name__} lacks the row"
+        assert HISTORY_TEXT in " ".join((inspect.getdoc(cls) or "").split())
+        assert "24 + 8K (1 + H)" in (inspect.getdoc(cls) or "")
+    h, stride = 2, 3
+    plain = FormationParallelEnv(**oracle_kwargs)
+    hist = FormationParallelEnv(**oracle_kwargs, slot_history=h, slot_history_stride=stride)
+    k = plain.core.n_slots
+    base = 24 + 8 * k
+    assert hist.observation_space("auv_1").shape == (base * 1 + 8 * k * h,)
+    rng = np.random.default_rng(1)
+    for episode in range(2):  # the second reset clears the history
+        seen = [plain.reset(seed=5 + episode)[0]]
+        got = [hist.reset(seed=5 + episode)[0]]
+        for _ in range(9):
+            acts = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in plain.agents}
+            seen.append(plain.step(acts)[0])
+            got.append(hist.step(acts)[0])
+        for t, obs in enumerate(got):
+            for a in plain.possible_agents:
+                np.testing.assert_array_equal(obs[a][:base], seen[t][a])
+                for j in range(1, h + 1):
+                    block = obs[a][base + 8 * k * (j - 1) : base + 8 * k * j]
+                    was = seen[t - j * stride][a][24:base] if t >= j * stride else 0.0
+                    np.testing.assert_array_equal(block, np.broadcast_to(was, block.shape))
+    for bad in ({"slot_history": -1}, {"slot_history": 1.5}, {"slot_history_stride": 0}):
+        with pytest.raises(ValueError, match="slot_history"):
+            FormationParallelEnv(**oracle_kwargs, **bad)
+
+
 def test_gymnasium_env_observations_are_the_documented_ones(oracle_kwargs):
     rows = observation_table(FormationEnv)
     central = FormationEnv(**oracle_kwargs)

@@ -263,3 +263,31 @@ def test_a_recurrent_policy_trains_and_scores_through_evaluate_and_benchmark(tmp
     assert TrainConfig.load(tmp_path / "lstm" / "config.json").algo == "recurrent_ppo"
     with pytest.raises(ValueError, match="algo must be one of"):
         TrainConfig(algo="lstm")
+
+
+def test_a_slot_history_policy_trains_and_scores_with_its_observation(tmp_path):
+    """--slot-history: the training env observes the history, the policy's config carries it,
+    and evaluate rebuilds the same observation (a policy of another width is refused)."""
+    from baselines.policy_io import check_policy_spaces, load_policy
+    from baselines.scoring import evaluate
+    from baselines.train import train
+
+    cfg = TrainConfig(
+        steps=128, out=str(tmp_path / "hist"), num_formations=1, horizon=2.0, n_steps=32,
+        batch_size=64, tensorboard=False, checkpoint_every=64, slot_history=3,
+        slot_history_stride=2,
+    )  # fmt: skip
+    env = make_env(cfg)
+    k = env.core.n_slots
+    assert env.observation_space.shape == (24 + 8 * k * 4,)
+    path = train(cfg, progress=False)
+    model = load_policy(path)
+    assert check_policy_spaces(model, "hist", 3) == k
+    with pytest.raises(ValueError, match=r"\(24 \+ 8 K x 3,\)"):
+        check_policy_spaces(model, "hist", 2)  # 64 slot entries are not 8 K x 3
+    res = evaluate(str(path), "paper", episodes=1, seed=3, horizon=1.0, record=False)
+    assert np.isfinite(res["summary"]["iae_total"]["mean"])
+    doc = TrainConfig().to_dict()
+    for key in ("slot_history", "slot_history_stride"):
+        doc.pop(key)
+    assert TrainConfig(**doc).slot_history == 0  # a config saved before it: the v1 observation
