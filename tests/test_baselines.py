@@ -14,6 +14,7 @@ from stable_baselines3.common.env_checker import check_env  # noqa: E402, F401
 
 from auv_formation_env import scenario as scn  # noqa: E402
 from auv_formation_env.cli import main as cli  # noqa: E402
+from auv_formation_env.env_core import RandomizeSpec  # noqa: E402
 from auv_formation_env.runner import run  # noqa: E402
 from baselines import scoring  # noqa: E402
 from baselines.benchmark import TIERS, run_benchmark  # noqa: E402
@@ -107,6 +108,8 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
             "residual_authority": 0.5,
             "control_period": 0.2,
             "reference": "guarded",
+            "slot_history": 0,
+            "slot_history_stride": 10,
         }
     res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False)
     assert res["residual_authority"] == 0.5 and res["control_period"] == pytest.approx(0.2)
@@ -130,7 +133,13 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
         policy_env_settings(lone)
     with pytest.raises(ValueError, match="no training config.json"):
         evaluate(str(lone), "paper", episodes=1, horizon=1.0, record=False)
-    defaults = {"residual_authority": 0.2, "control_period": 0.1, "reference": "guarded"}
+    defaults = {
+        "residual_authority": 0.2,
+        "control_period": 0.1,
+        "reference": "guarded",
+        "slot_history": 0,
+        "slot_history_stride": 10,
+    }
     assert policy_env_settings(lone, accept_defaults=True) == defaults
     (lone.parent / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="training config"):
@@ -271,7 +280,13 @@ def test_benchmark_recomputes_a_cell_whose_tier_changed(tmp_path, monkeypatch):
 
     run_benchmark("quick", policies=["reference"], out=tmp_path, episodes=2, horizon=2.0)
     changed = dict(bm.TIERS)
-    changed["paper"] = bm.Tier("paper", "other", randomize=bm._spec(initial_spread=0.5))
+    changed["paper"] = bm.Tier(
+        "paper",
+        "other",
+        randomize=RandomizeSpec(
+            delay=None, loss=(0.0, 0.0), current_scale=(1.0, 1.0), shapes=(), initial_spread=0.5
+        ),
+    )
     monkeypatch.setattr(bm, "TIERS", changed)
 
     def fail(*a, **k):
@@ -362,6 +377,8 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
             "residual_authority": authority,
             "control_period": 0.1,
             "reference": "paper",
+            "slot_history": 0,
+            "slot_history_stride": 10,
         }
         res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert res["residual_authority"] == authority
