@@ -29,12 +29,18 @@ __all__ = ["cache_dir", "source_digest"]
 _PACKAGE = Path(__file__).resolve().parent
 
 
+#: Modules without a numba function whose integer constants the compiled code freezes (the
+#: layouts of the packed rows and counters): an edit there must recompile too.
+_CONSTANT_SOURCES = ("layout.py",)
+
+
 def _compiled_sources() -> list[Path]:
-    """The package's modules that define numba functions (read as text, never imported)."""
+    """The package's modules that define numba functions, and the :data:`_CONSTANT_SOURCES`
+    (read as text, never imported)."""
     out = []
     for path in sorted(_PACKAGE.glob("*.py")):
         text = path.read_text(encoding="utf-8")
-        if "njit" in text or "intrinsic" in text:
+        if "njit" in text or "intrinsic" in text or path.name in _CONSTANT_SOURCES:
             out.append(path)
     return out
 

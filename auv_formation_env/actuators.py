@@ -25,18 +25,39 @@ import numba as nb
 import numpy as np
 
 from .checks import is_positive, is_tuple_of
+from .layout import PackedRow
 
-__all__ = ["ActuatorParams", "saturate", "deadzone", "apply", "apply_kernel", "MODELS"]
+__all__ = [
+    "ActuatorParams",
+    "saturate",
+    "deadzone",
+    "apply",
+    "apply_kernel",
+    "MODELS",
+    "ACTUATOR_ROW",
+]
 
 #: Actuator model names and their kernel codes.
 MODELS = {"saturation": 0, "deadzone": 1}
 AM_SATURATION = MODELS["saturation"]
 AM_DEADZONE = MODELS["deadzone"]
 
-#: Packed row layout ``(N_ACT,)`` (see :meth:`ActuatorParams.to_array`): 3 limits, 3 dead-zone
-#: horizons ``E``, 3 small-signal gains ``alpha``, the model code.
-ACT_UMAX, ACT_HORIZON, ACT_ALPHA, ACT_MODEL = 0, 3, 6, 9
-N_ACT = 10
+#: Packed actuators ``Simulation.act (B, N, N_ACT)``, one row per AUV
+#: (:meth:`ActuatorParams.to_array`); channels T1, T4, T5.
+ACTUATOR_ROW = PackedRow(
+    "act",
+    [
+        ("u_max", 3, "N, N m, N m", "limits of the applied input"),
+        ("horizon", 3, "N, N m, N m", "dead-zone horizons E"),
+        ("alpha", 3, "-", "small-signal gains alpha = mu E (1 for saturation)"),
+        ("model", 1, "code", "actuator model (actuators.MODELS)"),
+    ],
+)
+ACT_UMAX = ACTUATOR_ROW.offset("u_max")
+ACT_HORIZON = ACTUATOR_ROW.offset("horizon")
+ACT_ALPHA = ACTUATOR_ROW.offset("alpha")
+ACT_MODEL = ACTUATOR_ROW.offset("model")
+N_ACT = ACTUATOR_ROW.width
 
 
 @dataclass(frozen=True)
@@ -91,13 +112,16 @@ class ActuatorParams:
         return self.mu * np.asarray(self.horizon)
 
     def to_array(self) -> np.ndarray:
-        """Packed row ``(N_ACT,)``: ``[u_max(3), E(3), alpha(3), model code]`` (``ACT_*``)."""
-        row = np.empty(N_ACT)
-        row[ACT_UMAX : ACT_UMAX + 3] = self.u_max
-        row[ACT_HORIZON : ACT_HORIZON + 3] = self.horizon
-        row[ACT_ALPHA : ACT_ALPHA + 3] = self.alpha
-        row[ACT_MODEL] = MODELS[self.model]
-        return row
+        """Packed row ``(N_ACT,)``: ``[u_max(3), E(3), alpha(3), model code]``
+        (:data:`ACTUATOR_ROW`)."""
+        return ACTUATOR_ROW.pack(
+            {
+                "u_max": self.u_max,
+                "horizon": self.horizon,
+                "alpha": self.alpha,
+                "model": MODELS[self.model],
+            }
+        )
 
     def to_dict(self) -> dict:
         """Plain dict (for TOML/JSON)."""

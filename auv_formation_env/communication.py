@@ -30,7 +30,7 @@ import numpy as np
 from .checks import is_nonnegative, is_positive
 from .dynamics import N_STATE
 from .faults import link_faults
-from .layout import LK_DELIV, LK_LOST, LK_OVER, LK_SENT
+from .layout import LK_DELIV, LK_LOST, LK_OVER, LK_SENT, PackedRow
 from .rng import uniform
 from .signals import Harmonic, pack_signals, sig_value, sig_value_rate
 
@@ -40,6 +40,7 @@ __all__ = [
     "LinkConfig",
     "DELAY_MODELS",
     "LOSS_MODELS",
+    "LINK_ROW",
     "arrival_time",
     "send",
     "deliver",
@@ -248,40 +249,60 @@ class LinkConfig:
         return d
 
 
-# Packed link row layout for the kernels.
-L_DELAY_MODEL = 0  # 0 receive-time harmonic, 1 acoustic
-L_SOUND = 1
-L_PROC = 2
-L_JITTER = 3
-L_PERIOD = 4  # steps, as float
-L_LOSS_MODEL = 5
-L_P = 6
-L_PGB = 7
-L_PBG = 8
-L_LG = 9
-L_LB = 10
-L_MAXDELAY = 11
-N_LINKROW = 12
+#: Packed links ``Simulation.lrow (B, L, N_LINKROW)``, one row per link (:func:`pack_links`).
+LINK_ROW = PackedRow(
+    "lrow",
+    [
+        ("delay_model", 1, "code", "0 receive-time harmonic, 1 acoustic (DELAY_MODELS)"),
+        ("sound_speed", 1, "m/s", "acoustic: speed of sound"),
+        ("processing", 1, "s", "acoustic: fixed extra latency"),
+        ("jitter", 1, "s", "acoustic: extra delay uniform in [0, jitter]"),
+        ("period", 1, "steps", "message period (a whole number, as a float)"),
+        ("loss_model", 1, "code", "0 none, 1 Bernoulli, 2 Gilbert-Elliott (LOSS_MODELS)"),
+        ("p_loss", 1, "-", "Bernoulli loss probability"),
+        ("p_good_bad", 1, "-", "Gilbert-Elliott: probability good -> bad per packet"),
+        ("p_bad_good", 1, "-", "Gilbert-Elliott: probability bad -> good per packet"),
+        ("loss_good", 1, "-", "Gilbert-Elliott: loss probability in the good state"),
+        ("loss_bad", 1, "-", "Gilbert-Elliott: loss probability in the bad state"),
+        ("max_delay", 1, "s", "bound on any delay of the link (sizes the buffers)"),
+    ],
+)
+L_DELAY_MODEL = LINK_ROW.offset("delay_model")
+L_SOUND = LINK_ROW.offset("sound_speed")
+L_PROC = LINK_ROW.offset("processing")
+L_JITTER = LINK_ROW.offset("jitter")
+L_PERIOD = LINK_ROW.offset("period")
+L_LOSS_MODEL = LINK_ROW.offset("loss_model")
+L_P = LINK_ROW.offset("p_loss")
+L_PGB = LINK_ROW.offset("p_good_bad")
+L_PBG = LINK_ROW.offset("p_bad_good")
+L_LG = LINK_ROW.offset("loss_good")
+L_LB = LINK_ROW.offset("loss_bad")
+L_MAXDELAY = LINK_ROW.offset("max_delay")
+N_LINKROW = LINK_ROW.width
 
 
 def pack_links(links: list[LinkConfig], dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Packed link rows ``(L, N_LINKROW)`` and delay signals ``(L, 2 + 3K)``."""
+    """Packed link rows ``(L, N_LINKROW)`` (:data:`LINK_ROW`) and delay signals
+    ``(L, 2 + 3K)``."""
     rows = np.zeros((len(links), N_LINKROW))
     for k, link in enumerate(links):
         d, loss = link.delay, link.loss
-        rows[k] = (
-            DELAY_MODELS[d.model],
-            d.sound_speed,
-            d.processing,
-            d.jitter,
-            link.period_steps(dt),
-            LOSS_MODELS[loss.model],
-            loss.p,
-            loss.p_good_bad,
-            loss.p_bad_good,
-            loss.loss_good,
-            loss.loss_bad,
-            d.bound,
+        rows[k] = LINK_ROW.pack(
+            {
+                "delay_model": DELAY_MODELS[d.model],
+                "sound_speed": d.sound_speed,
+                "processing": d.processing,
+                "jitter": d.jitter,
+                "period": link.period_steps(dt),
+                "loss_model": LOSS_MODELS[loss.model],
+                "p_loss": loss.p,
+                "p_good_bad": loss.p_good_bad,
+                "p_bad_good": loss.p_bad_good,
+                "loss_good": loss.loss_good,
+                "loss_bad": loss.loss_bad,
+                "max_delay": d.bound,
+            }
         )
     signals = pack_signals([link.delay.signal for link in links])
     return rows, signals

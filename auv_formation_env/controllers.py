@@ -55,9 +55,11 @@ from .dynamics import (
     P_WGM,
     actuated_terms,
 )
+from .layout import PackedRow
 
 __all__ = [
     "ControllerConfig",
+    "CTL_ROW",
     "Guards",
     "KINDS",
     "funnel",
@@ -79,16 +81,64 @@ __all__ = [
 KINDS = {"none": 0, "ppc": 1, "backstepping": 2}
 CK_NONE, CK_PPC, CK_BACKSTEPPING = KINDS["none"], KINDS["ppc"], KINDS["backstepping"]
 
-C_KIND = 0
-C_K1 = 1  # 3 values
-C_K2 = 4  # 3 values
-C_G0L, C_G0S, C_GINF, C_DECAY, C_S0, C_S1, C_CLAMP, C_START, C_HOLD = range(7, 16)
-C_NSUB = 16
-C_ZLIM = 17  # 3 values; 0 = off
-# guards (ControllerConfig.guards; all 0 = the paper's controller)
-C_GUARD, C_THMAX, C_KTH, C_REC, C_RMARGIN, C_RWIDTH, C_AW, C_AWGAIN, C_AWDECAY = range(20, 29)
-N_GUARD = 9
-N_CTL = 29
+#: Packed :class:`ControllerConfig` ``Simulation.ctl (N_CTL,)`` (:meth:`ControllerConfig.to_array`;
+#: the attributes of the same names document each field); axes x, y, z, channels T1, T4, T5.
+CTL_ROW = PackedRow(
+    "ctl",
+    [
+        ("kind", 1, "code", "controller (KINDS)"),
+        ("k1", 3, "1/s", "outer gains K1 for the x, y, z errors"),
+        ("k2", 3, "kg/s, kg m^2/s", "inner gains K2 for u, q, r"),
+        ("g0_large", 1, "m", "funnel half-width at t = 0 on the initial error's side"),
+        ("g0_small", 1, "m", "funnel half-width at t = 0 on the other side"),
+        ("g_inf", 1, "m", "final funnel half-width"),
+        ("decay", 1, "1/s", "funnel decay rate"),
+        ("s0", 1, "-", "Levant differentiator gain (26)"),
+        ("s1", 1, "-", "Levant differentiator gain (26)"),
+        ("clamp", 1, "-", "relative margin keeping a perceived error inside its funnel"),
+        ("funnel_start", 1, "code", "when the funnel starts to shrink (FUNNEL_STARTS)"),
+        ("startup", 1, "code", "start-up behaviour (STARTUPS)"),
+        ("diff_substeps", 1, "-", "differentiator substeps per control step"),
+        ("zeta_limit", 3, "m/s, rad/s, rad/s", "bounds on the virtual control (25); 0 = off"),
+        ("guarded", 1, "flag", "the guards are on (1) or the paper's law (0)"),
+        ("theta_max", 1, "rad", "guards: pitch envelope (0 = off)"),
+        ("pitch_gain", 1, "1/s", "guards: pitch-envelope rate k_theta"),
+        ("recovery", 1, "flag", "guards: funnel recovery"),
+        ("recovery_margin", 1, "-", "guards: recovery trigger margin"),
+        ("recovery_width", 1, "-", "guards: error at 1 / width of the new bound"),
+        ("antiwindup", 1, "flag", "guards: funnel widening while saturated"),
+        ("antiwindup_gain", 1, "m/s", "guards: widening per unit of relative saturation"),
+        ("antiwindup_decay", 1, "1/s", "guards: decay rate of the widening"),
+    ],
+)
+C_KIND = CTL_ROW.offset("kind")
+C_K1 = CTL_ROW.offset("k1")  # 3 values
+C_K2 = CTL_ROW.offset("k2")  # 3 values
+C_G0L = CTL_ROW.offset("g0_large")
+C_G0S = CTL_ROW.offset("g0_small")
+C_GINF = CTL_ROW.offset("g_inf")
+C_DECAY = CTL_ROW.offset("decay")
+C_S0 = CTL_ROW.offset("s0")
+C_S1 = CTL_ROW.offset("s1")
+C_CLAMP = CTL_ROW.offset("clamp")
+C_START = CTL_ROW.offset("funnel_start")
+C_HOLD = CTL_ROW.offset("startup")
+C_NSUB = CTL_ROW.offset("diff_substeps")
+C_ZLIM = CTL_ROW.offset("zeta_limit")  # 3 values; 0 = off
+# guards (ControllerConfig.guards; all 0 = the paper's controller): the row's last fields
+C_GUARD = CTL_ROW.offset("guarded")
+C_THMAX = CTL_ROW.offset("theta_max")
+C_KTH = CTL_ROW.offset("pitch_gain")
+C_REC = CTL_ROW.offset("recovery")
+C_RMARGIN = CTL_ROW.offset("recovery_margin")
+C_RWIDTH = CTL_ROW.offset("recovery_width")
+C_AW = CTL_ROW.offset("antiwindup")
+C_AWGAIN = CTL_ROW.offset("antiwindup_gain")
+C_AWDECAY = CTL_ROW.offset("antiwindup_decay")
+N_CTL = CTL_ROW.width
+N_GUARD = N_CTL - C_GUARD
+#: The packed fields of the guards (:meth:`Guards.packed`).
+GUARD_FIELDS = CTL_ROW.names[CTL_ROW.names.index("guarded") :]
 
 #: When the funnel starts to shrink, and the kernel codes.
 FUNNEL_STARTS = {"zero": 0, "first_message": 1}
@@ -168,19 +218,19 @@ class Guards:
                 f"{1.0 / (1.0 - m):.4g}, got {w!r}"
             )
 
-    def to_list(self) -> list[float]:
-        """Packed ``(N_GUARD,)`` (``C_GUARD`` ... ``C_AWDECAY``)."""
-        return [
-            1.0,
-            0.0 if self.theta_max is None else float(self.theta_max),
-            self.pitch_gain,
-            1.0 if self.recovery else 0.0,
-            self.recovery_margin,
-            self.recovery_width,
-            1.0 if self.antiwindup else 0.0,
-            self.antiwindup_gain,
-            self.antiwindup_decay,
-        ]
+    def packed(self) -> dict[str, float]:
+        """The guards' fields of :data:`CTL_ROW` (``guarded`` ... ``antiwindup_decay``)."""
+        return {
+            "guarded": 1.0,
+            "theta_max": 0.0 if self.theta_max is None else float(self.theta_max),
+            "pitch_gain": self.pitch_gain,
+            "recovery": 1.0 if self.recovery else 0.0,
+            "recovery_margin": self.recovery_margin,
+            "recovery_width": self.recovery_width,
+            "antiwindup": 1.0 if self.antiwindup else 0.0,
+            "antiwindup_gain": self.antiwindup_gain,
+            "antiwindup_decay": self.antiwindup_decay,
+        }
 
 
 @dataclass(frozen=True)
@@ -267,14 +317,26 @@ class ControllerConfig:
             raise ValueError("controller 'guards' apply to kind='ppc' only")
 
     def to_array(self) -> np.ndarray:
-        """Packed parameters ``(N_CTL,)`` for the kernels."""
-        return np.array(
-            [KINDS[self.kind], *self.k1, *self.k2, self.g0_large, self.g0_small, self.g_inf]
-            + [self.decay, self.s0, self.s1, self.clamp, FUNNEL_STARTS[self.funnel_start]]
-            + [STARTUPS[self.startup], self.diff_substeps]
-            + (list(self.zeta_limit) if self.zeta_limit is not None else [0.0, 0.0, 0.0])
-            + (self.guards.to_list() if self.guards is not None else [0.0] * N_GUARD),
-            dtype=float,
+        """Packed parameters ``(N_CTL,)`` for the kernels (:data:`CTL_ROW`)."""
+        off = dict.fromkeys(GUARD_FIELDS, 0.0)
+        return CTL_ROW.pack(
+            {
+                "kind": KINDS[self.kind],
+                "k1": self.k1,
+                "k2": self.k2,
+                "g0_large": self.g0_large,
+                "g0_small": self.g0_small,
+                "g_inf": self.g_inf,
+                "decay": self.decay,
+                "s0": self.s0,
+                "s1": self.s1,
+                "clamp": self.clamp,
+                "funnel_start": FUNNEL_STARTS[self.funnel_start],
+                "startup": STARTUPS[self.startup],
+                "diff_substeps": self.diff_substeps,
+                "zeta_limit": (0.0, 0.0, 0.0) if self.zeta_limit is None else self.zeta_limit,
+                **(off if self.guards is None else self.guards.packed()),
+            }
         )
 
     def to_dict(self) -> dict:

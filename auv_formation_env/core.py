@@ -30,24 +30,26 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .actuators import ACTUATOR_ROW
 from .checks import is_count, is_seed
 from .communication import (
-    L_MAXDELAY,
-    L_PERIOD,
+    LINK_ROW,
     pack_links,
     prestart_delays,
 )
 from .controllers import (
+    CTL_ROW,
     LO,
     UP,
     ControllerConfig,
 )
-from .disturbances import GM_SIGMA
-from .dynamics import IX_THETA, N_STATE, pack_params
+from .disturbances import GM_ROW
+from .dynamics import IX_THETA, N_STATE, VEHICLE_ROW, pack_params
 from .estimators import (
+    ESTIMATOR_ROW,
     EstimatorConfig,
 )
-from .faults import pack_faults
+from .faults import FAULT_ROW, pack_faults
 from .kernel import (
     _GET,
     _GET_REC,
@@ -69,15 +71,33 @@ from .layout import (
     A_LASTV,
     LK_SETP,
     LK_SETV,
+    METRICS_ROW,
+    PackedRow,
 )
 from .metrics import (
     MetricsConfig,
 )
 from .rng import formation_keys
 from .scenario import Scenario, ScenarioError
+from .signals import signal_row
 from .state import GROUPS as STATE_GROUPS
 from .state import Records, Sizes
 from .threads import call_kernel
+
+#: The packed parameter rows of fixed width, by :class:`Simulation` attribute
+#: (:meth:`Simulation.params_view`).
+PARAM_ROWS: dict[str, PackedRow] = {
+    "prm": VEHICLE_ROW,
+    "act": ACTUATOR_ROW,
+    "lrow": LINK_ROW,
+    "gm": GM_ROW,
+    "faults": FAULT_ROW,
+    "ctl": CTL_ROW,
+    "est": ESTIMATOR_ROW,
+    "mpar": METRICS_ROW,
+}
+#: The packed signals (``2 + 3K`` columns, :func:`~auv_formation_env.signals.signal_row`).
+SIGNAL_ROWS = ("lsig", "dsig", "osig", "leadsig")
 
 
 def _as_scenarios(scenarios: Scenario | Sequence[Scenario], batch: int | None) -> list[Scenario]:
@@ -125,8 +145,8 @@ class Simulation:
 
     Attributes (arrays are the simulation's own, changed in place; copy before keeping):
         state: ``(B, N, 10)`` true states ``[eta, nu]`` (the array ``x``).
-        t: current time [s]; ``k`` the step index; ``times`` ``(B,)``, ``kb`` ``(B,)`` int
-            per formation.
+        t: current time [s]; ``k`` the step index; ``times`` ``(B,)`` [s] and
+            ``step_index`` ``(B,)`` int64 per formation (``t = step_index * dt``).
         state_groups: the mutable state, one dataclass per kernel group
             (:mod:`auv_formation_env.state`, where each array has its shape, unit and
             meaning); each array is also an attribute of the same name:
@@ -146,16 +166,26 @@ class Simulation:
     | `edge_link` | `(E,)` | the edge's link (-1: from the leader) |
     | `auv_ptr`, `auv_edges` | `(N + 1,)`, `(E,)` | the edges into each AUV (CSR) |
     | `link_recv`, `link_send` | `(L,)` | receiving and sending AUV of each link |
-    | `prm` | `(B, N, P_N)` | packed vehicle parameters (`dynamics.P_*`) |
-    | `act` | `(B, N, 10)` | packed actuators (`actuators.ACT_*`) |
-    | `lrow`, `lsig` | `(B, L, ...)` | packed links and their delay signals (`communication.L_*`) |
-    | `dsig`, `dscale`, `gm` | `(B, 5, S)`, `(B,)`, `(B, ...)` | currents: signals, scale, GM |
+    | `prm` | `(B, N, 17)` | packed vehicle parameters (`dynamics.VEHICLE_ROW`) |
+    | `act` | `(B, N, 10)` | packed actuators (`actuators.ACTUATOR_ROW`) |
+    | `lrow` | `(B, L, 12)` | packed links (`communication.LINK_ROW`) |
+    | `lsig` | `(B, L, S)` | the links' delays as packed signals |
+    | `dsig`, `dscale` | `(B, 5, S)`, `(B,)` | currents: packed signals and their scale |
+    | `gm` | `(B, 6)` | Gauss-Markov currents (`disturbances.GM_ROW`) |
     | `osig`, `leadsig` | `(B, E, 3, S)`, `(B, 3, S)` | offsets and leader as packed signals |
-    | `keys` | `(B,)` | the formations' random-stream keys (from the seeds) |
-    | `faults` | `(B, F, ...)` | packed faults (`faults.pack_faults`) |
+    | `keys` | `(B,)` uint64 | the formations' random-stream keys (from the seeds) |
+    | `faults` | `(B, F, 6)` | packed faults (`faults.FAULT_ROW`) |
     | `lead_tab`, `off_tab`, `dist_tab` | `(T, ...)` | user functions tabulated per step |
-    | `ctl`, `est`, `mpar` | `(29,)`, `(...)`, `(...)` | packed controller, estimator, metrics |
+    | `ctl` | `(29,)` | packed controller (`controllers.CTL_ROW`) |
+    | `est` | `(16,)` | packed estimator (`estimators.ESTIMATOR_ROW`) |
+    | `mpar` | `(4,)` | packed metrics settings (`layout.METRICS_ROW`) |
     | `work_f`, `work_i` | `(B, ...)` | the kernel's scratch per formation (`scratch_size`) |
+
+    The packed rows have named fields: :meth:`params_view` gives the structured view of one
+    (no copy), e.g. ``sim.params_view("ctl")["k1"]`` ``(3,)`` [1/s] or
+    ``sim.params_view("lrow")["max_delay"]`` ``(B, L)`` [s]; each row's
+    :class:`~auv_formation_env.layout.PackedRow` (``PARAM_ROWS``) tabulates its fields, units
+    and meanings.
     """
 
     def __init__(
@@ -239,7 +269,8 @@ class Simulation:
         self.mpar = self.metrics_config.to_array(min(s.horizon for s in scs))
 
         # Buffers sized from the delay bounds.
-        max_delay = float(self.lrow[:, :, L_MAXDELAY].max()) if self.n_links else 0.0
+        links = self.params_view("lrow")
+        max_delay = float(links["max_delay"].max()) if self.n_links else 0.0
         # delay spikes lengthen packets' flight: size the queues for them
         spikes = [f.value for s in scs for f in s.faults if f.kind == "delay_spike"]
         max_delay += max(spikes, default=0.0)
@@ -249,7 +280,7 @@ class Simulation:
                     f"buffer_delay must be >= the scenarios' largest delay bound {max_delay:.3g} s"
                 )
             max_delay = float(buffer_delay)
-        min_period = int(self.lrow[:, :, L_PERIOD].min()) if self.n_links else 1
+        min_period = int(links["period"].min()) if self.n_links else 1
         self.max_delay, self.min_period = max_delay, min_period
         self.queue_size = int(math.ceil(max_delay / (self.dt * min_period))) + 3
         span_pts = self.estimator.order + 2
@@ -281,7 +312,7 @@ class Simulation:
         nf, ni = scratch_size(n, nl, self.n_edges, p, n_aic, self.estimator.steps)
         self.work_f = np.zeros((b, nf))  # the kernel's scratch, per formation
         self.work_i = np.zeros((b, ni), dtype=np.int64)
-        self.kb = np.zeros(b, dtype=np.int64)
+        self.step_index = np.zeros(b, dtype=np.int64)
         self._all = np.ones(b, dtype=np.bool_)
         self.seeds = np.zeros(b, dtype=np.int64)
         self.keys = np.zeros(b, dtype=np.uint64)
@@ -411,12 +442,13 @@ class Simulation:
         self.beta[sel] = self.estimator.prior_coefficients()
         self.p_sel[sel] = self.estimator.order
         # Gauss-Markov currents start in their stationary distribution.
+        gm_sigma = self.params_view("gm")["sigma"]
         for bb in sel:
-            sigma = self.gm[bb, GM_SIGMA : GM_SIGMA + 5]
+            sigma = gm_sigma[bb]
             if np.any(sigma > 0):
                 rng = np.random.default_rng(np.random.SeedSequence([int(self.seeds[bb]), 7]))
                 self.gm_state[bb] = rng.standard_normal((n, 5)) * sigma
-        self.kb[sel] = 0
+        self.step_index[sel] = 0
         mask = np.zeros(b, dtype=np.bool_)
         mask[sel] = True
         self._call(1, prepare=True, records=None, active=mask)
@@ -438,13 +470,14 @@ class Simulation:
             raise ScenarioError("set_scenario: user functions cannot be swapped in per formation")
         cfgs = [scenario.links[e] for e in self.link_edges]
         rows, sigs = pack_links(cfgs, self.dt)
-        if rows.size and rows[:, L_MAXDELAY].max() > self.max_delay + 1e-12:
+        new_links = LINK_ROW.view(rows)
+        if rows.size and new_links["max_delay"].max() > self.max_delay + 1e-12:
             raise ScenarioError(
-                f"set_scenario: a delay bound of {rows[:, L_MAXDELAY].max():.3g} s exceeds the "
+                f"set_scenario: a delay bound of {new_links['max_delay'].max():.3g} s exceeds the "
                 "buffers' "
                 f"{self.max_delay:.3g} s (build the Simulation with max_delay=...)"
             )
-        if rows.size and rows[:, L_PERIOD].min() < self.min_period:
+        if rows.size and new_links["period"].min() < self.min_period:
             raise ScenarioError("set_scenario: a message period is shorter than the buffers allow")
         packed = {
             "lsig": sigs,
@@ -497,7 +530,7 @@ class Simulation:
         rec = self._no_rec if records is None else records
         act = self._all if active is None else active
         run = _run_group(
-            kb=self.kb,
+            step_index=self.step_index,
             active=act,
             n_iter=n_iter,
             prepare=prepare,
@@ -656,7 +689,7 @@ class Simulation:
     @property
     def k(self) -> int:
         """Step index of formation 0 (all formations share it unless some were reset alone)."""
-        return int(self.kb[0])
+        return int(self.step_index[0])
 
     @property
     def t(self) -> float:
@@ -666,12 +699,47 @@ class Simulation:
     @property
     def times(self) -> np.ndarray:
         """Current time of each formation ``(B,)`` [s]."""
-        return self.kb * self.dt
+        return self.step_index * self.dt
 
     @property
     def state(self) -> np.ndarray:
         """True states ``(B, N, 10)`` (a view)."""
         return self.x
+
+    def params_view(self, name: str, writable: bool = False) -> np.ndarray:
+        """The packed parameter row ``name`` with named fields: a structured view, no copy.
+
+        Args:
+            name: a packed row of :data:`PARAM_ROWS` (``"prm"``, ``"act"``, ``"lrow"``,
+                ``"gm"``, ``"faults"``, ``"ctl"``, ``"est"``, ``"mpar"``) or a packed signal
+                (``"lsig"``, ``"dsig"``, ``"osig"``, ``"leadsig"``: fields ``bias``,
+                ``slope``, ``terms (K, 3)``).
+            writable: give a writable view: writing a field writes the row the kernel reads,
+                exactly as writing its column does, from the next step on. Nothing is derived
+                again: the buffers sized at construction (the delay bound ``max_delay`` and
+                ``period`` of ``lrow``, the estimator's ``order``, ``steps`` and
+                ``aic_window``) must not grow, and the reset values (``beta``, the pre-start
+                history) follow the new values at the next :meth:`reset` only.
+
+        Returns:
+            The array without its last axis, with the row's structured dtype: ``prm`` gives
+            ``(B, N)``, ``ctl`` a 0-d array; ``view["field"]`` is ``(..., *field shape)`` in the
+            field's unit (:class:`~auv_formation_env.layout.PackedRow`'s table). Read-only
+            unless ``writable``.
+        """
+        if name in PARAM_ROWS:
+            row = PARAM_ROWS[name]
+        elif name in SIGNAL_ROWS:
+            row = signal_row((getattr(self, name).shape[-1] - 2) // 3)
+        else:
+            raise KeyError(
+                f"params_view: no packed row {name!r}; rows: {sorted(PARAM_ROWS)} and signals "
+                f"{list(SIGNAL_ROWS)}"
+            )
+        view = row.view(getattr(self, name))
+        if not writable:
+            view.flags.writeable = False
+        return view
 
 
 def _pack_faults(sc: Scenario, width: int) -> np.ndarray:

@@ -22,15 +22,32 @@ import numba as nb
 import numpy as np
 
 from .checks import is_nonnegative, is_positive, is_tuple_of
+from .layout import PackedRow
 from .rng import normal_pair
 from .signals import Harmonic, pack_signals, sig_value
 
-__all__ = ["Disturbance", "paper_disturbance", "current", "force", "gm_coefficients", "gm_step"]
+__all__ = [
+    "Disturbance",
+    "paper_disturbance",
+    "current",
+    "force",
+    "gm_coefficients",
+    "gm_step",
+    "GM_ROW",
+]
 
 #: Packed Gauss-Markov parameters per formation ``(N_GM,)``: the 5 stationary standard deviations,
 #: then the correlation time (:meth:`Disturbance.gm_packed`).
-GM_SIGMA, GM_TAU = 0, 5
-N_GM = 6
+GM_ROW = PackedRow(
+    "gm",
+    [
+        ("sigma", 5, "N, N m", "stationary standard deviation per channel (surge ... yaw)"),
+        ("tau", 1, "s", "correlation time"),
+    ],
+)
+GM_SIGMA = GM_ROW.offset("sigma")
+GM_TAU = GM_ROW.offset("tau")
+N_GM = GM_ROW.width
 #: Standard normal draws per AUV and step of the Gauss-Markov part (5 used, from 3 pairs).
 GM_DRAWS = 6
 
@@ -113,11 +130,8 @@ class Disturbance:
         return pack_signals(self.channels)
 
     def gm_packed(self) -> np.ndarray:
-        """Packed Gauss-Markov parameters ``(N_GM,)`` (layout ``GM_*``)."""
-        out = np.empty(N_GM)
-        out[GM_SIGMA : GM_SIGMA + 5] = self.gm_sigma
-        out[GM_TAU] = self.gm_tau
-        return out
+        """Packed Gauss-Markov parameters ``(N_GM,)`` (:data:`GM_ROW`)."""
+        return GM_ROW.pack({"sigma": self.gm_sigma, "tau": self.gm_tau})
 
     @property
     def has_random(self) -> bool:

@@ -41,6 +41,7 @@ import numba as nb
 import numpy as np
 
 from .checks import is_count, is_nonnegative, is_positive, is_tuple_of
+from .layout import PackedRow
 
 __all__ = [
     "VehicleParams",
@@ -53,19 +54,31 @@ __all__ = [
     "kinematics_matrix",
     "N_STATE",
     "N_PARAM",
+    "VEHICLE_ROW",
     "actuated_terms",
 ]
 
 N_STATE = 10
 #: State layout (the module docstring's table).
 IX_X, IX_Y, IX_Z, IX_THETA, IX_PSI, IX_U, IX_V, IX_W, IX_Q, IX_R = range(N_STATE)
-#: Packed parameter layout, one row per AUV (see :meth:`VehicleParams.to_array`).
-P_M = 0  # 0..4: m11, m22, m33, m_q, m_r
-P_DQ = 5  # 5..9: |u|-proportional damping X_u, Y_v, Z_w, M_q, N_r
-P_DL = 10  # 10..14: linear damping
-P_WGM = 15  # restoring coefficient m g GM_L [N m]
-P_ELL = 16  # virtual point distance ell [m]
-N_PARAM = 17
+#: Packed vehicle parameters ``Simulation.prm (B, N, N_PARAM)``, one row per AUV
+#: (:meth:`VehicleParams.to_array`); channels in the order surge, sway, heave, pitch, yaw.
+VEHICLE_ROW = PackedRow(
+    "prm",
+    [
+        ("mass", 5, "kg, kg m^2", "m11, m22, m33, m_q, m_r: masses and inertias incl. added"),
+        ("damping", 5, "kg/m, kg m", "X_u, Y_v, Z_w, M_q, N_r: damping multiplied by |u|"),
+        ("linear_damping", 5, "kg/s, kg m^2/s", "linear damping"),
+        ("restoring", 1, "N m", "restoring moment coefficient m g GM_L"),
+        ("ell", 1, "m", "distance of the virtual control point ahead of the centre of mass"),
+    ],
+)
+P_M = VEHICLE_ROW.offset("mass")
+P_DQ = VEHICLE_ROW.offset("damping")
+P_DL = VEHICLE_ROW.offset("linear_damping")
+P_WGM = VEHICLE_ROW.offset("restoring")
+P_ELL = VEHICLE_ROW.offset("ell")
+N_PARAM = VEHICLE_ROW.width
 
 
 @dataclass(frozen=True)
@@ -157,14 +170,16 @@ class VehicleParams:
         return np.array([self.m11, self.m22, self.m33, self.m_q, self.m_r])
 
     def to_array(self) -> np.ndarray:
-        """Pack into the kernels' float64 row ``(N_PARAM,)``."""
-        row = np.empty(N_PARAM)
-        row[P_M : P_M + 5] = self.mass_matrix_diag
-        row[P_DQ : P_DQ + 5] = (self.x_u, self.y_v, self.z_w, self.m_qq, self.n_r)
-        row[P_DL : P_DL + 5] = self.linear_damping
-        row[P_WGM] = self.restoring
-        row[P_ELL] = self.ell
-        return row
+        """Pack into the kernels' float64 row ``(N_PARAM,)`` (:data:`VEHICLE_ROW`)."""
+        return VEHICLE_ROW.pack(
+            {
+                "mass": self.mass_matrix_diag,
+                "damping": (self.x_u, self.y_v, self.z_w, self.m_qq, self.n_r),
+                "linear_damping": self.linear_damping,
+                "restoring": self.restoring,
+                "ell": self.ell,
+            }
+        )
 
     def to_dict(self) -> dict:
         """Plain dict of the parameters (for TOML/JSON)."""

@@ -267,12 +267,12 @@ def _rewards(
 
 
 @nb.njit(cache=True)
-def _active_faults(faults, kb, dt, n_faults):
+def _active_faults(faults, step_index, dt, n_faults):
     """Number of faults active now in each formation into ``n_faults (B,)``: a fault of
     ``faults (B, F, 6)`` (see :mod:`faults`; kind < 0 is an empty slot) is active on
     ``[start, end)``."""
     for b in range(faults.shape[0]):
-        t = kb[b] * dt
+        t = step_index[b] * dt
         cnt = 0
         for f in range(faults.shape[1]):
             if faults[b, f, F_KIND] != FK_NONE and faults[b, f, F_START] <= t < faults[b, f, F_END]:
@@ -281,13 +281,13 @@ def _active_faults(faults, kb, dt, n_faults):
 
 
 @nb.njit(cache=True)
-def _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults):
+def _step_stats(acc, sat0, n_sub, faults, step_index, dt, sat, n_faults):
     """Fraction of saturated channel-steps of the period ``sat (B, N)`` (counters since
     ``sat0``) and the number of faults active now ``n_faults (B,)``."""
     for b in range(acc.shape[0]):
         for i in range(acc.shape[1]):
             sat[b, i] = (_saturated(acc, b, i) - sat0[b, i]) / (3 * n_sub)
-    _active_faults(faults, kb, dt, n_faults)
+    _active_faults(faults, step_index, dt, n_faults)
 
 
 @nb.njit(cache=True)
@@ -304,7 +304,7 @@ def _finish_step(
     ``(B, N, 3)`` [m]."""
     (
         x, seen, fun, w1, uref, age, act, rel, auv_ptr, auv_edges, edge_send, edge_link, err,
-        status, last, est, link_send, link_recv, acc, faults, kb, steps,
+        status, last, est, link_send, link_recv, acc, faults, step_index, steps,
     ) = held.static  # fmt: skip
     n_b, n_auv = x.shape[0], x.shape[1]
     obs = np.empty((n_b, n_auv, obs_dim), dtype=np.float32)
@@ -321,7 +321,7 @@ def _finish_step(
     )  # fmt: skip
     sat = np.empty((n_b, n_auv))
     n_faults = np.empty(n_b, dtype=np.int64)
-    _step_stats(acc, sat0, n_sub, faults, kb, dt, sat, n_faults)
+    _step_stats(acc, sat0, n_sub, faults, step_index, dt, sat, n_faults)
     cost = np.empty((n_b, n_auv))
     terminated = np.empty(n_b, dtype=np.bool_)
     truncated = np.empty(n_b, dtype=np.bool_)
@@ -347,13 +347,13 @@ def _finish_step(
 
 
 @nb.njit(cache=True)
-def _leader_points(lead_tab, off_tab, dist_tab, leadsig, osig, kb, dt, out):
+def _leader_points(lead_tab, off_tab, dist_tab, leadsig, osig, step_index, dt, out):
     """The leader's point of each formation now into ``out (B, 3)`` [m]: the kernel's own
-    reference (:func:`~auv_formation_env.formation.references`) at ``t = kb * dt``."""
+    reference (:func:`~auv_formation_env.formation.references`) at ``t = step_index * dt``."""
     n_tab = max(lead_tab.shape[0], off_tab.shape[0], dist_tab.shape[0])
     y0, y0d, offv = np.empty(3), np.empty(3), np.empty((osig.shape[1], 6))
-    for b in range(kb.shape[0]):
-        k = kb[b]
+    for b in range(step_index.shape[0]):
+        k = step_index[b]
         references(lead_tab, off_tab, leadsig, osig, b, min(k, n_tab - 1), k * dt, y0, y0d, offv)
         for c in range(3):
             out[b, c] = y0[c]
@@ -652,7 +652,7 @@ class FormationCore:
         return (
             s.x, s.o_seen, s.o_fun, s.o_w1, s.u_ref, s.o_age, s.act, s.o_rel, s.auv_ptr,
             s.auv_edges, s.edge_send, s.edge_link, s.o_err, s.status, self._last_action, s.o_est,
-            s.link_send, s.link_recv, s.acc, s.faults, s.kb, self.steps,
+            s.link_send, s.link_recv, s.acc, s.faults, s.step_index, self.steps,
         )  # fmt: skip
 
     def __getstate__(self) -> dict:
@@ -704,7 +704,7 @@ class FormationCore:
         """Number of faults active now in each formation ``(B,)`` (see :mod:`faults`)."""
         s = self.sim
         out = np.empty(self.num_envs, dtype=np.int64)
-        _active_faults(s.faults, s.kb, s.dt, out)
+        _active_faults(s.faults, s.step_index, s.dt, out)
         return out
 
     def state(self, n_max: int | None = None) -> np.ndarray:
@@ -727,7 +727,9 @@ class FormationCore:
         if n_max < self.n_auv:
             raise ValueError(f"n_max must be >= the formation's N = {self.n_auv}, got {n_max}")
         lead = np.empty((self.num_envs, 3))
-        _leader_points(s.lead_tab, s.off_tab, s.dist_tab, s.leadsig, s.osig, s.kb, s.dt, lead)
+        _leader_points(
+            s.lead_tab, s.off_tab, s.dist_tab, s.leadsig, s.osig, s.step_index, s.dt, lead
+        )
         blocks = np.zeros((self.num_envs, n_max, STATE_PER_AUV))
         n = self.n_auv
         blocks[:, :n, SB_PRESENT] = 1.0

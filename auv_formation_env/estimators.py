@@ -66,8 +66,16 @@ from .dynamics import (
     rotate_by,
 )
 from .kernel_options import KERNEL_FP
+from .layout import PackedRow
 
-__all__ = ["EstimatorConfig", "KINDS", "aic_order", "rsiop_forecast", "estimate_link"]
+__all__ = [
+    "EstimatorConfig",
+    "ESTIMATOR_ROW",
+    "KINDS",
+    "aic_order",
+    "rsiop_forecast",
+    "estimate_link",
+]
 
 #: Estimator names and their kernel codes.
 KINDS = {"oracle": 0, "delayed": 1, "dead-reckoning": 2, "rsiop": 3}
@@ -75,10 +83,46 @@ EK_ORACLE, EK_DELAYED = KINDS["oracle"], KINDS["delayed"]
 EK_DEAD_RECKONING, EK_RSIOP = KINDS["dead-reckoning"], KINDS["rsiop"]
 MAX_ORDER = 8
 
-# Packed layout of the estimator parameters.
-E_KIND, E_P, E_N, E_C1, E_C2, E_GUARD, E_BMAX, E_SPACING, E_DELTA, E_FLOOR = range(10)
-E_PRIOR, E_MODEL, E_SMOOTH, E_SEL, E_AICW, E_AICEVERY = 10, 11, 12, 13, 14, 15
-N_EST = 16
+#: Packed :class:`EstimatorConfig` ``Simulation.est (N_EST,)`` (:meth:`EstimatorConfig.to_array`;
+#: the attributes of the same names document each field).
+ESTIMATOR_ROW = PackedRow(
+    "est",
+    [
+        ("kind", 1, "code", "estimator (KINDS)"),
+        ("order", 1, "-", "AR order p"),
+        ("steps", 1, "-", "forecast steps n"),
+        ("c1", 1, "-", "damping of the gradient law (13)"),
+        ("c2", 1, "-", "gain of the gradient law (13)"),
+        ("guard", 1, "-", "forecast guard: times the largest measured increment"),
+        ("beta_max", 1, "-", "coefficients beyond it reset to the prior"),
+        ("spacing", 1, "s", "least spacing of the received history's samples"),
+        ("delta", 1, "increment^2", "regularisation of the normalised gradient law"),
+        ("floor", 1, "increment", "absolute floor of the forecast guard"),
+        ("prior", 1, "code", "initial coefficients (PRIORS)"),
+        ("model", 1, "code", "RSIOP variant (MODELS)"),
+        ("smooth", 1, "flag", "pair means of consecutive samples (1) or not (0)"),
+        ("order_selection", 1, "code", "fixed or AIC order (ORDER_SELECTIONS)"),
+        ("aic_window", 1, "-", "increments in the AIC fit"),
+        ("aic_every", 1, "s", "AIC re-selection period"),
+    ],
+)
+E_KIND = ESTIMATOR_ROW.offset("kind")
+E_P = ESTIMATOR_ROW.offset("order")
+E_N = ESTIMATOR_ROW.offset("steps")
+E_C1 = ESTIMATOR_ROW.offset("c1")
+E_C2 = ESTIMATOR_ROW.offset("c2")
+E_GUARD = ESTIMATOR_ROW.offset("guard")
+E_BMAX = ESTIMATOR_ROW.offset("beta_max")
+E_SPACING = ESTIMATOR_ROW.offset("spacing")
+E_DELTA = ESTIMATOR_ROW.offset("delta")
+E_FLOOR = ESTIMATOR_ROW.offset("floor")
+E_PRIOR = ESTIMATOR_ROW.offset("prior")
+E_MODEL = ESTIMATOR_ROW.offset("model")
+E_SMOOTH = ESTIMATOR_ROW.offset("smooth")
+E_SEL = ESTIMATOR_ROW.offset("order_selection")
+E_AICW = ESTIMATOR_ROW.offset("aic_window")
+E_AICEVERY = ESTIMATOR_ROW.offset("aic_every")
+N_EST = ESTIMATOR_ROW.width
 
 #: Prior coefficient sets and their kernel codes.
 PRIORS = {"velocity": 0, "acceleration": 1, "hold": 2}
@@ -187,27 +231,19 @@ class EstimatorConfig:
             raise ValueError("estimator prior 'acceleration' needs order >= 2")
 
     def to_array(self) -> np.ndarray:
-        """Packed parameters ``(N_EST,)`` for the kernels."""
-        return np.array(
-            [
-                KINDS[self.kind],
-                self.order,
-                self.steps,
-                self.c1,
-                self.c2,
-                self.guard,
-                self.beta_max,
-                self.spacing,
-                self.delta,
-                self.floor,
-                PRIORS[self.prior],
-                MODELS[self.model],
-                float(self.smooth),
-                ORDER_SELECTIONS[self.order_selection],
-                self.aic_window,
-                self.aic_every,
-            ],
-            dtype=float,
+        """Packed parameters ``(N_EST,)`` for the kernels (:data:`ESTIMATOR_ROW`)."""
+        codes = {
+            "kind": KINDS[self.kind],
+            "prior": PRIORS[self.prior],
+            "model": MODELS[self.model],
+            "smooth": float(self.smooth),
+            "order_selection": ORDER_SELECTIONS[self.order_selection],
+        }
+        return ESTIMATOR_ROW.pack(
+            {
+                name: codes[name] if name in codes else getattr(self, name)
+                for name in ESTIMATOR_ROW.names
+            }
         )
 
     def prior_coefficients(self) -> np.ndarray:

@@ -26,6 +26,7 @@ import numba as nb
 import numpy as np
 
 from .checks import is_real
+from .layout import PackedRow
 from .rng import uniform
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "AUV_KINDS",
     "pack_faults",
     "N_FAULT",
+    "FAULT_ROW",
     "actuator_faults",
     "link_faults",
 ]
@@ -56,9 +58,25 @@ FK_ACTUATOR_LIMIT = KINDS["actuator_limit"]
 FK_AUV_LOST = KINDS["auv_lost"]
 FK_AUV = KINDS[AUV_KINDS[0]]
 
-# packed row: kind, target (link index or AUV index, 0-based), channel, start, end, value
-F_KIND, F_TARGET, F_CHANNEL, F_START, F_END, F_VALUE = range(6)
-N_FAULT = 6
+#: Packed faults ``Simulation.faults (B, F, N_FAULT)``, one row per fault (:func:`pack_faults`).
+FAULT_ROW = PackedRow(
+    "faults",
+    [
+        ("kind", 1, "code", "the fault's kind (KINDS; -1 an unused row)"),
+        ("target", 1, "index", "the link (link faults) or the AUV, 0-based"),
+        ("channel", 1, "index", "actuator faults: the channel (0 T1, 1 T4, 2 T5)"),
+        ("start", 1, "s", "start of the fault"),
+        ("end", 1, "s", "end of the fault (active on start <= t < end)"),
+        ("value", 1, "kind's", "the kind's value (probability, seconds, N or N m, gain)"),
+    ],
+)
+F_KIND = FAULT_ROW.offset("kind")
+F_TARGET = FAULT_ROW.offset("target")
+F_CHANNEL = FAULT_ROW.offset("channel")
+F_START = FAULT_ROW.offset("start")
+F_END = FAULT_ROW.offset("end")
+F_VALUE = FAULT_ROW.offset("value")
+N_FAULT = FAULT_ROW.width
 
 
 @dataclass(frozen=True)
@@ -163,7 +181,16 @@ def pack_faults(faults, edges, n_auv: int, width: int | None = None) -> np.ndarr
                 raise ValueError(f"fault {f.kind}: auv {f.auv} is not in 1..{n_auv}")
             target = f.auv - 1
             channel = CHANNELS.index(f.channel) if f.channel is not None else 0
-        rows[k] = (KINDS[f.kind], target, channel, f.start, f.end, f.value)
+        rows[k] = FAULT_ROW.pack(
+            {
+                "kind": KINDS[f.kind],
+                "target": target,
+                "channel": channel,
+                "start": f.start,
+                "end": f.end,
+                "value": f.value,
+            }
+        )
     return rows
 
 

@@ -111,7 +111,7 @@ OZ_ZETA, OZ_ZETA0 = 0, 3
 
 
 def _run_group(
-    kb: np.ndarray,
+    step_index: np.ndarray,
     active: np.ndarray,
     n_iter: int,
     prepare: bool,
@@ -120,11 +120,11 @@ def _run_group(
     rec_every: int,
 ) -> tuple:
     """The kernel's ``run`` group (call it with keywords): each formation's step index
-    ``kb (B,)`` int64 (advanced in place), the formations to step ``active (B,)`` bool, the
+    ``step_index (B,)`` int64 (advanced in place), the formations to step ``active (B,)`` bool, the
     steps per formation ``n_iter`` (B then A; with ``prepare``, phase A once at the current
     step, a reset), the step ``dt`` [s], the :data:`MODES` code ``mode`` and the record stride
     ``rec_every`` [steps]. A plain tuple: a namedtuple costs 1.2 us per call."""
-    return (kb, active, n_iter, prepare, dt, mode, rec_every)
+    return (step_index, active, n_iter, prepare, dt, mode, rec_every)
 
 
 #: The kernel's argument groups: each is a plain tuple of these attributes of the Simulation
@@ -138,7 +138,7 @@ def _run_group(
 #: open as PR #7167: once that is merged, and since issue 29 the body has no ``prange``, a
 #: tuple unpacking may replace the indexing (the digests of benchmarks/carve_gate.py tell).
 KERNEL_GROUPS = {
-    "run": ("kb", "active", "n_iter", "prepare", "dt", "mode", "rec_every"),
+    "run": ("step_index", "active", "n_iter", "prepare", "dt", "mode", "rec_every"),
     "topology": (
         "edge_recv", "edge_send", "edge_link", "auv_ptr", "auv_edges", "link_recv", "link_send",
     ),
@@ -227,7 +227,7 @@ def step_formation(b, groups):
     outputs = groups[7]
     rec = groups[8]
     scratch = groups[9]
-    kb = borrow(run[0])
+    step_index = borrow(run[0])
     n_iter = run[2]
     prepare = run[3]
     dt = run[4]
@@ -381,7 +381,7 @@ def step_formation(b, groups):
         _trig(x, b, i, trg)
     gm_on, phi_gm, kick = gm_coefficients(gm, b, dt)
     aw_on, ed_aw = antiwindup_coefficients(ctl, dt)
-    k = kb[b]
+    k = step_index[b]
     for _ in range(n_iter):
         if status[b] >= 0:
             break
@@ -513,7 +513,7 @@ def step_formation(b, groups):
                 rec_age[b, rr, lk] = o_age[b, lk]
                 for c in range(N_STATE):
                     rec_pred_error[b, rr, lk, c] = o_est[b, lk, c] - x[b, link_send[lk], c]
-    kb[b] = k
+    step_index[b] = k
 
 
 @nb.njit(cache=True, nogil=True, **KERNEL_FP)

@@ -70,11 +70,7 @@ from .layout import (
     LK_AGESUM,
     LK_SETP,
     LK_SETV,
-    M_BAND_POS,
-    M_BAND_VEL,
-    M_SETTLE_BAND,
-    M_STEADY_FROM,
-    N_MPAR,
+    METRICS_ROW,
 )
 
 __all__ = [
@@ -112,13 +108,16 @@ class MetricsConfig:
     pred_band_vel: float = 0.05
 
     def to_array(self, horizon: float) -> np.ndarray:
-        """Packed ``(N_MPAR,)`` for the kernel (layout ``M_*``)."""
-        out = np.empty(N_MPAR)
-        out[M_SETTLE_BAND] = self.settle_band
-        out[M_STEADY_FROM] = min(self.steady_from, 0.5 * horizon)
-        out[M_BAND_POS] = self.pred_band_pos
-        out[M_BAND_VEL] = self.pred_band_vel
-        return out
+        """Packed ``(N_MPAR,)`` for the kernel (:data:`~auv_formation_env.layout.METRICS_ROW`);
+        ``horizon`` [s] clips ``steady_from``."""
+        return METRICS_ROW.pack(
+            {
+                "settle_band": self.settle_band,
+                "steady_from": min(self.steady_from, 0.5 * horizon),
+                "pred_band_pos": self.pred_band_pos,
+                "pred_band_vel": self.pred_band_vel,
+            }
+        )
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,8 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .actuators import ACT_ALPHA, ACT_UMAX
-from .dynamics import P_DL, P_DQ, P_ELL, P_M, P_WGM
+from .dynamics import P_ELL
 from .formation import TR_POS, TR_VEL
 from .virtual_point import point, point_rate
 
@@ -140,6 +139,7 @@ class OnboardView:
         self._is_leader = sender == LEADER
         self._sender = np.where(sender >= 0, sender, 0)
         shape = (sim.n_b, n, k_max)
+        act, prm = sim.params_view("act"), sim.params_view("prm")  # named fields, no copy
         self._fixed = {
             "slot_sender": _frozen(np.broadcast_to(sender, shape)),
             "slot_mask": _frozen(np.broadcast_to(used, shape)),
@@ -150,13 +150,13 @@ class OnboardView:
             "funnel_lower": _frozen(sim.o_fun[..., 1]),
             "last_command": _frozen(sim.o_cmd.view()),
             "last_applied": _frozen(sim.o_app.view()),
-            "u_max": _frozen(sim.act[..., ACT_UMAX : ACT_UMAX + 3]),
-            "alpha": _frozen(sim.act[..., ACT_ALPHA : ACT_ALPHA + 3]),
-            "mass": _frozen(sim.prm[..., P_M : P_M + 5]),
-            "damping_quadratic": _frozen(sim.prm[..., P_DQ : P_DQ + 5]),
-            "damping_linear": _frozen(sim.prm[..., P_DL : P_DL + 5]),
-            "restoring": _frozen(sim.prm[..., P_WGM]),
-            "ell": _frozen(sim.prm[..., P_ELL]),
+            "u_max": _frozen(act["u_max"]),
+            "alpha": _frozen(act["alpha"]),
+            "mass": _frozen(prm["mass"]),
+            "damping_quadratic": _frozen(prm["damping"]),
+            "damping_linear": _frozen(prm["linear_damping"]),
+            "restoring": _frozen(prm["restoring"]),
+            "ell": _frozen(prm["ell"]),
         }
         if oracle:
             self._fixed["true_error"] = _frozen(sim.o_err.view())
@@ -166,7 +166,7 @@ class OnboardView:
     # ------------------------------------------------------------------------ plumbing
 
     def _get(self, name: str, make: Callable[[], np.ndarray]) -> np.ndarray:
-        stamp = int(self._sim.kb.sum())  # changes whenever any formation advances or resets
+        stamp = int(self._sim.step_index.sum())  # changes whenever any formation advances or resets
         if stamp != self._stamp:
             self._cache.clear()
             self._stamp = stamp
@@ -218,11 +218,11 @@ class OnboardView:
 
 
 def _time(v: OnboardView) -> np.ndarray:
-    return v._sim.kb * v._sim.dt
+    return v._sim.step_index * v._sim.dt
 
 
 def _step(v: OnboardView) -> np.ndarray:
-    return v._sim.kb.copy()
+    return v._sim.step_index.copy()
 
 
 def _point(v: OnboardView) -> np.ndarray:

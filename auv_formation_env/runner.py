@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .controller_api import ControllerDriver, missing_methods
-from .controllers import C_DECAY, C_GINF, C_START, FS_ZERO, LO, UP, ControllerConfig, funnel
+from .controllers import FS_ZERO, LO, UP, ControllerConfig, funnel
 from .core import Simulation
 from .estimators import EstimatorConfig
 from .layout import (
@@ -38,7 +38,6 @@ from .layout import (
     LK_SENT,
     LK_SETP,
     LK_SETV,
-    M_STEADY_FROM,
 )
 from .metrics import AXES, CHANNELS, SUCCESS_INSIDE, MetricsConfig
 from .scenario import Scenario
@@ -248,7 +247,7 @@ def run(
         "estimator": estimator.to_dict(),
         "metrics": {
             "settle_band": metrics.settle_band,
-            "steady_from": float(sim.mpar[1]),
+            "steady_from": float(sim.params_view("mpar")["steady_from"]),
             "pred_band_pos": metrics.pred_band_pos,
             "pred_band_vel": metrics.pred_band_vel,
         },
@@ -256,7 +255,7 @@ def run(
     }
     m = summarize(sim)
     if diverged_at is None and m.get("nonfinite_metrics"):
-        diverged_at = float(sim.kb[0] * sim.dt)  # finite states, non-finite metrics: marked
+        diverged_at = float(sim.step_index[0] * sim.dt)  # finite states, non-finite metrics: marked
     m["diverged"] = diverged_at is not None
     m["diverged_at"] = diverged_at
     return RunResult(records, m, params, link_names(sim), wall, diverged_at)
@@ -316,18 +315,19 @@ def held_exit_steps(sim: Simulation, b: int, err: np.ndarray, horizon: float) ->
     the AUV's first post-start messages under ``funnel_start="first_message"``; an AUV whose
     funnel had not started by the freeze keeps its initial width)."""
     dt = sim.dt
-    k0, k1 = int(sim.kb[b]), int(round(horizon / dt))
+    k0, k1 = int(sim.step_index[b]), int(round(horizon / dt))
     if k1 <= k0:
         return 0
     t = np.arange(k0, k1) * dt  # (K,)
-    ctl = sim.ctl
+    ctl = sim.params_view("ctl")
     fresh = sim.fresh[b]  # (N,) the funnel's start per AUV, < 0 if not started
-    if ctl[C_START] == FS_ZERO:
+    if ctl["funnel_start"] == FS_ZERO:
         tf = np.broadcast_to(t[:, None], (t.size, fresh.size))
     else:
         tf = np.where(fresh[None, :] >= 0.0, t[:, None] - fresh[None, :], 0.0)
     # (K, N, 3, 2) half-widths from the metrics funnel's initial widths g0_scored (N, 3, 2)
-    width, _ = funnel(tf[:, :, None, None], sim.g0_scored[b][None], ctl[C_GINF], ctl[C_DECAY])
+    g_inf, decay = float(ctl["g_inf"]), float(ctl["decay"])
+    width, _ = funnel(tf[:, :, None, None], sim.g0_scored[b][None], g_inf, decay)
     e = err[None]
     return int(np.count_nonzero((e >= width[..., UP]) | (e <= -width[..., LO])))
 
@@ -383,7 +383,7 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
     """
     if not 0 <= b < sim.n_b:
         raise IndexError(f"formation index {b} outside the batch of {sim.n_b}")
-    steps = int(sim.kb[b])  # this formation's own steps (a diverged one stopped early)
+    steps = int(sim.step_index[b])  # this formation's own steps (a diverged one stopped early)
     if steps < 1:
         raise ValueError("summarize needs a simulation advanced by at least one step")
     dt = sim.dt
@@ -398,7 +398,7 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
         "max_sum_abs_error": _axes(sim.facc[b, FA_MAXSUM : FA_MAXSUM + 3]),
         "settling_time": {ax: _settle(v, t_end, dt) for ax, v in zip(AXES, last, strict=True)},
         "steady_state_max_abs_error": _axes(acc[:, A_SSMAX : A_SSMAX + 3].max(axis=0)),
-        "steady_state_from": float(sim.mpar[M_STEADY_FROM]),
+        "steady_state_from": float(sim.params_view("mpar")["steady_from"]),
         "funnel_exit_steps": {
             ax: int(v) for ax, v in zip(AXES, acc[:, A_EXIT : A_EXIT + 3].sum(axis=0), strict=True)
         },
@@ -408,7 +408,7 @@ def summarize(sim: Simulation, b: int = 0) -> dict[str, Any]:
     }
     out["funnel_exit_steps_total"] = int(sum(out["funnel_exit_steps"].values()))
     # steps k < steps with k dt >= steady_from (as the kernel counts them)
-    k_ss = max(0, steps - math.ceil((float(sim.mpar[M_STEADY_FROM]) - 1e-9) / dt))
+    k_ss = max(0, steps - math.ceil((float(sim.params_view("mpar")["steady_from"]) - 1e-9) / dt))
     out["inside_funnel_fraction"] = float(1.0 - acc[:, A_OUT].sum() / n_samples)
     steady = float(1.0 - acc[:, A_OUTSS].max() / k_ss) if k_ss > 0 else 1.0
     out["inside_funnel_fraction_steady"] = steady

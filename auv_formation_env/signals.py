@@ -22,8 +22,9 @@ import numba as nb
 import numpy as np
 
 from .checks import is_real, is_tuple_of
+from .layout import PackedRow
 
-__all__ = ["Harmonic", "pack_signals", "eval_packed"]
+__all__ = ["Harmonic", "pack_signals", "eval_packed", "signal_row"]
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,20 @@ def pack_signals(signals: Sequence[Harmonic], n_terms: int | None = None) -> np.
         for m, term in enumerate(s.terms):
             out[row, 2 + 3 * m : 5 + 3 * m] = term
     return out
+
+
+def signal_row(n_terms: int) -> PackedRow:
+    """The layout of a packed signal row ``(2 + 3K,)`` of ``K = n_terms`` terms
+    (:func:`pack_signals`): ``bias``, ``slope`` and ``terms (K, 3)`` = amplitude, angular
+    frequency [rad/s], phase [rad] per term."""
+    return PackedRow(
+        "signal",
+        [
+            ("bias", 1, "signal's", "constant part"),
+            ("slope", 1, "signal's / s", "linear rate"),
+            ("terms", (int(n_terms), 3), "signal's, rad/s, rad", "amplitude, omega, phase"),
+        ],
+    )
 
 
 @nb.njit(cache=True, inline="always")

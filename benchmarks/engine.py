@@ -107,7 +107,7 @@ def step_breakdown(seconds: float, repeat: int) -> dict[str, float]:
     dispatch = float("nan")
     if sim is not None and sim._body is not None:
         run = kernel._run_group(
-            kb=sim.kb,
+            step_index=sim.step_index,
             active=np.zeros(sim.n_b, np.bool_),
             n_iter=1,
             prepare=False,

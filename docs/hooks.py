@@ -3,7 +3,8 @@ the Sphinx roles of the docstrings are rendered as code.
 
 ``docs/cli.md`` holds the marker ``<!-- cli-help -->``; it is replaced by one section per
 ``auv-formation`` command with that command's ``--help`` (``format_help()``), so the page and
-the command line cannot disagree.
+the command line cannot disagree. ``docs/api/simulation.md``'s ``<!-- packed-rows -->`` is
+replaced in the same way by the tables of the packed parameter rows.
 
 The docstrings that mkdocstrings renders (the env pages, ``docs/api/``) cite other objects in
 Sphinx's form, ``:class:`~auv_formation_env.scenario.Scenario```, which Markdown shows as
@@ -21,6 +22,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "<!-- cli-help -->"
+#: replaced by the tables of the packed parameter rows (``core.PARAM_ROWS``), from the code
+ROWS_MARKER = "<!-- packed-rows -->"
 #: a Sphinx role as rendered from a docstring: ``:class:<code>~a.b.C</code>``
 ROLE = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj):<code>(~?)([^<]*)</code>")
 
@@ -60,9 +63,23 @@ def cli_markdown() -> str:
             os.environ["COLUMNS"] = old
 
 
+def rows_markdown() -> str:
+    """One section per packed parameter row: its fields' columns, units and meanings."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from auv_formation_env.core import PARAM_ROWS
+
+    parts = []
+    for name, row in PARAM_ROWS.items():
+        parts.append(f"### `{name}` ({row.width} columns)\n\n{row.table()}\n")
+    return "\n".join(parts)
+
+
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 - hook signature
     if MARKER in markdown:
-        return markdown.replace(MARKER, cli_markdown())
+        markdown = markdown.replace(MARKER, cli_markdown())
+    if ROWS_MARKER in markdown:
+        markdown = markdown.replace(ROWS_MARKER, rows_markdown())
     return markdown
 
 

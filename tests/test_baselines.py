@@ -51,7 +51,7 @@ def test_vec_env_autoresets_whole_formations():
     assert infos[0]["TimeLimit.truncated"] is True
     assert "terminal_observation" in infos[5] and infos[5]["episode"]["l"] == 3
     # the restarted formations begin again at t = 0 (same seeds stream -> new seeds)
-    assert np.all(env.core.sim.kb == 0)
+    assert np.all(env.core.sim.step_index == 0)
     assert obs.shape == first.shape
 
 

@@ -86,7 +86,15 @@ def test_user_cache_dir_is_respected(tmp_path):
 
 def test_digest_covers_every_compiled_module():
     names = {p.name for p in _cache._compiled_sources()}
-    for must in ("kernel.py", "dynamics.py", "estimators.py", "signals.py", "env_core.py"):
+    # layout.py has no numba function, but the compiled code freezes its constants
+    for must in (
+        "kernel.py",
+        "dynamics.py",
+        "estimators.py",
+        "signals.py",
+        "env_core.py",
+        "layout.py",
+    ):
         assert must in names
     for free in ("cli.py", "core.py", "state.py", "onboard.py"):  # no numba function there:
         assert free not in names  # editing them recompiles nothing

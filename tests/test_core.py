@@ -332,7 +332,7 @@ def test_partial_reset_restarts_only_the_chosen_formations():
     a.advance(300)
     ref.advance(300)
     a.reset(seeds=[9], only=[1])
-    assert a.kb.tolist() == [300, 0, 300]
+    assert a.step_index.tolist() == [300, 0, 300]
     a.advance(200)
     ref.advance(200)
     np.testing.assert_array_equal(a.state[[0, 2]], ref.state[[0, 2]])

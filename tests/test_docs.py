@@ -297,7 +297,12 @@ API_PAGES = {
 
 # ------------------------------------------------------------------ the code blocks
 
-CODE_PAGES = ("README.md", "docs/getting-started.md", "docs/controllers.md")
+CODE_PAGES = (
+    "README.md",
+    "docs/getting-started.md",
+    "docs/controllers.md",
+    "docs/api/simulation.md",
+)
 
 
 def python_blocks(path: Path) -> list[str]:

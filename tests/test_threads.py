@@ -140,7 +140,7 @@ def test_threads_of_a_split_batch_take_every_formation_once():
     for n_b in (4, 7, 64):
         sim = Simulation(builtin("paper"), batch=n_b)
         sim.advance(7)
-        assert np.all(sim.kb == 7)
+        assert np.all(sim.step_index == 7)
         assert threads.threads_for(n_b) == min(threads.get_num_threads(), n_b)
 
 
