@@ -22,6 +22,7 @@ __all__ = [
     "is_real",
     "is_seed",
     "is_tuple_of",
+    "whole_steps",
 ]
 
 #: Seeds are below this bound (the same as :data:`auv_formation_env.scenario.MAX_SEED`): the
@@ -66,3 +67,12 @@ def is_seed(v: object) -> bool:
 def is_tuple_of(v: object, k: int, check: Callable[[object], bool] = is_real) -> bool:
     """``v`` is a tuple, list or 1-D array of ``k`` values that each pass ``check``."""
     return isinstance(v, (tuple, list, np.ndarray)) and len(v) == k and all(check(x) for x in v)
+
+
+def whole_steps(period: float, dt: float) -> int | None:
+    """The number of steps of ``dt`` [s] in ``period`` [s] when it is a whole number >= 1 (to a
+    relative 1e-9), else ``None`` (a period that is not a multiple of the step)."""
+    n = int(round(period / dt))
+    if n < 1 or abs(n * dt - period) > 1e-9 * max(1.0, period):
+        return None
+    return n

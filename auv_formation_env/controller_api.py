@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .checks import whole_steps
 from .onboard import OnboardView
 
 try:
@@ -105,8 +106,8 @@ def controller_period(controller: Any, dt: float) -> tuple[int, float]:
         raise ValueError(f"controller {name}: period must be a number [s], got {period!r}")
     if not (math.isfinite(period) and period > 0):
         raise ValueError(f"controller {name}: period must be a finite number > 0 [s], got {period}")
-    n = int(round(period / dt))
-    if n < 1 or abs(n * dt - period) > 1e-9 * max(1.0, period):
+    n = whole_steps(period, dt)
+    if n is None:
         raise ValueError(
             f"controller {name}: period {period} s must be a multiple of the scenario's dt ({dt} s)"
         )

@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from .actuators import ACT_UMAX
-from .checks import is_count, is_nonnegative, is_positive, is_seed
+from .checks import is_count, is_nonnegative, is_positive, is_seed, whole_steps
 from .controllers import LO, UP, ControllerConfig
 from .core import Simulation
 from .dynamics import IX_PSI, IX_THETA, IX_U, IX_V, IX_X, IX_Z, N_STATE, P_ELL
@@ -438,8 +438,8 @@ class FormationCore:
             raise ValueError(
                 f"control_period must be a finite number > 0 [s], got {control_period!r}"
             )
-        n_sub = int(round(control_period / base.dt))
-        if n_sub < 1 or abs(n_sub * base.dt - control_period) > 1e-9 * max(1.0, control_period):
+        n_sub = whole_steps(control_period, base.dt)
+        if n_sub is None:
             raise ValueError(
                 f"control_period {control_period} s must be a multiple of the scenario's dt "
                 f"{base.dt} s"
