@@ -45,6 +45,7 @@ _OLD_NAME = {
     "newest_send": "n_send",
     "g0_scored": "g0m",
     "recovered_at": "foff",
+    "step_index": "kb",
 }
 #: Output arrays added since (issue 25's on-board views): not hashed, so that the older trees,
 #: which do not have them, compare on everything they share.
