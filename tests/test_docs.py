@@ -268,6 +268,9 @@ def test_mkdocs_build_strict(tmp_path):
         assert (site / page).is_file(), page
     cli = (site / "cli" / "index.html").read_text()
     assert "--num-formations" in cli and "--record-every" in cli
+    # the packed rows' tables are generated from the code (docs/hooks.py)
+    sim_page = (site / "api" / "simulation" / "index.html").read_text()
+    assert "packed-rows" not in sim_page and "<code>antiwindup_decay</code>" in sim_page
     # the API pages hold the rendered docstrings, not only their titles
     for page, anchors in API_PAGES.items():
         html = (site / page / "index.html").read_text()
@@ -283,6 +286,7 @@ API_PAGES = {
     "api/simulation": (
         "core.Simulation",
         "core.Simulation.advance",
+        "core.Simulation.params_view",
         "state.Records",
         "state.Plant",
     ),  # fmt: skip
