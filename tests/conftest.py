@@ -2,8 +2,8 @@
 
 Markers for the slow families, set here by module (and for the fresh-cache test by name), so
 that a contributor can run the fast suite:
-``pytest -m "not slow and not compile and not docs and not rl"`` (a given ``-m`` replaces
-``pyproject.toml``'s ``-m "not slow"``).
+``pytest -m "not slow and not compile and not docs and not rl and not long"`` (a given ``-m``
+replaces ``pyproject.toml``'s ``-m "not slow"``; ``long`` is set on the tests themselves).
 CI runs everything. ``compile``: compiles the kernels from an empty cache in a subprocess;
 ``docs``: builds or executes the documentation; ``rl``: needs an RL extra (SB3,
 Ray/RLlib, TorchRL).

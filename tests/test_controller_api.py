@@ -180,6 +180,7 @@ def test_the_view_holds_no_true_neighbour_state():
 # -------------------------------------------------------------------- the examples
 
 
+@pytest.mark.long
 def test_numpy_ppc_reproduces_the_compiled_ppc():
     """Run every dt, the numpy port tracks the compiled PPC: over 60 s of the paper scenario
     the states stay within 1e-6 (measured: 3e-11 at 30 s, 5e-6 over the 300 s horizon) and
@@ -194,6 +195,7 @@ def test_numpy_ppc_reproduces_the_compiled_ppc():
     assert mine.params["controller"]["oracle"] is False
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("ctl", [PDFormation(), DeadReckoningPPC(period=0.1)])
 def test_the_other_examples_keep_formation(ctl):
     res = run(builtin("paper"), controller=ctl, horizon=60.0)
@@ -342,6 +344,7 @@ def _cli(*args, cwd):
     )
 
 
+@pytest.mark.long
 def test_simulate_runs_a_python_controller_and_writes_the_usual_files(tmp_path):
     base = ["simulate", "--scenario", "paper", "--horizon", "3", "--quiet"]
     py = _cli(*base, "--controller", "pd_formation:PDFormation", "--out", str(tmp_path / "py"),
@@ -356,6 +359,7 @@ def test_simulate_runs_a_python_controller_and_writes_the_usual_files(tmp_path):
     assert doc["run"]["params"]["controller"]["class"] == "pd_formation:PDFormation"
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(
     "extra, match",
     [
@@ -396,6 +400,7 @@ def test_step_forces_writes_the_forces_unscaled():
 # -------------------------------------------------------------- evaluate and benchmark
 
 
+@pytest.mark.long
 def test_evaluate_scores_a_python_controller_like_the_built_in():
     from baselines.scoring import evaluate
 
@@ -415,6 +420,7 @@ def test_evaluate_scores_a_python_controller_like_the_built_in():
         evaluate("reference", "paper", episodes=1, horizon=1.0, oracle_view=True)
 
 
+@pytest.mark.long
 def test_benchmark_rows_for_python_controllers(tmp_path, monkeypatch):
     from baselines.benchmark import run_benchmark
 
@@ -438,6 +444,7 @@ def test_benchmark_rows_for_python_controllers(tmp_path, monkeypatch):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.long
 def test_evaluate_command_refusals(tmp_path):
     def ev(*a):
         return subprocess.run(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -192,16 +194,10 @@ def test_kernel_codes_are_the_tables():
     assert packed[cn.C_HOLD] == cn.SU_HOLD and packed[cn.C_START] == cn.FS_FIRST_MESSAGE
 
 
-@settings(max_examples=60, deadline=None, database=None)
-@given(
-    nu=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5),
-    theta=st.floats(-1.4, 1.4),
-    lin=st.lists(st.floats(0.0, 50.0), min_size=5, max_size=5),
-)
-def test_control_laws_c_d_g_are_the_plants(nu, theta, lin):
-    """The C* nu*, D* nu* and g* that control_finish writes out (eq. 27) are the plant's rows
-    u, q, r of eq. (2) (dynamics._deriv): with W1 = 0 (no feedback), W2 = 0 (zeta_0 = nu*), no
-    differentiator rate and alpha = 1, the command is -M* times the unforced acceleration."""
+@functools.cache
+def _control_finish():
+    """``finish(ctl, x, prm, cs) -> u (3,)``: control_finish of AUV 0 of formation 0, compiled
+    once (a function compiled inside the test compiled again for each of its examples)."""
     import math
 
     import numba as nb
@@ -220,6 +216,23 @@ def test_control_laws_c_d_g_are_the_plants(nu, theta, lin):
         )  # fmt: skip
         return u
 
+    return finish
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(
+    nu=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5),
+    theta=st.floats(-1.4, 1.4),
+    lin=st.lists(st.floats(0.0, 50.0), min_size=5, max_size=5),
+)
+def test_control_laws_c_d_g_are_the_plants(nu, theta, lin):
+    """The C* nu*, D* nu* and g* that control_finish writes out (eq. 27) are the plant's rows
+    u, q, r of eq. (2) (dynamics._deriv): with W1 = 0 (no feedback), W2 = 0 (zeta_0 = nu*), no
+    differentiator rate and alpha = 1, the command is -M* times the unforced acceleration."""
+    from auv_formation_env import controllers as cn
+    from auv_formation_env import dynamics as dyn
+
+    finish = _control_finish()  # compiled once for every example
     p = dyn.VehicleParams(linear_damping=tuple(lin), gm_l=0.3)
     x = np.concatenate([[1.0, 2.0, 3.0, theta, 0.4], nu])
     cs = np.zeros(cn.CS_SIZE)

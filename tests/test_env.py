@@ -106,6 +106,7 @@ def test_sb3_check_env(env_id):
     sb3_env_checker.check_env(gym.make(env_id, **SHORT).unwrapped)
 
 
+@pytest.mark.long
 def test_module_id_form_works_without_prior_import():
     code = (
         "import gymnasium as gym; "
@@ -955,6 +956,7 @@ def test_absent_at_reset_reports_every_possible_agent_or_the_present_ones():
         afe.parallel_env(absent_at_reset="drop")
 
 
+@pytest.mark.long
 def test_a_pickled_env_steps_in_another_process(tmp_path):
     """The compiled entry point and holders belong to one process: a pickle carries neither, so
     a fresh interpreter steps the unpickled env to the same bits (it used to carry an address)."""

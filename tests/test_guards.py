@@ -185,6 +185,7 @@ def test_funnel_metrics():
     assert m["inside_funnel_fraction"] >= 1.0 - m["funnel_exit_steps_total"] / (steps * 4) - 1e-12
 
 
+@pytest.mark.long
 def test_guarded_does_not_diverge_on_hard_tiers():
     """Fixed test seeds of long_delays, n8 and combined over 60 s (the paper's controller
     pitches over in several of them)."""

@@ -53,6 +53,7 @@ def _set(d, path, value):
     d[path[-1]] = value
 
 
+@pytest.mark.long
 @settings(max_examples=300, deadline=None, database=None, suppress_health_check=list(HealthCheck))
 @given(path=st.sampled_from(PATHS), value=WEIRD)
 def test_mutated_scenario_dicts_give_a_scenario_or_a_clear_error(path, value):
@@ -238,6 +239,7 @@ SEEDS = st.one_of(
 )
 
 
+@pytest.mark.long
 @settings(max_examples=60, deadline=None, database=None)
 @given(seed=SEEDS)
 def test_hostile_seeds_are_refused_before_anything_changes_in_every_adapter(seed):
@@ -316,6 +318,7 @@ def test_single_auv_scenario_runs():
     assert np.all(np.isfinite(sim.state))
 
 
+@pytest.mark.long
 def test_cli_bad_paths_exit_nonzero_without_traceback(tmp_path):
     # an --out under a regular file cannot be created whoever runs the test (chmod does not
     # stop root, and CI runs as root: the read-only cases were skipped there)

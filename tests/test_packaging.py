@@ -7,6 +7,8 @@ import fnmatch
 import sys
 from pathlib import Path
 
+import pytest
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -59,6 +61,7 @@ def _fresh(code: str) -> str:
     return out.stdout.strip()
 
 
+@pytest.mark.long
 def test_the_simulation_modules_do_not_import_gymnasium():
     """The physics and the core (issue 17): no gymnasium, pettingzoo or matplotlib on import;
     the Gymnasium ids are still registered once gymnasium is imported, in either order."""

@@ -89,6 +89,7 @@ def test_paper_ppc_rsiop_claims_of_section_5(rsiop_run):
     assert all(v < 0.1 for v in m["steady_state_max_abs_error"].values())
 
 
+@pytest.mark.long
 def test_cli_reproduce_writes_metrics_figures_and_report(tmp_path):
     assert main(["reproduce", "--out", str(tmp_path), "--horizon", "20", "--quiet"]) == 0
     doc = json.loads((tmp_path / "metrics.json").read_text())

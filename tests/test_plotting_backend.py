@@ -5,7 +5,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.long
 def test_figures_do_not_switch_the_backend(tmp_path):
     code = f"""
 import matplotlib
@@ -17,6 +20,8 @@ sc = paper().replace(horizon=2.0)
 res = run(sc, record_every=10)
 plotting.plot_all(res, sc, {str(tmp_path)!r})
 import sys
+
+import pytest
 assert "matplotlib.pyplot" not in sys.modules, "pyplot was imported"
 print(matplotlib.get_backend())
 """

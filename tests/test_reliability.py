@@ -51,6 +51,7 @@ def _snapshot(d):
     return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file()}
 
 
+@pytest.mark.long
 def test_an_interrupted_reproduce_leaves_the_previous_set_untouched(tmp_path, monkeypatch, capsys):
     import auv_formation_env.report as report
 
@@ -105,6 +106,7 @@ def _diverging_scenario():
     return scn.from_dict(d)
 
 
+@pytest.mark.long
 def test_a_diverged_simulate_still_writes_its_metrics_marked_and_names_the_run(tmp_path, capsys):
     import json
 
@@ -168,6 +170,7 @@ def test_an_unwritable_out_is_refused_before_the_run(tmp_path, monkeypatch, caps
     assert "error" in err and "Not a directory" in err and "Traceback" not in err
 
 
+@pytest.mark.long
 def test_sigint_during_reproduce_exits_130_with_one_line(tmp_path):
     import signal
     import subprocess
@@ -198,6 +201,7 @@ def test_sigint_during_reproduce_exits_130_with_one_line(tmp_path):
 # --------------------------------------------------------------------------- file modes
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o027, 0o640), (0o077, 0o600)])
 def test_written_files_respect_the_umask(tmp_path, mask, mode):
     import os
@@ -299,6 +303,7 @@ def test_a_huge_record_stride_is_refused_with_one_line(tmp_path, capsys, command
     assert "Traceback" not in err
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("kind", ["fifo", "device", "link to a device in a group"])
 def test_a_policy_that_is_no_regular_file_is_refused_without_hanging(tmp_path, kind):
     """Issue 27, item 6: a FIFO or a device as the policy (or a group's seed linking to one) is

@@ -153,6 +153,7 @@ def _python(code: str, **env_changes) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.long
 def test_rgb_array_in_a_fresh_process_keeps_the_backend_and_skips_pyplot():
     # a fresh process: importing the renderer must not switch the backend either
     code = (
@@ -171,6 +172,7 @@ def test_rgb_array_in_a_fresh_process_keeps_the_backend_and_skips_pyplot():
     assert out.stdout.split() == ["pdf", "False"]
 
 
+@pytest.mark.long
 def test_human_without_a_display_warns_once_in_a_fresh_process():
     code = (
         "import warnings, numpy as np\n"

@@ -62,6 +62,7 @@ def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
         assert out == [serial]
 
 
+@pytest.mark.long
 def test_no_threading_layer_is_ever_started():
     """Structural: stepping one formation and a batch split over every thread never launches
     numba's threading layer (no parallel region exists), and one formation never hands off to a
@@ -89,6 +90,7 @@ def test_no_threading_layer_is_ever_started():
     assert r.stdout.split() == ["[]", "True", "False"], r.stdout
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("layer", ["", "omp"])
 def test_fork_after_a_large_batch(layer):
     """A process that stepped a large batch on every thread forks; the child steps an env and
@@ -207,6 +209,7 @@ def test_use_fast_layer_is_a_no_op():
     assert r.stdout.split() == ["False", "default"]
 
 
+@pytest.mark.long
 def test_kernel_calls_leave_torchs_thread_count_alone():
     """No OpenMP runs in a kernel call: torch's thread count stays as set, for one formation
     and for a split batch."""

@@ -47,6 +47,7 @@ def _make():
     return gym.make(QUALIFIED, horizon=1.0)
 
 
+@pytest.mark.long
 def test_sb3_subproc_vec_env_forkserver_on_the_module_qualified_id():
     vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
     env = vec_env.SubprocVecEnv([_make, _make], start_method="forkserver")
