@@ -16,6 +16,7 @@ from auv_formation_env.checks import (
     is_real,
     is_seed,
     is_tuple_of,
+    whole_steps,
 )
 from auv_formation_env.communication import DelayModel, LinkConfig
 from auv_formation_env.controllers import ControllerConfig
@@ -132,3 +133,27 @@ def test_counts_in_configs_refuse_floats_and_bools():
         shape_positions("line", 2.0)  # type: ignore[arg-type]
     # numpy integers are integers
     assert EstimatorConfig(order=np.int64(3), steps=np.int32(10)).order == 3
+
+
+def test_whole_steps_serves_both_period_checks():
+    """One test of "a whole number of steps" for a Python controller's period and the RL core's
+    control period; each keeps its own message."""
+    from auv_formation_env.controller_api import controller_period
+    from auv_formation_env.env_core import FormationCore
+
+    assert whole_steps(0.1, 0.01) == 10 and whole_steps(0.01, 0.01) == 1
+    assert whole_steps(0.105, 0.01) is None and whole_steps(0.004, 0.01) is None
+
+    class Ctl:
+        period = 0.105
+
+    with pytest.raises(
+        ValueError, match=r"period 0.105 s must be a multiple of the scenario's dt \(0.01 s\)"
+    ):
+        controller_period(Ctl(), 0.01)
+    Ctl.period = 0.2
+    assert controller_period(Ctl(), 0.01) == (20, 0.2)
+    with pytest.raises(
+        ValueError, match="control_period 0.105 s must be a multiple of the scenario's dt 0.01 s"
+    ):
+        FormationCore("paper", num_envs=1, control_period=0.105)

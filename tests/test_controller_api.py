@@ -146,6 +146,7 @@ class Recorder:
         return self.inner.act(view)
 
 
+@pytest.mark.long
 def test_the_view_holds_no_true_neighbour_state():
     """AUV 1 (index 0) jumps 3 m in one run only: until a message sent after the jump can
     arrive (its links' delays are >= 1.75 s), every other AUV's rows of every field are the

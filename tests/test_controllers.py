@@ -219,6 +219,7 @@ def _control_finish():
     return finish
 
 
+@pytest.mark.long
 @settings(max_examples=60, deadline=None, database=None)
 @given(
     nu=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5),

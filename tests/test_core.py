@@ -211,6 +211,7 @@ def test_residual_action_changes_the_command():
     np.testing.assert_array_equal(sim.o_zeta, 0.0)
 
 
+@pytest.mark.long
 def test_user_function_leader_equals_harmonic_leader():
     lead = PAPER.leader
     from auv_formation_env.formation import Trajectory

@@ -39,6 +39,7 @@ def _gm_run(gm, key, n_auv, dt, n_steps, g):
     return on, phi, kick
 
 
+@pytest.mark.long
 def test_gm_step_is_the_exact_ou_discretisation_of_the_documented_draws():
     d = Disturbance(gm_sigma=(1.0, 2.0, 0.0, 0.5, 3.0), gm_tau=4.0)
     gm = d.gm_packed()[None]

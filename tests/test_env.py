@@ -638,6 +638,7 @@ def test_pettingzoo_max_cycles():
 # ------------------------------------------------------------------ lifetime
 
 
+@pytest.mark.long
 def test_spaces_do_not_keep_envs_alive():
     import gc
     import weakref

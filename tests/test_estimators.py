@@ -307,6 +307,7 @@ def test_kinematic_forecast_carries_the_pose_by_the_midpoint_rule(steps):
 # ------------------------------------------------------------------ kernel phases and twins
 
 
+@pytest.mark.long
 def test_kernel_resampling_equals_numpy_interp_on_a_ring_buffer():
     """`grid_weights` + `resample` (the kernel's) against np.interp (the one in
     `rsiop_forecast`): irregular spacing, a wrapped ring buffer, targets before the oldest."""

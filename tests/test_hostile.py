@@ -101,6 +101,7 @@ HUGE = st.one_of(
 )
 
 
+@pytest.mark.long
 @settings(max_examples=300, deadline=None, database=None, suppress_health_check=list(HealthCheck))
 @given(path=st.sampled_from(MEANINGFUL_PATHS), value=HUGE)
 def test_meaningless_values_of_item_7_keys_are_refused(path, value):

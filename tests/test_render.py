@@ -62,6 +62,7 @@ def test_frames_are_uint8_and_follow_the_formation():
     assert x0 < 1000.0 + 0.5 * 9.0 < x1  # east of the leader at t ~ 9 s, shifted by 1 km
 
 
+@pytest.mark.long
 def test_blitted_frame_equals_a_full_redraw():
     r = Renderer(4, edges=EDGES4)
     push_formation(r, 50)
@@ -114,6 +115,7 @@ def test_push_checks_shapes_and_clear_resizes():
     assert r.frame().shape == (384, 768, 3)
 
 
+@pytest.mark.long
 def test_env_frames_change_when_the_formation_moves():
     env = afe.parallel_env(render_mode="rgb_array", horizon=5.0)
     env.reset(seed=0)
@@ -220,6 +222,7 @@ def test_human_env_with_a_non_interactive_backend_warns_once(monkeypatch):
         matplotlib.use(old)
 
 
+@pytest.mark.long
 def test_resampled_formation_size_redraws_the_panels():
     from auv_formation_env.env_core import RandomizeSpec
 

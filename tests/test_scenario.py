@@ -423,6 +423,7 @@ except scenario.ScenarioError as exc:
 """
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("kind", ["device", "fifo", "directory", "large"])
 def test_a_scenario_file_is_read_only_if_regular_and_small(tmp_path, kind):
     import os

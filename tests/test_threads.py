@@ -42,6 +42,7 @@ def _recipe_digest(n_env: int, steps: int = 120) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("n_env", [1, 3, 64])
 def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
     """The same compiled body on the calling thread alone and split over worker threads (every
