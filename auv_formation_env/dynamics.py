@@ -67,14 +67,14 @@ VEHICLE_ROW = PackedRow(
     "prm",
     [
         ("mass", 5, "kg, kg m^2", "m11, m22, m33, m_q, m_r: masses and inertias incl. added"),
-        ("damping", 5, "kg/m, kg m", "X_u, Y_v, Z_w, M_q, N_r: damping multiplied by |u|"),
+        ("quadratic_damping", 5, "kg/m, kg m", "X_u, Y_v, Z_w, M_q, N_r: damping times |u|"),
         ("linear_damping", 5, "kg/s, kg m^2/s", "linear damping"),
         ("restoring", 1, "N m", "restoring moment coefficient m g GM_L"),
         ("ell", 1, "m", "distance of the virtual control point ahead of the centre of mass"),
     ],
 )
 P_M = VEHICLE_ROW.offset("mass")
-P_DQ = VEHICLE_ROW.offset("damping")
+P_DQ = VEHICLE_ROW.offset("quadratic_damping")
 P_DL = VEHICLE_ROW.offset("linear_damping")
 P_WGM = VEHICLE_ROW.offset("restoring")
 P_ELL = VEHICLE_ROW.offset("ell")
@@ -174,7 +174,7 @@ class VehicleParams:
         return VEHICLE_ROW.pack(
             {
                 "mass": self.mass_matrix_diag,
-                "damping": (self.x_u, self.y_v, self.z_w, self.m_qq, self.n_r),
+                "quadratic_damping": (self.x_u, self.y_v, self.z_w, self.m_qq, self.n_r),
                 "linear_damping": self.linear_damping,
                 "restoring": self.restoring,
                 "ell": self.ell,

@@ -153,7 +153,7 @@ class OnboardView:
             "u_max": _frozen(act["u_max"]),
             "alpha": _frozen(act["alpha"]),
             "mass": _frozen(prm["mass"]),
-            "damping_quadratic": _frozen(prm["damping"]),
+            "damping_quadratic": _frozen(prm["quadratic_damping"]),
             "damping_linear": _frozen(prm["linear_damping"]),
             "restoring": _frozen(prm["restoring"]),
             "ell": _frozen(prm["ell"]),
