@@ -331,6 +331,9 @@ def test_mkdocs_build_strict(tmp_path):
         assert (site / page).is_file(), page
     cli = (site / "cli" / "index.html").read_text()
     assert "--num-formations" in cli and "--record-every" in cli
+    # the packed rows' tables are generated from the code (docs/hooks.py)
+    sim_page = (site / "api" / "simulation" / "index.html").read_text()
+    assert "packed-rows" not in sim_page and "<code>antiwindup_decay</code>" in sim_page
     # the API pages hold the rendered docstrings, not only their titles
     for page, anchors in API_PAGES.items():
         html = (site / page / "index.html").read_text()
@@ -346,6 +349,7 @@ API_PAGES = {
     "api/simulation": (
         "core.Simulation",
         "core.Simulation.advance",
+        "core.Simulation.params_view",
         "state.Records",
         "state.Plant",
     ),  # fmt: skip
@@ -360,7 +364,12 @@ API_PAGES = {
 
 # ------------------------------------------------------------------ the code blocks
 
-CODE_PAGES = ("README.md", "docs/getting-started.md", "docs/controllers.md")
+CODE_PAGES = (
+    "README.md",
+    "docs/getting-started.md",
+    "docs/controllers.md",
+    "docs/api/simulation.md",
+)
 
 
 def python_blocks(path: Path) -> list[str]:

@@ -42,6 +42,7 @@ def _recipe_digest(n_env: int, steps: int = 120) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("n_env", [1, 3, 64])
 def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
     """The same compiled body on the calling thread alone and split over worker threads (every
@@ -62,6 +63,7 @@ def test_one_thread_and_split_batches_give_identical_bytes(n_env, monkeypatch):
         assert out == [serial]
 
 
+@pytest.mark.long
 def test_no_threading_layer_is_ever_started():
     """Structural: stepping one formation and a batch split over every thread never launches
     numba's threading layer (no parallel region exists), and one formation never hands off to a
@@ -89,6 +91,7 @@ def test_no_threading_layer_is_ever_started():
     assert r.stdout.split() == ["[]", "True", "False"], r.stdout
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("layer", ["", "omp"])
 def test_fork_after_a_large_batch(layer):
     """A process that stepped a large batch on every thread forks; the child steps an env and
@@ -140,7 +143,7 @@ def test_threads_of_a_split_batch_take_every_formation_once():
     for n_b in (4, 7, 64):
         sim = Simulation(builtin("paper"), batch=n_b)
         sim.advance(7)
-        assert np.all(sim.kb == 7)
+        assert np.all(sim.step_index == 7)
         assert threads.threads_for(n_b) == min(threads.get_num_threads(), n_b)
 
 
@@ -207,6 +210,7 @@ def test_use_fast_layer_is_a_no_op():
     assert r.stdout.split() == ["False", "default"]
 
 
+@pytest.mark.long
 def test_kernel_calls_leave_torchs_thread_count_alone():
     """No OpenMP runs in a kernel call: torch's thread count stays as set, for one formation
     and for a split batch."""
