@@ -83,6 +83,8 @@ def obs_slots(obs_dim: int, slot_history: int = 0) -> int | None:
 
 #: Bounds of ``FormationCore``'s slot history: past blocks, and control periods between two.
 MAX_SLOT_HISTORY, MAX_SLOT_HISTORY_STRIDE = 64, 10_000
+#: Largest memory the slot history of one ``FormationCore`` may keep [bytes].
+MAX_HISTORY_BYTES = 2**30
 
 
 #: Infos of one AUV: true error (19) and the funnel's half-widths, each (3,) [m], at the end of the
@@ -557,6 +559,14 @@ class FormationCore:
         # the slot blocks of the last slot_history * stride periods and now, a ring: entry
         # _ring_at is now, entry (_ring_at - j * stride) % length is j * stride periods ago
         n_ring = self.slot_history * self.slot_history_stride + 1 if self.slot_history else 0
+        ring_bytes = 4 * n_ring * self.num_envs * self.n_auv * SLOT * self.n_slots
+        if ring_bytes > MAX_HISTORY_BYTES:
+            raise ValueError(
+                f"slot_history={self.slot_history} x slot_history_stride="
+                f"{self.slot_history_stride} periods of {self.num_envs} formations of "
+                f"{self.n_auv} AUVs would keep {ring_bytes / 2**30:.1f} GiB of slot history (at "
+                f"most {MAX_HISTORY_BYTES / 2**30:.0f} GiB): use fewer or sparser blocks"
+            )
         self._ring = np.zeros((n_ring, self.num_envs, self.n_auv, SLOT * self.n_slots), np.float32)
         self._ring_at = 0
 

@@ -198,7 +198,12 @@ def test_the_slot_history_is_the_documented_one(oracle_kwargs):
                     block = obs[a][base + 8 * k * (j - 1) : base + 8 * k * j]
                     was = seen[t - j * stride][a][24:base] if t >= j * stride else 0.0
                     np.testing.assert_array_equal(block, np.broadcast_to(was, block.shape))
-    for bad in ({"slot_history": -1}, {"slot_history": 1.5}, {"slot_history_stride": 0}):
+    for bad in (
+        {"slot_history": -1},
+        {"slot_history": 1.5},
+        {"slot_history_stride": 0},
+        {"slot_history": 64, "slot_history_stride": 10_000},  # 0.5 TB: refused, not allocated
+    ):
         with pytest.raises(ValueError, match="slot_history"):
             FormationParallelEnv(**oracle_kwargs, **bad)
 
