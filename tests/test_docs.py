@@ -202,10 +202,13 @@ def test_the_slot_history_is_the_documented_one(oracle_kwargs):
         {"slot_history": -1},
         {"slot_history": 1.5},
         {"slot_history_stride": 0},
-        {"slot_history": 64, "slot_history_stride": 10_000},  # 0.5 TB: refused, not allocated
     ):
         with pytest.raises(ValueError, match="slot_history"):
             FormationParallelEnv(**oracle_kwargs, **bad)
+    from auv_formation_env.env_core import FormationCore
+
+    with pytest.raises(ValueError, match="would keep 1.2 GiB of slot history"):
+        FormationCore(num_envs=8, slot_history=64, slot_history_stride=10_000)  # not allocated
 
 
 def test_gymnasium_env_observations_are_the_documented_ones(oracle_kwargs):
