@@ -113,9 +113,18 @@ def run_benchmark(
         policies = list(BENCHMARK_CONTROLLERS)
         if _seed_models(SHIPPED_GROUP):
             policies.append(str(SHIPPED_GROUP))
-        policies += [str(g) for g in shipped_specialists()]
+        # the shipped specialists of this suite's tiers
+        policies += [str(g) for g in shipped_specialists() if policy_tier(g) in tiers]
     # refuses what is neither a controller, a Python controller, a .zip nor a seed group
     expanded = expand_policies(policies, controller_args)
+    for pol in policies:
+        own = policy_tier(pol)
+        if own is not None and own not in tiers:
+            raise ValueError(
+                f"{pol} is a specialist of tier {own!r}, which suite {suite!r} does not run "
+                f"(its tiers: {', '.join(tiers)}); it would have no row. Use a suite with {own!r} "
+                "(standard has every tier)"
+            )
     python = [p for p, _, _ in expanded if scoring.is_python_controller(p)]
     if python and backend != "local":
         raise ValueError(

@@ -196,6 +196,15 @@ def test_a_specialist_group_is_scored_on_its_tier_only(tmp_path):
         shutil.copy(f, group / "seed_2" / f.name)
     with pytest.raises(ValueError, match="trained on different tiers"):
         bm.expand_policies([str(group)])
+    shutil.rmtree(group / "seed_2")
+    n16 = tmp_path / "spec_n16"
+    (n16 / "seed_0").mkdir(parents=True)
+    m = _constant_policy(tmp_path / "s3", "run", 0.0, tier="n16")
+    for f in m.parent.iterdir():
+        shutil.copy(f, n16 / "seed_0" / f.name)
+    with pytest.raises(ValueError, match="specialist of tier 'n16', which suite 'quick' does not"):
+        bm.run_benchmark("quick", ["ppc-guarded", str(n16)], out=tmp_path / "bench2")
+    assert not (tmp_path / "bench2").exists()  # refused before anything ran or was written
 
 
 def _validate_module():
