@@ -737,9 +737,8 @@ class FormationCore:
                 self.terminate_on_exit, self.obs_base,
             )
         )  # fmt: skip
-        if self.slot_history:
-            self._push_slots(obs)
-            obs = self._with_history(obs)
+        self._push_slots(obs)
+        obs = self._with_history(obs)
         if rc.team != 0.0:  # (a zero share leaves the per-AUV reward's bits untouched)
             reward = (
                 (1.0 - rc.team) * reward + rc.team * reward.mean(axis=1, keepdims=True)

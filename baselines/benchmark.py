@@ -137,12 +137,12 @@ def run_benchmark(
     t_start = time.perf_counter()
     with atomic.OutputSet(out, "benchmark", LEGACY_FILES) as oset:  # --out writable: now
         rows = _run_cells(
-            suite, tiers, policies, out, n_ep, hor, backend, address, allow_pickle,
+            suite, tiers, expanded, out, n_ep, hor, backend, address, allow_pickle,
             accept_default_settings, controller_args,
         )  # fmt: skip
-        _write(rows, oset.staging, suite, hor)
+        harm = _write(rows, oset.staging, suite, hor)
         oset.commit()
-    for h in harmful_rows(rows):
+    for h in harm:
         print(
             f"benchmark: WARNING: {h['policy']} is harmful on {h['tier']}: IQM held IAE "
             f"{h['iqm']:.1f} [{h['iqm_ci95'][0]:.1f}, {h['iqm_ci95'][1]:.1f}] is above its "
@@ -162,16 +162,21 @@ LEGACY_FILES = ("table.md", "results.csv", "results.json", "iae.png")
 
 
 def _run_cells(
-    suite, tiers, policies, out, n_ep, hor, backend, address, allow_pickle,
+    suite, tiers, expanded, out, n_ep, hor, backend, address, allow_pickle,
     accept_default_settings, controller_args=None,
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Every (tier, policy) cell, from ``out/cells`` when finished before."""
+    """Every (tier, policy) cell of the rows ``expanded`` (:func:`expand_policies`), from
+    ``out/cells`` when finished before."""
+    # each policy's tier (a specialist's) and reference row, read from its config once
+    own_tier = {pol: policy_tier(pol) for pol, _, _ in expanded}
+    reference = {pol: reference_label(pol) for pol, _, _ in expanded}
+    group_tier = {group: own_tier[pol] for pol, _, group in expanded if group is not None}
     rows = []
     for tname in tiers:
         tier = TIERS[tname]
         groups: dict[str, list[dict[str, Any]]] = {}
-        for pol, label, group in expand_policies(policies, controller_args):
-            if policy_tier(pol) not in (None, tname):
+        for pol, label, group in expanded:
+            if own_tier[pol] not in (None, tname):
                 continue  # a specialist is scored on its own tier only
             python = scoring.is_python_controller(pol)
             key = _cell_key(suite, tier, pol, n_ep, hor, controller_args if python else None)
@@ -203,14 +208,14 @@ def _run_cells(
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
             # the label of this run (a cell may be reused) and the reference it rides on
-            row = dict(row, policy=label, reference=reference_label(pol))
+            row = dict(row, policy=label, reference=reference[pol])
             rows.append(row)
             _print_row(row)
             if group is not None:
                 groups.setdefault(group, []).append(row)
         for group, members in groups.items():
             if len(members) > 1:
-                agg = aggregate_seeds(members, group, specialist=policy_tier(group))
+                agg = aggregate_seeds(members, group, specialist=group_tier[group])
                 rows.append(dict(agg, reference=members[0]["reference"]))
                 _print_row(rows[-1])
     return rows
@@ -571,7 +576,9 @@ def _load_cell(path: Path, key: dict) -> dict | None:
         return None
 
 
-def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> None:
+def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) -> list[dict]:
+    """Write ``results.json``, ``results.csv``, ``table.md`` and ``iae.png`` of ``rows`` into
+    ``out``; returns the harmful rows (:func:`harmful_rows`) it marked."""
     gaps = gap_closed(rows)
     by_row = {(g["tier"], g["policy"]): g for g in gaps}
     rows = [
@@ -677,6 +684,7 @@ def _write(rows: list[dict[str, Any]], out: Path, suite: str, horizon: float) ->
     atomic.write_text(out / "table.md", "\n".join(lines) + "\n")
     grouped = {s for r in rows for s in r.get("seeds", ())}
     _figure([r for r in rows if r["policy"] not in grouped], out / "iae.png")
+    return harm
 
 
 def _figure(rows: list[dict[str, Any]], path: Path) -> None:

@@ -13,7 +13,12 @@ from typing import NamedTuple
 
 from auv_formation_env import atomic
 from auv_formation_env.checks import is_count, is_nonnegative
-from auv_formation_env.env_core import RandomizeSpec
+from auv_formation_env.env_core import (
+    DEFAULT_SEED_HIGH,
+    MAX_SLOT_HISTORY,
+    MAX_SLOT_HISTORY_STRIDE,
+    RandomizeSpec,
+)
 from auv_formation_env.scenario import Scenario
 
 __all__ = [
@@ -147,8 +152,8 @@ def fleet_scenario(n: int):
 #: (Runs without ``tier``, made before the bound existed, draw later episodes from
 #: ``[0, 2**31 - 1)`` as they always did: their trajectories are kept bit for bit.)
 TRAIN_SEED_BASE = 0
-TRAIN_SEED_HIGH = 500_000_000
 VALIDATION_SEED_BASE = 500_000_000
+TRAIN_SEED_HIGH = VALIDATION_SEED_BASE
 TEST_SEED_BASE = 1_000_000_000
 
 
@@ -220,8 +225,8 @@ _INT_RANGES = (
     ("train_freq", 1, 1 << 24),
     ("seed", 0, 2**32 - 1),
     ("lstm_hidden_size", 1, MAX_LSTM),
-    ("slot_history", 0, 64),
-    ("slot_history_stride", 1, 10_000),
+    ("slot_history", 0, MAX_SLOT_HISTORY),
+    ("slot_history_stride", 1, MAX_SLOT_HISTORY_STRIDE),
 )
 #: Bounds of the real settings (name, lowest, highest, lowest excluded).
 _REAL_RANGES = (
@@ -428,8 +433,6 @@ class TrainConfig:
         specialist (``None`` scenario: :attr:`scenario` and the size's); else ``scenario`` with
         the training distribution when ``"randomized"``, and the unbounded seed range of the
         runs made before tiers existed (their trajectories are kept)."""
-        from auv_formation_env.env_core import DEFAULT_SEED_HIGH
-
         if self.tier is not None:
             t = TIERS[self.tier]
             return t.scenario(), t.randomize, TRAIN_SEED_HIGH

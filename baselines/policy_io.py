@@ -515,8 +515,8 @@ def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
         )
 
 
-#: Env settings a policy may lack (exported before they existed): their value then.
-OPTIONAL_SETTINGS = {"slot_history": 0, "slot_history_stride": 10}
+#: Env settings a policy may lack (exported before they existed): the training defaults.
+OPTIONAL_SETTINGS = {k: getattr(TrainConfig(), k) for k in ("slot_history", "slot_history_stride")}
 
 
 def env_settings(cfg: TrainConfig) -> dict[str, Any]:

@@ -166,7 +166,8 @@ def evaluate(
         ),
         control_period=settings["control_period"] if control_period is None else control_period,
         max_neighbours=slots,
-        **{k: settings[k] for k in ("slot_history", "slot_history_stride") if k in settings},
+        slot_history=settings["slot_history"],
+        slot_history_stride=settings["slot_history_stride"],
     )
     b, n = core.num_envs, core.n_auv
     if record:  # traces (3) and funnel (6) floats per AUV, formation and control step

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 from auv_formation_env import atomic
-from auv_formation_env.env_core import DEFAULT_SEED_HIGH
 
 from .config import (
     PAPER_N,
@@ -82,11 +81,10 @@ def make_env(cfg: TrainConfig):
         controller=cfg.controller(),
         reward=cfg.reward(),
         randomize=spec,
+        slot_history=cfg.slot_history,
+        slot_history_stride=cfg.slot_history_stride,
+        episode_seed_high=seed_high,
     )
-    if cfg.slot_history:  # (the v1 observation passes nothing new)
-        kwargs.update(slot_history=cfg.slot_history, slot_history_stride=cfg.slot_history_stride)
-    if seed_high != DEFAULT_SEED_HIGH:
-        kwargs["episode_seed_high"] = seed_high
     if scenario is not None:  # a tier's: one size
         return FormationSB3VecEnv(
             num_formations=cfg.formations_per_size()[cfg.sizes[0]],
