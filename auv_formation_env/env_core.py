@@ -44,6 +44,7 @@ from .randomize import (  # noqa: F401 - re-exported: the adapters' and users' i
     draw_scenario,
 )
 from .scenario import Scenario, ScenarioError, builtin, load
+from .virtual_point import point, point_rate
 
 __all__ = [
     "FormationCore",
@@ -65,6 +66,10 @@ OB_TRIG, OB_U, OB_NU, OB_ERR, OB_UP, OB_LO, OB_W1, OB_UREF = 0, 4, 5, 9, 12, 15,
 OWN = 24
 SL_POS, SL_VEL, SL_AGE, SL_USED = 0, 3, 6, 7
 SLOT = 8
+#: The oracle block of a slot (``FormationCore(oracle_slots=True)``): the error of the AUV's
+#: estimate of that neighbour's virtual point, position then velocity; offsets and length.
+SO_POS, SO_VEL = 0, 3
+SLOT_ORACLE = 6
 #: Layout of :meth:`FormationCore.state` (the table in its docstring): the time first, then one
 #: block of ``STATE_PER_AUV`` numbers per AUV, AUV ``k``'s at ``ST_AUV + STATE_PER_AUV * k``
 #: whatever N is; offsets within a block: present flag, true state (positions relative to the
@@ -74,10 +79,11 @@ SB_PRESENT, SB_X, SB_ERR, SB_FUN = 0, 1, 1 + N_STATE, 4 + N_STATE
 STATE_PER_AUV = SB_FUN + 3 * 2
 
 
-def obs_slots(obs_dim: int, slot_history: int = 0) -> int | None:
-    """The number of neighbour slots ``K`` of an observation of length ``obs_dim = OWN + SLOT
-    K (1 + slot_history)`` (``K >= 1``); None when no ``K`` fits."""
-    k, r = divmod(obs_dim - OWN, SLOT * (1 + slot_history))
+def obs_slots(obs_dim: int, slot_history: int = 0, oracle_slots: bool = False) -> int | None:
+    """The number of neighbour slots ``K`` of an observation of length ``obs_dim = OWN + K
+    (SLOT (1 + slot_history) + SLOT_ORACLE oracle_slots)`` (``K >= 1``); None when no ``K``
+    fits."""
+    k, r = divmod(obs_dim - OWN, SLOT * (1 + slot_history) + SLOT_ORACLE * bool(oracle_slots))
     return k if r == 0 and k >= 1 else None
 
 
@@ -418,6 +424,12 @@ class FormationCore:
             observation.
         slot_history_stride: control periods between two blocks of the history (default 10:
             1 s at the default period).
+        oracle_slots: the observation also ends with, per neighbour slot, the error of the
+            AUV's estimate of that neighbour's virtual point (true minus estimated position and
+            velocity; zeros for the leader, which is exact, and for an unused slot; the env
+            classes' tables). No AUV has it on board: it is an upper reference for what a
+            policy could do with perfect knowledge of its estimator's error. False (the
+            default): the v1 observation.
         episode_seed_high: a reset without seeds draws each formation's next episode seed
             from ``[0, episode_seed_high)`` of its own stream (default ``2**31 - 1``, the
             range of every run before it existed). A training keeps its episodes out of an
@@ -443,6 +455,7 @@ class FormationCore:
         episode_seed_high: int = DEFAULT_SEED_HIGH,
         slot_history: int = 0,
         slot_history_stride: int = 10,
+        oracle_slots: bool = False,
     ) -> None:
         if not is_count(slot_history, 0) or slot_history > MAX_SLOT_HISTORY:
             raise ValueError(
@@ -456,6 +469,9 @@ class FormationCore:
             )
         self.slot_history = int(slot_history)
         self.slot_history_stride = int(slot_history_stride)
+        if not isinstance(oracle_slots, (bool, np.bool_)):
+            raise ValueError(f"oracle_slots must be True or False, got {oracle_slots!r}")
+        self.oracle_slots = bool(oracle_slots)
         if not (is_seed(episode_seed_high) and episode_seed_high >= 1):
             raise ValueError(
                 f"episode_seed_high must be an integer in [1, 2**62), got {episode_seed_high!r}"
@@ -533,7 +549,11 @@ class FormationCore:
         self.n_slots = degree if max_neighbours is None else int(max_neighbours)
         #: the v1 observation's length; the history's blocks follow it
         self.obs_base = OWN + SLOT * self.n_slots
-        self.obs_dim = self.obs_base + self.slot_history * SLOT * self.n_slots
+        self.obs_dim = (
+            self.obs_base
+            + self.slot_history * SLOT * self.n_slots
+            + self.oracle_slots * SLOT_ORACLE * self.n_slots
+        )
         mode = action_mode
         scs = [base] * self.num_envs
         buffer = None
@@ -619,11 +639,11 @@ class FormationCore:
         self._last_action[sel] = 0.0
         now = self._observe_now()
         self._push_slots(now, sel)
-        return self._with_history(now)
+        return self._with_oracle(self._with_history(now))
 
     def observe(self) -> np.ndarray:
         """Observations ``(B, N, obs_dim)`` float32 (module docstring)."""
-        return self._with_history(self._observe_now())
+        return self._with_oracle(self._with_history(self._observe_now()))
 
     def _observe_now(self) -> np.ndarray:
         """The v1 observation ``(B, N, obs_base)`` float32 now (:func:`_observe`)."""
@@ -646,6 +666,37 @@ class FormationCore:
             for j in range(1, self.slot_history + 1)
         ]
         return np.concatenate([obs, *past], axis=2)
+
+    def _with_oracle(self, obs: np.ndarray) -> np.ndarray:
+        """``obs`` followed by the slots' oracle blocks when ``oracle_slots``: per slot, the
+        true minus the estimated virtual point of its neighbour (position over 10 m, velocity
+        over 2 m/s, as the slot's relative state; clipped to ``OBS_BOUND``), from the per-link
+        estimates ``o_est`` and the true states of the same instant."""
+        if not self.oracle_slots:
+            return obs
+        s = self.sim
+        n_b, n = self.num_envs, self.n_auv
+        block = np.zeros((n_b, n, self.n_slots, SLOT_ORACLE))
+        counts = np.diff(s.auv_ptr)
+        owner = np.repeat(np.arange(n), counts)  # the receiving AUV of each of its entries
+        slot = np.arange(owner.size) - s.auv_ptr[owner]
+        edge = s.auv_edges[: owner.size]
+        send = s.edge_send[edge]
+        keep = (send >= 0) & (slot < self.n_slots)  # the leader's slots stay zero: it is exact
+        if keep.any():
+            j, lk = send[keep], s.edge_link[edge[keep]]
+            ell = s.prm[:, j, P_ELL]  # (B, E') the sender's point distance [m]
+            true, est = s.x[:, j], s.o_est[:, lk]
+            err = np.concatenate(
+                [
+                    (point(true[..., :5], ell) - point(est[..., :5], ell)) / 10.0,
+                    (point_rate(true, ell) - point_rate(est, ell)) / 2.0,
+                ],
+                axis=-1,
+            )
+            block[:, owner[keep], slot[keep]] = err
+        np.clip(block, -OBS_BOUND, OBS_BOUND, out=block)
+        return np.concatenate([obs, block.reshape(n_b, n, -1).astype(np.float32)], axis=2)
 
     def _push_slots(self, obs: np.ndarray, sel: np.ndarray | None = None) -> None:
         """Record the slot blocks of ``obs (B, N, obs_base)`` as now: after a step, for every
@@ -738,7 +789,7 @@ class FormationCore:
             )
         )  # fmt: skip
         self._push_slots(obs)
-        obs = self._with_history(obs)
+        obs = self._with_oracle(self._with_history(obs))
         if rc.team != 0.0:  # (a zero share leaves the per-AUV reward's bits untouched)
             reward = (
                 (1.0 - rc.team) * reward + rc.team * reward.mean(axis=1, keepdims=True)

@@ -267,9 +267,9 @@ class FormationEnv(_GymBase):
 
     ## Observation Space
 
-    `Box(-10, 10, (N * D,), float32)` with `D = 24 + 8K (1 + H)`: the AUVs' on-board observations
-    concatenated, AUV `i`'s (0-based) at entries `i D ... i D + D - 1` (160 entries in the
-    paper's formation: N = 4, K = 2, D = 40). Each block:
+    `Box(-10, 10, (N * D,), float32)` with `D = 24 + 8K (1 + H) + 6K O`: the AUVs' on-board
+    observations concatenated, AUV `i`'s (0-based) at entries `i D ... i D + D - 1` (160 entries
+    in the paper's formation: N = 4, K = 2, D = 40). Each block:
 
     | index | quantity | meaning |
     |---|---|---|
@@ -289,10 +289,16 @@ class FormationEnv(_GymBase):
     | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
     | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
     | 24 + 8K j + 8k + c | slot history | entry `24 + 8k + c` as it was `j * stride` periods ago |
+    | 24 + 8K (1 + H) + 6k + c | slot oracle | slot k: `(y_j - y_hat_j) / 10`, then the rate `/ 2` |
 
     The slot history rows exist only with `slot_history=H` (0 by default: the observation ends at
     `24 + 8K`): for `j = 1 ... H` and `c = 0 ... 7`, slot k's entry `c` as it was
     `j * slot_history_stride` control periods ago (zeros before the episode's start).
+    The slot oracle rows exist only with `oracle_slots=True` (`O = 1`; False and `O = 0` by
+    default): the error of the AUV's estimate of neighbour `j`'s virtual point, true minus
+    estimated, position over 10 m and velocity over 2 m/s (zeros for a leader slot, which is
+    exact, and for an unused slot). No AUV has it on board: it is for an upper reference (what a
+    residual could do knowing its estimator's error), not for a policy to ship.
 
     `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
     neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).
@@ -451,8 +457,8 @@ class FormationSingleEnv(_GymBase):
 
     ## Observation Space
 
-    `Box(-10, 10, (24 + 8K (1 + H),), float32)`: the learner's on-board observation (40 entries
-    in the paper's graph, K = 2):
+    `Box(-10, 10, (24 + 8K (1 + H) + 6K O,), float32)`: the learner's on-board observation (40
+    entries in the paper's graph, K = 2):
 
     | index | quantity | meaning |
     |---|---|---|
@@ -472,10 +478,16 @@ class FormationSingleEnv(_GymBase):
     | 30 + 8k | `age / 5` | slot k: age of the neighbour's newest message [s] over 5 s |
     | 31 + 8k | `used` | slot k: 1 if the slot holds a neighbour, else 0 |
     | 24 + 8K j + 8k + c | slot history | entry `24 + 8k + c` as it was `j * stride` periods ago |
+    | 24 + 8K (1 + H) + 6k + c | slot oracle | slot k: `(y_j - y_hat_j) / 10`, then the rate `/ 2` |
 
     The slot history rows exist only with `slot_history=H` (0 by default: the observation ends at
     `24 + 8K`): for `j = 1 ... H` and `c = 0 ... 7`, slot k's entry `c` as it was
     `j * slot_history_stride` control periods ago (zeros before the episode's start).
+    The slot oracle rows exist only with `oracle_slots=True` (`O = 1`; False and `O = 0` by
+    default): the error of the AUV's estimate of neighbour `j`'s virtual point, true minus
+    estimated, position over 10 m and velocity over 2 m/s (zeros for a leader slot, which is
+    exact, and for an unused slot). No AUV has it on board: it is for an upper reference (what a
+    residual could do knowing its estimator's error), not for a policy to ship.
 
     `e` is the formation error (19) the AUV perceives (x, y, z), from its estimates of its
     neighbours; `rho = upper if e >= 0 else lower`, so inside the funnel `e / rho` is in (-1, 1).

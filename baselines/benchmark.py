@@ -98,10 +98,13 @@ def run_benchmark(
     allow_pickle: bool = False,
     accept_default_settings: bool = False,
     controller_args: str | Path | None = None,
+    extrapolate: bool = False,
 ) -> list[dict[str, Any]]:
     """Run a suite; returns one row per (tier, policy) and writes the outputs into ``out``.
     Learned policies load without unpickling unless ``allow_pickle``, and need their training
-    ``config.json`` unless ``accept_default_settings`` (:func:`baselines.scoring.evaluate`);
+    ``config.json`` unless ``accept_default_settings``, and act only on the formation sizes
+    they were trained on unless ``extrapolate`` (elsewhere their residual is off and the row
+    says so) (:func:`baselines.scoring.evaluate`);
     Python controllers (``package.module:Class``) are built with ``controller_args`` (a TOML
     or JSON file), run on the local backend only."""
     if suite not in SUITES:
@@ -138,7 +141,7 @@ def run_benchmark(
     with atomic.OutputSet(out, "benchmark", LEGACY_FILES) as oset:  # --out writable: now
         rows = _run_cells(
             suite, tiers, expanded, out, n_ep, hor, backend, address, allow_pickle,
-            accept_default_settings, controller_args,
+            accept_default_settings, controller_args, extrapolate,
         )  # fmt: skip
         harm = _write(rows, oset.staging, suite, hor)
         oset.commit()
@@ -163,7 +166,7 @@ LEGACY_FILES = ("table.md", "results.csv", "results.json", "iae.png")
 
 def _run_cells(
     suite, tiers, expanded, out, n_ep, hor, backend, address, allow_pickle,
-    accept_default_settings, controller_args=None,
+    accept_default_settings, controller_args=None, extrapolate=False,
 ) -> list[dict[str, Any]]:  # fmt: skip
     """Every (tier, policy) cell of the rows ``expanded`` (:func:`expand_policies`), from
     ``out/cells`` when finished before."""
@@ -181,12 +184,15 @@ def _run_cells(
             python = scoring.is_python_controller(pol)
             key = _cell_key(suite, tier, pol, n_ep, hor, controller_args if python else None)
             key["accept_default_settings"] = bool(accept_default_settings)
+            key["extrapolate"] = bool(extrapolate)
             cell = out / "cells" / f"{tname}__{key['id']}.json"
             row = _load_cell(cell, key)
             if row is None:
                 t0 = time.perf_counter()
                 trust = dict(
-                    allow_pickle=allow_pickle, accept_default_settings=accept_default_settings
+                    allow_pickle=allow_pickle,
+                    accept_default_settings=accept_default_settings,
+                    extrapolate=extrapolate,
                 )
                 res = run_tier(
                     tier,
@@ -205,10 +211,11 @@ def _run_cells(
                     "training_seeds": 0 if pol in CONTROLLERS or python else 1,
                     "per_episode": {k: per_episode(res, k) for k in res["summary"]},
                     "wall_s": time.perf_counter() - t0,
+                    "residual_off": res.get("residual_off"),
                 }
                 atomic.write_text(cell, json.dumps({"key": key, "row": row}, allow_nan=False))
             # the label of this run (a cell may be reused) and the reference it rides on
-            row = dict(row, policy=label, reference=reference[pol])
+            row = dict(row, policy=label + off_label(row), reference=reference[pol])
             rows.append(row)
             _print_row(row)
             if group is not None:
@@ -219,6 +226,15 @@ def _run_cells(
                 rows.append(dict(agg, reference=members[0]["reference"]))
                 _print_row(rows[-1])
     return rows
+
+
+#: The label's suffix of a learned row whose residual was off (outside its training sizes).
+OFF_LABEL = " (residual off: N outside its training sizes)"
+
+
+def off_label(row: dict[str, Any]) -> str:
+    """:data:`OFF_LABEL` for a row whose residual was off (``row["residual_off"]``), else ""."""
+    return OFF_LABEL if row.get("residual_off") else ""
 
 
 def _print_row(row: dict[str, Any]) -> None:
@@ -410,9 +426,12 @@ def aggregate_seeds(
                 "mean": [float(means.min()), float(means.max())],
                 "iqm": [float(min(iqms)), float(max(iqms))],
             }
+    off = [m.get("residual_off") for m in members]
     return {
         "tier": members[0]["tier"],
-        "policy": f"residual RL: {name} ({kind}{len(members)} seeds)",
+        "policy": f"residual RL: {name} ({kind}{len(members)} seeds)"
+        + (OFF_LABEL if all(off) else ""),
+        "residual_off": off[0] if all(off) else None,
         "summary": summary,
         "episodes": members[0]["episodes"],
         "training_seeds": len(members),
@@ -791,7 +810,7 @@ def main(argv=None, prog: str = "benchmark") -> int:
     run_benchmark(
         args.suite, policies, args.out, args.episodes, args.horizon, args.backend, args.address,
         allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings,
-        controller_args=args.controller_args,
+        controller_args=args.controller_args, extrapolate=args.extrapolate,
     )  # fmt: skip
     print(f"wrote {args.out}/table.md, results.csv, results.json, iae.png")
     return 0

@@ -300,6 +300,10 @@ class TrainConfig:
             1 ... slot_history``, after the v1 observation. 0 (the default, and configs saved
             before it existed): the v1 observation.
         slot_history_stride: control periods between two blocks of the history.
+        oracle_slots: the observation also ends with each neighbour slot's estimation error
+            (``FormationCore(oracle_slots=)``): information no AUV has on board, for an
+            *upper reference* of what a residual could do with perfect knowledge of it, not
+            for a policy to ship. False (the default, and configs saved before it existed).
         lstm_hidden_size: LSTM cells of a ``recurrent_ppo`` policy (one LSTM for the actor,
             one for the critic; unused by the other algorithms).
         reward_team: ``RewardConfig.team``: share of the formation's mean reward in each
@@ -348,6 +352,7 @@ class TrainConfig:
     reward_team: float = 0.0
     slot_history: int = 0
     slot_history_stride: int = 10
+    oracle_slots: bool = False
     lstm_hidden_size: int = 64
     tier: str | None = None
     run_id: str | None = None
@@ -359,6 +364,9 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        for name in ("tensorboard", "normalize_reward", "oracle_slots"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name, lo, hi, lo_open in _REAL_RANGES:
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
@@ -497,6 +505,8 @@ HELP = {
     "stride control periods ago, j = 1 ... H; 0: the v1 observation) (default: %(default)s)",
     "slot_history_stride": "control periods between two blocks of --slot-history "
     "(default: %(default)s)",
+    "oracle_slots": "also observe each neighbour slot's estimation error (true minus estimated "
+    "point): not on board, an upper reference only (default: %(default)s)",
     "lstm_hidden_size": "LSTM cells of a recurrent_ppo policy (default: %(default)s)",
     "scenario": "training scenarios: randomized (the paper's formation with delays 0.5-5 s, "
     "0-50 %% bursty loss, currents 0-3x, +-1 m initial offsets), paper, or a scenario TOML path "

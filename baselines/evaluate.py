@@ -175,6 +175,7 @@ def result_key(args: argparse.Namespace) -> dict[str, Any]:
         "plots": not args.no_plots,
         "backend": args.backend,
         "accept_default_settings": args.accept_default_settings,
+        "extrapolate": args.extrapolate,
         "code": code_digest(),
     }
 
@@ -201,7 +202,9 @@ def main(argv=None, prog: str = "evaluate") -> int:
 
 def _run_main(args: argparse.Namespace, key: dict[str, Any], oset: atomic.OutputSet) -> int:
     trust = dict(
-        allow_pickle=args.allow_pickle, accept_default_settings=args.accept_default_settings
+        allow_pickle=args.allow_pickle,
+        accept_default_settings=args.accept_default_settings,
+        extrapolate=args.extrapolate,
     )
     scenario, spec = args.scenario, None
     if scenario == "randomized":

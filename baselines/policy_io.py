@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from auv_formation_env.env_core import OWN, SLOT, obs_slots
+from auv_formation_env.env_core import OWN, SLOT, SLOT_ORACLE, obs_slots
 
 from .benchmarl_policy import exported_env_settings, is_benchmarl_policy
-from .config import TrainConfig
+from .config import TIERS, TrainConfig
 from .rundir import checkpoint_info
 
 __all__ = [
@@ -50,6 +50,7 @@ __all__ = [
     "check_policy_spaces",
     "policy_config_path",
     "policy_env_settings",
+    "policy_sizes",
     "env_settings",
     "load_sb3",
     "sb3_algo",
@@ -372,7 +373,8 @@ def load_sb3(
 
 
 def add_policy_flags(p: argparse.ArgumentParser) -> None:
-    """``--allow-pickle`` and ``--accept-default-settings`` (evaluate, benchmark)."""
+    """``--allow-pickle``, ``--accept-default-settings`` and ``--extrapolate`` (evaluate,
+    benchmark)."""
     p.add_argument(
         "--allow-pickle",
         action="store_true",
@@ -384,6 +386,13 @@ def add_policy_flags(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="let a learned policy without its training config.json act at the default "
         "residual authority and control period (default: such a policy is refused)",
+    )
+    p.add_argument(
+        "--extrapolate",
+        action="store_true",
+        help="apply a learned residual also on formation sizes its training never had (default: "
+        "there its residual is off and the reference acts alone, since a residual trained on "
+        "4 AUVs harms 16)",
     )
 
 
@@ -431,15 +440,20 @@ class MissingPolicyConfigError(ValueError):
     """A learned policy without the training ``config.json`` that fixes its settings."""
 
 
-def check_policy_spaces(model: Any, policy: str, slot_history: int = 0) -> int:
-    """The number of neighbour slots ``K`` of a policy's observation (``OWN + SLOT K (1 +
-    slot_history)`` numbers, :func:`~auv_formation_env.env_core.obs_slots`);
-    ``ValueError`` naming both shapes if the policy was not trained on this environment."""
+def check_policy_spaces(
+    model: Any, policy: str, slot_history: int = 0, oracle_slots: bool = False
+) -> int:
+    """The number of neighbour slots ``K`` of a policy's observation (``OWN + K (SLOT (1 +
+    slot_history) + SLOT_ORACLE oracle_slots)`` numbers,
+    :func:`~auv_formation_env.env_core.obs_slots`); ``ValueError`` naming both shapes if the
+    policy was not trained on this environment."""
     obs = tuple(getattr(getattr(model, "observation_space", None), "shape", None) or ())
     act = tuple(getattr(getattr(model, "action_space", None), "shape", None) or ())
-    slots = obs_slots(obs[0], slot_history) if len(obs) == 1 else None
+    slots = obs_slots(obs[0], slot_history, oracle_slots) if len(obs) == 1 else None
     if slots is None or act != (3,):
         width = f"{SLOT} K" if not slot_history else f"{SLOT} K x {1 + slot_history}"
+        if oracle_slots:
+            width += f" + {SLOT_ORACLE} K"
         raise ValueError(
             f"policy {policy!r} was not trained on this environment: it observes shape {obs} "
             f"and acts with shape {act}; the environment observes ({OWN} + {width},) with K >= 1 "
@@ -515,21 +529,41 @@ def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
         )
 
 
+def policy_sizes(path: str | Path) -> list[int] | None:
+    """The formation sizes [AUVs] a learned policy was trained on, read from its training
+    ``config.json`` (``sizes``; a specialist's is its tier's N); None when they are unknown (a
+    BenchMARL export, or a policy without its config)."""
+    if is_benchmarl_policy(path):
+        return None
+    cand = policy_config_path(path)
+    if cand is None:
+        return None
+    try:
+        cfg = TrainConfig.load(cand)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+    return [TIERS[cfg.tier].n_auv] if cfg.tier is not None else list(cfg.sizes)
+
+
 #: Env settings a policy may lack (exported before they existed): the training defaults.
-OPTIONAL_SETTINGS = {k: getattr(TrainConfig(), k) for k in ("slot_history", "slot_history_stride")}
+OPTIONAL_SETTINGS = {
+    k: getattr(TrainConfig(), k) for k in ("slot_history", "slot_history_stride", "oracle_slots")
+}
 
 
 def env_settings(cfg: TrainConfig) -> dict[str, Any]:
     """The env settings of a training config: ``residual_authority`` (a fraction of each
     channel's limit), ``control_period`` [s], ``reference`` (a name of
-    :data:`baselines.config.REFERENCES`), and the observation's ``slot_history`` and
-    ``slot_history_stride`` (:class:`~auv_formation_env.env_core.FormationCore`)."""
+    :data:`baselines.config.REFERENCES`), and the observation's ``slot_history``,
+    ``slot_history_stride`` and ``oracle_slots``
+    (:class:`~auv_formation_env.env_core.FormationCore`)."""
     return {
         "residual_authority": cfg.residual_authority,
         "control_period": cfg.control_period,
         "reference": cfg.reference,
         "slot_history": cfg.slot_history,
         "slot_history_stride": cfg.slot_history_stride,
+        "oracle_slots": cfg.oracle_slots,
     }
 
 

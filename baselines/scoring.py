@@ -38,6 +38,7 @@ from .policy_io import (
     is_recurrent,
     load_policy,
     policy_env_settings,
+    policy_sizes,
 )
 from .stats import summarize_episodes
 
@@ -87,6 +88,7 @@ def evaluate(
     accept_default_settings: bool = False,
     controller_args: str | Path | dict | None = None,
     oracle_view: bool = False,
+    extrapolate: bool = False,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy`` and return per-episode metrics and a summary.
 
@@ -104,6 +106,13 @@ def evaluate(
     (default 0.1 s), where it matters only for the recorded traces and the per-period return.
     Policy files are loaded without unpickling unless ``allow_pickle``
     (:func:`baselines.policy_io.load_policy`).
+
+    **Outside its training sizes a learned policy's residual is off** unless ``extrapolate``:
+    on a formation of N AUVs that its training never had
+    (:func:`baselines.policy_io.policy_sizes`), the reference controller acts alone (a zero
+    residual), and ``"residual_off"`` says why. A residual trained on four AUVs does harm on
+    the layered graph of sixteen (docs/baselines.md, "No harm done"); ``extrapolate=True``
+    applies it anyway.
 
     A diverged formation is frozen, so its IAE stops growing there. Each episode therefore
     also has ``iae_held``: the IAE to the horizon with the last finite true error of each AUV
@@ -150,7 +159,9 @@ def evaluate(
         ek = "rsiop"
         mode = "residual"
         # the policy's observation fixes the number of neighbour slots (24 + 8 K entries)
-        slots = check_policy_spaces(model, str(policy), settings["slot_history"])
+        slots = check_policy_spaces(
+            model, str(policy), settings["slot_history"], settings["oracle_slots"]
+        )
         if hasattr(model, "n_auv"):
             model.n_auv = None  # set below, once the formation size is known
     core = FormationCore(
@@ -168,8 +179,19 @@ def evaluate(
         max_neighbours=slots,
         slot_history=settings["slot_history"],
         slot_history_stride=settings["slot_history_stride"],
+        oracle_slots=settings["oracle_slots"],
     )
     b, n = core.num_envs, core.n_auv
+    residual_off = None  # why a learned policy's residual is not applied
+    if model is not None and not extrapolate:
+        sizes = policy_sizes(policy)
+        if sizes is not None and n not in sizes:
+            residual_off = (
+                f"N = {n} is outside the formation sizes {policy} was trained on "
+                f"({', '.join(map(str, sizes))}): its residual is off (zero: the reference "
+                "acts alone); extrapolate=True (--extrapolate) applies it anyway"
+            )
+            model = None
     if record:  # traces (3) and funnel (6) floats per AUV, formation and control step
         from auv_formation_env.runner import MEMORY_FRACTION, MemoryBudgetError, available_memory
 
@@ -249,6 +271,7 @@ def evaluate(
         "estimator": ek,
         "residual_authority": core.residual_authority,
         "control_period": core.control_period,
+        "residual_off": residual_off,
         "episodes": rows,
         "summary": summarize_episodes(rows),
     }

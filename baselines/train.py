@@ -83,6 +83,7 @@ def make_env(cfg: TrainConfig):
         randomize=spec,
         slot_history=cfg.slot_history,
         slot_history_stride=cfg.slot_history_stride,
+        oracle_slots=cfg.oracle_slots,
         episode_seed_high=seed_high,
     )
     if scenario is not None:  # a tier's: one size

@@ -46,6 +46,7 @@ from baselines.config import (
     VALIDATION_SEED_BASE,
     TrainConfig,
 )
+from baselines.policy_io import policy_sizes
 from baselines.rundir import checkpoint_steps, companion_file
 from baselines.stats import iqm, per_episode
 
@@ -63,9 +64,17 @@ def _digest(policy: str) -> str:
     return hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:16]
 
 
-def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> dict:
-    """One (tier, policy) cell on the validation split: per-episode held IAE and exits."""
+def cell(
+    tier: str, policy: str, episodes: int, horizon: float, out: Path, extrapolate: bool = False
+) -> dict:
+    """One (tier, policy) cell on the validation split: per-episode held IAE and exits. A
+    learned policy's residual is off on a tier whose N its training never had, unless
+    ``extrapolate`` (:func:`baselines.scoring.evaluate`)."""
     key = {"tier": tier, "policy": _digest(policy), "episodes": episodes, "horizon": horizon}
+    sizes = None if policy in CONTROLLERS else policy_sizes(policy)
+    off = not extrapolate and sizes is not None and TIERS[tier].n_auv not in sizes
+    if off:  # (a cell without this entry had the residual on)
+        key["residual_off"] = True
     name = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     path = out / f"{tier}__{name}.json"
     if path.exists():
@@ -73,12 +82,15 @@ def cell(tier: str, policy: str, episodes: int, horizon: float, out: Path) -> di
         if doc["key"] == key:
             return doc["row"]
     t0 = time.perf_counter()
-    res = run_tier(TIERS[tier], policy, episodes, VALIDATION_SEED_BASE, horizon)
+    res = run_tier(
+        TIERS[tier], policy, episodes, VALIDATION_SEED_BASE, horizon, extrapolate=extrapolate
+    )
     per = {k: per_episode(res, k) for k in AGGREGATED}
     row = {
         "tier": tier,
         "policy": CONTROLLERS[policy].label if policy in CONTROLLERS else f"residual RL: {policy}",
         "training_seeds": 0 if policy in CONTROLLERS else 1,
+        "residual_off": res.get("residual_off"),
         "summary": {
             k: {"iqm": iqm(np.array(v)), "mean": float(np.mean(v))} for k, v in per.items()
         },
@@ -181,6 +193,11 @@ def main(argv: list[str] | None = None) -> int:
         "--select", type=Path, default=None, metavar="SEED_DIR",
         help="pick SEED_DIR's checkpoint by the validation split (module docstring)",
     )  # fmt: skip
+    p.add_argument(
+        "--extrapolate", action="store_true",
+        help="apply a learned residual also on tiers whose N its training never had (default: "
+        "off there, as in the benchmark)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     if args.select is not None:
         try:
@@ -197,12 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for tier in args.tiers:
         for pol in (*REFERENCES, *args.policy):
-            r = cell(tier, pol, args.episodes, args.horizon, out)
+            r = cell(tier, pol, args.episodes, args.horizon, out, args.extrapolate)
             rows.append(r)
             iae, ex = r["summary"]["iae_held_total"], r["summary"]["funnel_exit_steps_held"]
             print(
                 f"{tier:12s} {r['policy'][:60]:60s} IQM held IAE {iae['iqm']:9.1f}  "
-                f"exits {ex['mean']:9.0f}  ({r['wall_s']:.0f} s)",
+                f"exits {ex['mean']:9.0f}  ({r['wall_s']:.0f} s)"
+                + (" residual off: N outside its training sizes" if r.get("residual_off") else ""),
                 flush=True,
             )
     print("\ngap closed (IQM held IAE), exits RL / guarded:")

@@ -211,6 +211,60 @@ def test_the_slot_history_is_the_documented_one(oracle_kwargs):
         FormationCore(num_envs=8, slot_history=64, slot_history_stride=10_000)  # not allocated
 
 
+ORACLE_ROW = (
+    "| 24 + 8K (1 + H) + 6k + c | slot oracle "
+    "| slot k: `(y_j - y_hat_j) / 10`, then the rate `/ 2` |"
+)
+ORACLE_TEXT = "The slot oracle rows exist only with `oracle_slots=True`"
+
+
+def test_the_slot_oracle_is_the_documented_one(oracle_kwargs):
+    """oracle_slots=True: every env class documents the row; under RSIOP, slot k's oracle block
+    is the difference between the slot's relative state computed from the true states (the
+    documented ``p_rel``/``v_rel`` with the estimate replaced by the truth) and the observed
+    one, zeros for the leader's and unused slots; the rest of the observation is unchanged, and
+    the block is zero under the oracle estimator. Placed after a slot history."""
+    from auv_formation_env.estimators import EstimatorConfig
+
+    for cls in ENV_CLASSES:
+        doc = inspect.getdoc(cls) or ""
+        assert ORACLE_ROW in doc, f"{cls.__name__} lacks the row"
+        assert ORACLE_TEXT in " ".join(doc.split())
+        assert "24 + 8K (1 + H) + 6K O" in doc
+    kw = {**oracle_kwargs, "estimator": EstimatorConfig(kind="rsiop"), "horizon": 20.0}
+    plain = FormationParallelEnv(**kw, slot_history=1, slot_history_stride=2)
+    env = FormationParallelEnv(**kw, slot_history=1, slot_history_stride=2, oracle_slots=True)
+    core, k = env.core, env.core.n_slots
+    head = 24 + 8 * k * 2
+    assert env.observation_space("auv_1").shape == (head + 6 * k,)
+    obs, seen = env.reset(seed=4)[0], plain.reset(seed=4)[0]
+    rng = np.random.default_rng(2)
+    biggest = 0.0
+    for _ in range(80):
+        for i, a in enumerate(env.possible_agents):
+            np.testing.assert_array_equal(obs[a][:head], seen[a])
+            for slot in range(k):
+                o = obs[a][head + 6 * slot : head + 6 * slot + 6]
+                p_true = _expected(core, 0, i, "p_rel", slot, 3)
+                v_true = _expected(core, 0, i, "v_rel", slot, 3)
+                p_obs = obs[a][24 + 8 * slot : 27 + 8 * slot].astype(float) * 10.0
+                v_obs = obs[a][27 + 8 * slot : 30 + 8 * slot].astype(float) * 2.0
+                np.testing.assert_allclose(o[:3], (p_obs - p_true) / 10.0, atol=2e-6)
+                np.testing.assert_allclose(o[3:], (v_true - v_obs) / 2.0, atol=2e-6)
+                biggest = max(biggest, float(np.abs(o).max()))
+        acts = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in env.agents}
+        obs, seen = env.step(acts)[0], plain.step(acts)[0]
+    assert biggest > 1e-3  # RSIOP's estimates are not the truth: the blocks were not all zero
+    exact = FormationParallelEnv(**oracle_kwargs, oracle_slots=True)
+    obs = exact.reset(seed=1)[0]
+    for _ in range(5):
+        obs = exact.step({a: np.zeros(3, np.float32) for a in exact.agents})[0]
+    base = 24 + 8 * exact.core.n_slots
+    assert all(not np.any(obs[a][base:]) for a in exact.possible_agents)
+    with pytest.raises(ValueError, match="oracle_slots must be True or False"):
+        FormationParallelEnv(**oracle_kwargs, oracle_slots=1)
+
+
 def test_gymnasium_env_observations_are_the_documented_ones(oracle_kwargs):
     rows = observation_table(FormationEnv)
     central = FormationEnv(**oracle_kwargs)

@@ -120,7 +120,9 @@ def test_harmful_rows_are_those_wholly_above_their_reference():
     assert flagged[0]["reference_iqm_ci95"] == [95.0, 105.0]
 
 
-def _constant_policy(tmp_path, name: str, value: float, tier: str | None = None):
+def _constant_policy(
+    tmp_path, name: str, value: float, tier: str | None = None, sizes: list[int] | None = None
+):
     """A PPO residual policy whose deterministic action is ``value`` on every channel (zero
     weights into its mean, bias ``value``), with a training config beside it."""
     import torch
@@ -129,7 +131,7 @@ def _constant_policy(tmp_path, name: str, value: float, tier: str | None = None)
     out = tmp_path / name
     cfg = TrainConfig(
         out=str(out), num_formations=1, horizon=1.0, n_steps=8, batch_size=8,
-        tensorboard=False, tier=tier,
+        tensorboard=False, tier=tier, sizes=sizes or TrainConfig().sizes,
     )  # fmt: skip
     model = PPO("MlpPolicy", make_env(cfg), n_steps=8, batch_size=8, device="cpu", seed=0)
     with torch.no_grad():
@@ -300,3 +302,84 @@ def test_a_slot_history_policy_trains_and_scores_with_its_observation(tmp_path):
     for key in ("slot_history", "slot_history_stride"):
         doc.pop(key)
     assert TrainConfig(**doc).slot_history == 0  # a config saved before it: the v1 observation
+
+
+def test_outside_its_training_sizes_a_residual_is_off_unless_extrapolated(tmp_path, capsys):
+    """A learned policy acts only on the formation sizes its training had: elsewhere evaluate
+    runs the reference alone and says why, the benchmark labels the row (and it is not
+    harmful), validate keys the cell apart; --extrapolate applies the residual anyway."""
+    from baselines.evaluate import build_parser
+    from baselines.policy_io import policy_sizes
+    from baselines.scoring import evaluate
+
+    push8 = _constant_policy(tmp_path, "push8", -1.0, sizes=[8])
+    assert policy_sizes(push8) == [8]
+    assert policy_sizes(_constant_policy(tmp_path, "n16", 0.0, tier="n16")) == [16]
+    assert policy_sizes(_constant_policy(tmp_path, "four", 0.0)) == [4]
+
+    def iae(res):
+        return [sum(e["iae"].values()) for e in res["episodes"]]
+
+    kw = dict(episodes=2, seed=3, horizon=2.0, record=False)
+    ref = evaluate("ppc-guarded", "paper", **kw)
+    off = evaluate(str(push8), "paper", **kw)
+    assert "N = 4 is outside the formation sizes" in off["residual_off"]
+    assert "(8)" in off["residual_off"] and "extrapolate" in off["residual_off"]
+    assert iae(off) == pytest.approx(iae(ref), rel=1e-9)
+    on = evaluate(str(push8), "paper", extrapolate=True, **kw)
+    assert on["residual_off"] is None
+    assert min(np.subtract(iae(on), iae(ref))) > 0  # the residual acts: full reverse hurts
+    assert ref["residual_off"] is None
+
+    rows = bm.run_benchmark("quick", ["ppc-guarded", str(push8)], out=tmp_path / "bench")
+    learned = [r for r in rows if r.get("training_seeds")]
+    assert {r["policy"] for r in learned} == {"residual RL: push8" + bm.OFF_LABEL}
+    assert not bm.harmful_rows(rows)
+    assert (
+        "residual off: N outside its training sizes"
+        in (tmp_path / "bench" / "table.md").read_text()
+    )
+    rows = bm.run_benchmark(
+        "quick", ["ppc-guarded", str(push8)], out=tmp_path / "bench_x", extrapolate=True
+    )
+    assert [(h["tier"], h["policy"]) for h in bm.harmful_rows(rows)] == [
+        ("paper", "residual RL: push8"),
+        ("loss_50", "residual RL: push8"),
+    ]
+    args = build_parser().parse_args(["--policy", str(push8), "--out", "x", "--extrapolate"])
+    assert args.extrapolate
+
+    val = _validate_module()
+    a = val.cell("paper", str(push8), 1, 2.0, tmp_path / "cells")
+    b = val.cell("paper", str(push8), 1, 2.0, tmp_path / "cells", extrapolate=True)
+    assert a["residual_off"] and b["residual_off"] is None
+    assert len(list((tmp_path / "cells").iterdir())) == 2  # two keys, two cells
+
+
+def test_an_oracle_slot_policy_trains_and_scores_with_its_observation(tmp_path):
+    """--oracle-slots: the training env observes the slots' estimation errors after the v1
+    observation, the config carries it, evaluate rebuilds that observation, a policy of the
+    other width is refused, and a config saved before it exists means the v1 observation."""
+    from baselines.policy_io import check_policy_spaces, load_policy
+    from baselines.scoring import evaluate
+    from baselines.train import train
+
+    cfg = TrainConfig(
+        steps=64, out=str(tmp_path / "oracle"), num_formations=1, horizon=2.0, n_steps=32,
+        batch_size=64, tensorboard=False, checkpoint_every=64, oracle_slots=True,
+    )  # fmt: skip
+    env = make_env(cfg)
+    k = env.core.n_slots
+    assert env.observation_space.shape == (24 + 8 * k + 6 * k,)
+    path = train(cfg, progress=False)
+    model = load_policy(path)
+    assert check_policy_spaces(model, "oracle", 0, True) == k
+    with pytest.raises(ValueError, match=r"\(24 \+ 8 K,\)"):
+        check_policy_spaces(model, "oracle")
+    res = evaluate(str(path), "paper", episodes=1, seed=3, horizon=1.0, record=False)
+    assert np.isfinite(res["summary"]["iae_total"]["mean"])
+    doc = TrainConfig().to_dict()
+    doc.pop("oracle_slots")
+    assert TrainConfig(**doc).oracle_slots is False
+    with pytest.raises(ValueError, match="oracle_slots must be true or false"):
+        TrainConfig(oracle_slots="yes")
