@@ -193,7 +193,7 @@ class _GymBase(gym.Env):
         if seed is not None:
             seeds = [int(seed)]
         elif not self._seeded:
-            seeds = [int(self.np_random.integers(0, 2**31 - 1))]
+            seeds = [int(self.np_random.integers(0, self.core.episode_seed_high))]
         else:
             seeds = None
         self._seeded = True

@@ -416,7 +416,7 @@ class FormationParallelEnv(ParallelEnv):
         else:
             if not hasattr(self, "_seed_rng"):
                 self._seed_rng = np.random.default_rng()
-            s = int(self._seed_rng.integers(0, 2**31 - 1))
+            s = int(self._seed_rng.integers(0, self.core.episode_seed_high))
         if self._n_choices:
             n = int(np.random.default_rng([s, 5]).choice(self._n_choices))
             if n != self.core.n_auv or self._rebuild:

@@ -230,7 +230,7 @@ class FormationTorchEnv(EnvBase):
                 s = self._seed + int(b)
                 self._rngs[b] = np.random.default_rng(s)
             else:
-                s = int(rng.integers(0, 2**31 - 1))
+                s = int(rng.integers(0, self.core.episode_seed_high))
             out.append(s)
         return out
 

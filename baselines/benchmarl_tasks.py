@@ -16,8 +16,9 @@ Each task is :class:`auv_formation_env.torchrl_env.FormationTorchEnv` on the tie
 (``tier.randomize``): the tier itself lives in :data:`baselines.benchmark.TIERS`, the task's
 YAML (``baselines/benchmarl_conf/task/auv/<tier>.yaml``) names it and sets the episode
 length and the residual's settings. Training seeds are BenchMARL's ``seed`` (formation ``b``
-of a batch starts at ``seed + b``), far below the benchmark's test seeds
-(:data:`baselines.config.TEST_SEED_BASE`).
+of a batch starts at ``seed + b``) and, for later episodes, draws below
+:data:`baselines.config.TRAIN_SEED_HIGH`: never the validation seeds (from 5e8) nor the
+benchmark's test seeds (from 1e9).
 """
 
 from __future__ import annotations
@@ -42,9 +43,15 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 from auv_formation_env.checks import is_count
+from auv_formation_env.env_core import RewardConfig
 from auv_formation_env.torchrl_env import GROUP, FormationTorchEnv
 
-from .config import REFERENCES, TEST_SEED_BASE, fleet_scenario, reference_controller
+from .config import (
+    REFERENCES,
+    TRAIN_SEED_HIGH,
+    fleet_scenario,
+    reference_controller,
+)
 
 __all__ = ["CONF_DIR", "TASK_DIR", "AuvTask", "AuvTaskClass", "AuvTaskConfig", "main"]
 
@@ -66,6 +73,10 @@ class AuvTaskConfig:
         residual_authority: residual scale, a fraction of each channel's limit.
         reference: the reference controller under the residual (``guarded`` or ``paper``).
         state: put the global state under ``"state"`` (MAPPO's and MASAC's critics read it).
+        reward_abs: ``RewardConfig.w_abs`` [1/m], the IAE's integrand in the reward (the SB3
+            baselines' ``--reward-abs``); 0, the envs' reward, by default.
+        reward_team: ``RewardConfig.team``, the formation's mean reward's share in each AUV's,
+            in ``[0, 1]``; 0 by default.
     """
 
     tier: str = MISSING
@@ -74,6 +85,8 @@ class AuvTaskConfig:
     residual_authority: float = 0.2
     reference: str = "guarded"
     state: bool = True
+    reward_abs: float = 0.0
+    reward_team: float = 0.0
 
 
 def _checked(name: str, config: dict[str, Any]) -> dict[str, Any]:
@@ -91,6 +104,10 @@ def _checked(name: str, config: dict[str, Any]) -> dict[str, Any]:
     for k in ("horizon", "control_period", "residual_authority"):
         if not float(cfg[k]) > 0:
             raise ValueError(f"task auv/{name}: {k} must be > 0, got {cfg[k]!r}")
+    try:
+        RewardConfig(w_abs=float(cfg["reward_abs"]), team=float(cfg["reward_team"]))
+    except ValueError as exc:
+        raise ValueError(f"task auv/{name}: {exc}") from None
     return cfg
 
 
@@ -121,10 +138,10 @@ class AuvTaskClass(TaskClass):
         if not is_count(num_envs):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         seed = 0 if seed is None else int(seed)
-        if seed + int(num_envs) > TEST_SEED_BASE:
+        if seed + int(num_envs) > TRAIN_SEED_HIGH:
             raise ValueError(
-                f"seed {seed} with {num_envs} formations reaches the benchmark's test seeds "
-                f"(from {TEST_SEED_BASE}); train with a smaller seed"
+                f"seed {seed} with {num_envs} formations reaches the validation and test seeds "
+                f"(from {TRAIN_SEED_HIGH:.0f}); train with a smaller seed"
             )
         env = FormationTorchEnv(
             num_envs=int(num_envs),
@@ -136,6 +153,8 @@ class AuvTaskClass(TaskClass):
             control_period=float(c["control_period"]),
             residual_authority=float(c["residual_authority"]),
             controller=reference_controller(c["reference"]),
+            episode_seed_high=TRAIN_SEED_HIGH,  # later episodes below the validation seeds
+            reward=RewardConfig(w_abs=float(c["reward_abs"]), team=float(c["reward_team"])),
         )
         env.set_seed(seed)
         return env

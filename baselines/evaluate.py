@@ -229,6 +229,8 @@ def _run_main(args: argparse.Namespace, key: dict[str, Any], oset: atomic.Output
         record=not args.no_plots, **trust,
     )  # fmt: skip
     res["key"] = key
+    if res.get("residual_off"):
+        print(f"evaluate: note: {res['residual_off']}")
     write_results(res, args.out, plots=not args.no_plots, output_set=oset)
     oset.commit()
     s = res["summary"]

@@ -27,9 +27,9 @@ __all__ = ["evaluator", "evaluate_ray", "init"]
 def evaluator(backend: str = "local", address: str | None = None) -> Callable[..., dict[str, Any]]:
     """The evaluation of a backend, called as :func:`baselines.scoring.evaluate` is (``policy,
     scenario, episodes, seed``, then ``horizon``, ``randomize``, ``record``, ``allow_pickle``,
-    ``accept_default_settings`` by name): ``"ray"``: :func:`evaluate_ray` on the cluster at
-    ``address`` (None: Ray started locally); any other backend: :func:`baselines.scoring.evaluate`
-    (one batched core)."""
+    ``accept_default_settings``, ``extrapolate`` by name): ``"ray"``: :func:`evaluate_ray` on the
+    cluster at ``address`` (None: Ray started locally); any other backend:
+    :func:`baselines.scoring.evaluate` (one batched core)."""
     if backend == "ray":
         return functools.partial(evaluate_ray, address=address)
     return scoring.evaluate
@@ -77,6 +77,7 @@ def evaluate_ray(
     episodes_per_task: int = 1,
     allow_pickle: bool = False,
     accept_default_settings: bool = False,
+    extrapolate: bool = False,
 ) -> dict[str, Any]:
     """:func:`baselines.scoring.evaluate` with one Ray task per episode (same result, with the
     same settings recorded), or per chunk of ``episodes_per_task`` episodes, batched in one
@@ -84,7 +85,11 @@ def evaluate_ray(
     import numpy as np
 
     ray = _ray()
-    trust = {"allow_pickle": allow_pickle, "accept_default_settings": accept_default_settings}
+    trust = {
+        "allow_pickle": allow_pickle,
+        "accept_default_settings": accept_default_settings,
+        "extrapolate": extrapolate,
+    }
     init(address)
     task = ray.remote(_chunk)
     starts = list(range(0, episodes, max(1, int(episodes_per_task))))
@@ -95,7 +100,9 @@ def evaluate_ray(
     ]  # fmt: skip
     parts = ray.get(futures)
     rows = [row for p in parts for row in p["episodes"]]
-    keys = ("policy", "controller", "estimator", "residual_authority", "control_period")
+    keys = (
+        "policy", "controller", "estimator", "residual_authority", "control_period", "residual_off"
+    )  # fmt: skip
     out = {k: parts[0][k] for k in keys}
     out["episodes"] = rows
     out["summary"] = summarize_episodes(rows)

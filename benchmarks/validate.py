@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.benchmark import AGGREGATED, TIERS, gap_closed, run_tier
+from baselines.benchmarl_policy import is_benchmarl_policy
 from baselines.config import (
     CONTROLLERS,
     GAP_BOUND,
@@ -59,9 +60,17 @@ SELECT_TIERS = ("loss_20", "loss_50", "long_delays", "currents_3x", "n8")
 
 
 def _digest(policy: str) -> str:
+    """A controller's name, or the content digest of a policy file (of every file of a
+    BenchMARL export directory, with their names, in name order)."""
     if policy in CONTROLLERS:
         return policy
-    return hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:16]
+    path = Path(policy)
+    if not path.is_dir():
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.iterdir() if p.is_file()):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def cell(
@@ -180,7 +189,10 @@ def select(
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="directory of the cells")
-    p.add_argument("--policy", action="append", default=[], help="a learned .zip (repeatable)")
+    p.add_argument(
+        "--policy", action="append", default=[],
+        help="a learned .zip or BenchMARL export directory (repeatable)",
+    )  # fmt: skip
     p.add_argument("--tiers", nargs="+", default=list(TIERS), choices=list(TIERS))
     p.add_argument(
         "--tier", default=None, choices=list(TIERS),
@@ -207,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return 0
     for pol in args.policy:
-        if not Path(pol).is_file():
-            print(f"validate: no policy file {pol!r}", file=sys.stderr)
+        if not (Path(pol).is_file() or is_benchmarl_policy(pol)):
+            print(f"validate: no policy file or BenchMARL export {pol!r}", file=sys.stderr)
             return 2
     out = Path(args.out)
     rows = []

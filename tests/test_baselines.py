@@ -110,6 +110,7 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
             "reference": "guarded",
             "slot_history": 0,
             "slot_history_stride": 10,
+            "oracle_slots": False,
         }
     res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=2.0, record=False)
     assert res["residual_authority"] == 0.5 and res["control_period"] == pytest.approx(0.2)
@@ -139,6 +140,7 @@ def test_evaluate_uses_the_policys_training_authority_and_period(tmp_path):
         "reference": "guarded",
         "slot_history": 0,
         "slot_history_stride": 10,
+        "oracle_slots": False,
     }
     assert policy_env_settings(lone, accept_defaults=True) == defaults
     (lone.parent / "config.json").write_text("{not json")
@@ -379,6 +381,7 @@ def test_both_shipped_policies_load_and_act_with_their_own_authority():
             "reference": "paper",
             "slot_history": 0,
             "slot_history_stride": 10,
+            "oracle_slots": False,
         }
         res = evaluate(str(path), "paper", episodes=1, seed=0, horizon=5.0, record=False)
         assert res["residual_authority"] == authority

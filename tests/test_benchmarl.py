@@ -67,6 +67,13 @@ def test_a_task_refuses_unknown_settings_and_test_seeds():
         AuvTask.PAPER.get_task({"tier": "nope"})
     with pytest.raises(ValueError, match="test seeds"):
         AuvTask.PAPER.get_from_yaml().make_env(2, seed=10**9)
+    with pytest.raises(ValueError, match="validation and test seeds"):
+        AuvTask.PAPER.get_from_yaml().make_env(2, seed=5 * 10**8 - 1)  # its 2nd reaches 5e8
+    assert AuvTask.PAPER.get_from_yaml().make_env(1, seed=0).core.episode_seed_high == 5 * 10**8
+    with pytest.raises(ValueError, match="reward 'team' must be a number in"):
+        AuvTask.PAPER.get_task({"tier": "paper", "reward_team": 2.0})
+    env = AuvTask.N8.get_task({"tier": "n8", "reward_abs": 1.0, "reward_team": 0.5}).make_env(1)
+    assert (env.core.reward_config.w_abs, env.core.reward_config.team) == (1.0, 0.5)
 
 
 def test_mappo_two_iterations_export_and_evaluate(tmp_path, monkeypatch):

@@ -75,6 +75,37 @@ def test_episode_seed_high_bounds_the_drawn_seeds_and_is_checked():
             FormationCore("paper", episode_seed_high=bad)
 
 
+def test_the_env_adapters_draw_their_later_episodes_below_episode_seed_high():
+    """PettingZoo, Gymnasium and TorchRL envs pass episode_seed_high to the core and draw
+    their own later seeds below it (a BenchMARL task keeps out of the validation range so)."""
+    from auv_formation_env.gym_env import FormationEnv
+    from auv_formation_env.pettingzoo_env import FormationParallelEnv
+
+    for env in (
+        FormationParallelEnv(horizon=0.1, episode_seed_high=4),
+        FormationEnv(horizon=0.1, episode_seed_high=4),
+    ):
+        drawn = set()
+        env.reset(seed=100)
+        assert env.core.sim.seeds.tolist() == [100]  # a given seed is used as it is
+        for _ in range(20):
+            env.reset()
+            drawn |= set(env.core.sim.seeds.tolist())
+        assert drawn <= {0, 1, 2, 3} and len(drawn) > 1, (type(env).__name__, drawn)
+    pytest.importorskip("torchrl")
+    from auv_formation_env.torchrl_env import FormationTorchEnv
+
+    env = FormationTorchEnv(num_envs=2, horizon=0.1, episode_seed_high=4)
+    env.set_seed(50)
+    env.reset()
+    assert env.core.sim.seeds.tolist() == [50, 51]
+    drawn = set()
+    for _ in range(10):
+        env.reset()
+        drawn |= set(env.core.sim.seeds.tolist())
+    assert drawn <= {0, 1, 2, 3} and len(drawn) > 1
+
+
 def test_train_tier_refuses_unknown_tiers_and_contradictions(capsys):
     with pytest.raises(SystemExit) as exc:
         train_main(["--tier", "n32", "--steps", "1"])

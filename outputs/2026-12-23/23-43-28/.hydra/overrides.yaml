@@ -1,0 +1,13 @@
+- algorithm=mappo
+- task=auv/n16
+- task.reward_abs=1.0
+- experiment.max_n_frames=192000
+- experiment.on_policy_collected_frames_per_batch=6000
+- experiment.on_policy_n_envs_per_worker=8
+- experiment.lr=0.0003
+- experiment.evaluation=false
+- experiment.loggers=[csv]
+- experiment.save_folder=runs/mappo
+- algorithm.scale_mapping=biased_softplus_0.135
+- export=runs/mappo/n16_export
+- seed=0
