@@ -276,6 +276,19 @@ def policy_tier(policy: str | Path) -> str | None:
     return TrainConfig.load(config).tier
 
 
+#: The label suffix of a policy that observes its estimators' errors (``oracle_slots``).
+ORACLE_TAG = " (oracle observation: not on board)"
+
+
+def _oracle_tag(policy: Path) -> str:
+    """:data:`ORACLE_TAG` for a policy trained with ``oracle_slots`` (an upper reference, whose
+    row must not pass for a policy one could ship), else ""."""
+    config = policy_config_path(policy)
+    if config is None or config.name != "config.json":
+        return ""
+    return ORACLE_TAG if TrainConfig.load(config).oracle_slots else ""
+
+
 def reference_label(policy: str | Path) -> str | None:
     """The row label of the reference controller a learned policy's residual rides on (its
     training config's ``reference``; the guarded one when it has no config), None for a
@@ -379,11 +392,12 @@ def expand_policies(
             for m in models:
                 kind = "BenchMARL" if m.is_dir() else "residual RL"
                 label = f"{kind}: {path.name} {(m if m.is_dir() else m.parent).name}{tag}"
+                label += _oracle_tag(m)
                 out.append((str(m), label, str(path)))
         elif path.suffix == ".zip" and path.is_file():
             name = path.parent.name if path.stem == "model" else path.stem
             tag = " (specialist)" if policy_tier(path) is not None else ""
-            out.append((pol, "residual RL: " + name + tag, None))
+            out.append((pol, "residual RL: " + name + tag + _oracle_tag(path), None))
         else:
             raise ValueError(
                 f"policy {pol!r} is not a controller ({', '.join(sorted(CONTROLLERS))}), a "
@@ -427,9 +441,11 @@ def aggregate_seeds(
                 "iqm": [float(min(iqms)), float(max(iqms))],
             }
     off = [m.get("residual_off") for m in members]
+    oracle = all(ORACLE_TAG in m["policy"] for m in members)
     return {
         "tier": members[0]["tier"],
         "policy": f"residual RL: {name} ({kind}{len(members)} seeds)"
+        + (ORACLE_TAG if oracle else "")
         + (OFF_LABEL if all(off) else ""),
         "residual_off": off[0] if all(off) else None,
         "summary": summary,

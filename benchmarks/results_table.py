@@ -2,7 +2,8 @@
 
 The table sits between ``<!-- results-table:start -->`` and ``<!-- results-table:end -->``:
 per tier, the IQM held IAE [m s] and (success rate) of the reference rows and of every learned
-row that is not one seed of an aggregated group::
+row that is not one seed of an aggregated group; "off" marks a learned row whose residual was
+off (the tier's N outside the policy's training sizes: the reference alone)::
 
     python benchmarks/results_table.py runs/benchmark-v1/results.json README.md
 """
@@ -14,6 +15,8 @@ import sys
 from pathlib import Path
 
 START, END = "<!-- results-table:start -->", "<!-- results-table:end -->"
+#: The label suffix of a row whose residual was off (``baselines.benchmark.OFF_LABEL``).
+OFF_LABEL = " (residual off: N outside its training sizes)"
 SHORT = {
     "PPC + RSIOP (paper)": "paper PPC",
     "PPC + RSIOP (guarded)": "guarded PPC",
@@ -26,15 +29,22 @@ def table(rows: list[dict]) -> str:
     grouped = {s for r in rows for s in r.get("seeds", ())}
     rows = [r for r in rows if r["policy"] not in grouped]
     tiers = list(dict.fromkeys(r["tier"] for r in rows))
-    pols = list(dict.fromkeys(r["policy"] for r in rows))
+    pols = list(dict.fromkeys(r["policy"].removesuffix(OFF_LABEL) for r in rows))
     names = [SHORT.get(p, p.replace("residual RL: ", "RL ")) for p in pols]
     lines = ["| tier | " + " | ".join(names) + " |", "|---" * (len(pols) + 1) + "|"]
     for t in tiers:
         cells = []
         for p in pols:
-            r = next(r for r in rows if r["tier"] == t and r["policy"] == p)
+            r = next(
+                (r for r in rows if r["tier"] == t and r["policy"].removesuffix(OFF_LABEL) == p),
+                None,
+            )
+            if r is None:  # a specialist: no row on the other tiers
+                cells.append("")
+                continue
             s = r["summary"]
-            cells.append(f"{s['iae_held_total']['iqm']:.0f} ({s['success']['mean']:.2f})")
+            off = " off" if r["policy"].endswith(OFF_LABEL) else ""
+            cells.append(f"{s['iae_held_total']['iqm']:.0f} ({s['success']['mean']:.2f}){off}")
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

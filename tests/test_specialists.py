@@ -409,8 +409,45 @@ def test_an_oracle_slot_policy_trains_and_scores_with_its_observation(tmp_path):
         check_policy_spaces(model, "oracle")
     res = evaluate(str(path), "paper", episodes=1, seed=3, horizon=1.0, record=False)
     assert np.isfinite(res["summary"]["iae_total"]["mean"])
+    rows = bm.run_benchmark("quick", [str(path)], out=tmp_path / "bench", episodes=1, horizon=1.0)
+    learned = {r["policy"] for r in rows if r.get("training_seeds")}
+    assert learned == {"residual RL: oracle (oracle observation: not on board)"}
     doc = TrainConfig().to_dict()
     doc.pop("oracle_slots")
     assert TrainConfig(**doc).oracle_slots is False
     with pytest.raises(ValueError, match="oracle_slots must be true or false"):
         TrainConfig(oracle_slots="yes")
+
+
+def test_the_readme_table_marks_rows_whose_residual_was_off():
+    """benchmarks/results_table.py: a row with the off label shares its policy's column and is
+    marked "off"; a specialist's column is blank on the other tiers."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "results_table.py"
+    spec = importlib.util.spec_from_file_location("results_table", path)
+    rt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rt)
+    assert rt.OFF_LABEL == bm.OFF_LABEL
+
+    def row(tier, policy, value):
+        return {
+            "tier": tier,
+            "policy": policy,
+            "summary": {"iae_held_total": {"iqm": value}, "success": {"mean": 0.5}},
+        }
+
+    text = rt.table(
+        [
+            row("paper", "PPC + RSIOP (guarded)", 315.0),
+            row("paper", "residual RL: g (3 seeds)", 293.0),
+            row("n16", "PPC + RSIOP (guarded)", 9073.0),
+            row("n16", "residual RL: g (3 seeds)" + bm.OFF_LABEL, 9073.0),
+            row("n16", "residual RL: s (specialist, 3 seeds)", 9000.0),
+        ]
+    )
+    lines = text.splitlines()
+    assert lines[0] == "| tier | guarded PPC | RL g (3 seeds) | RL s (specialist, 3 seeds) |"
+    assert lines[2] == "| paper | 315 (0.50) | 293 (0.50) |  |"
+    assert lines[3] == "| n16 | 9073 (0.50) | 9073 (0.50) off | 9000 (0.50) |"
