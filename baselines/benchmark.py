@@ -420,7 +420,10 @@ def aggregate_seeds(
     stratified-bootstrap intervals of the ``(episodes, seeds)`` matrix (strata = seeds,
     :func:`baselines.stats.aggregate`). ``seed_spread`` gives each aggregated metric's lowest and
     highest per-seed mean and IQM. ``group`` is the group's directory (its name labels the
-    row); ``specialist`` the tier of a specialist group (labelled so), None for a generalist."""
+    row); ``specialist`` the tier of a specialist group (labelled so), None for a generalist.
+    When every seed's residual was off (the tier's N outside their training sizes), the seeds
+    ran the same reference on the same episodes: the aggregate's summary is one seed's (pooling
+    identical copies would narrow the intervals without any new sample)."""
     name = Path(group).name
     kind = "specialist, " if specialist is not None else ""
     n_ep = {m["episodes"] for m in members}
@@ -441,6 +444,8 @@ def aggregate_seeds(
                 "iqm": [float(min(iqms)), float(max(iqms))],
             }
     off = [m.get("residual_off") for m in members]
+    if all(off):  # every seed ran the reference alone: one sample of episodes, not len(members)
+        summary = dict(members[0]["summary"])
     oracle = all(ORACLE_TAG in m["policy"] for m in members)
     return {
         "tier": members[0]["tier"],

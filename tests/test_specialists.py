@@ -379,6 +379,14 @@ def test_outside_its_training_sizes_a_residual_is_off_unless_extrapolated(tmp_pa
     ]
     args = build_parser().parse_args(["--policy", str(push8), "--out", "x", "--extrapolate"])
     assert args.extrapolate
+    group = tmp_path / "group8"
+    for k in (0, 1):  # two seeds whose residual is off: one sample of the reference's episodes
+        shutil.copytree(push8.parent, group / f"seed_{k}")
+    rows = bm.run_benchmark("quick", ["ppc-guarded", str(group)], out=tmp_path / "bench_g")
+    agg = next(r for r in rows if r["tier"] == "paper" and r.get("training_seeds") == 2)
+    seed = next(r for r in rows if r["tier"] == "paper" and "seed_0" in r["policy"])
+    assert agg["policy"] == "residual RL: group8 (2 seeds)" + bm.OFF_LABEL
+    assert agg["summary"]["iae_held_total"] == seed["summary"]["iae_held_total"]
 
     val = _validate_module()
     a = val.cell("paper", str(push8), 1, 2.0, tmp_path / "cells")
