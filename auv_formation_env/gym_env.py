@@ -386,6 +386,10 @@ class FormationEnv(_GymBase):
       an error: no neighbour is left out).
     - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
       `[[faults]]`), added to the scenario's.
+    - `slot_history`, `slot_history_stride`, `oracle_slots`: the observation's optional blocks
+      (Observation Space; off by default: the v1 observation).
+    - `episode_seed_high`: a reset without a seed draws the next episode's seed from
+      `[0, episode_seed_high)` (default `2**31 - 1`; a training keeps out of evaluation seeds so).
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
     - `max_episode_steps`: end episodes after this many steps if that comes before the horizon.
     - `num_envs`: formations (vector env only).
@@ -577,6 +581,10 @@ class FormationSingleEnv(_GymBase):
       an error: no neighbour is left out).
     - `faults`: extra `Fault` injections (objects or dicts of their fields, as a scenario file's
       `[[faults]]`), added to the scenario's.
+    - `slot_history`, `slot_history_stride`, `oracle_slots`: the observation's optional blocks
+      (Observation Space; off by default: the v1 observation).
+    - `episode_seed_high`: a reset without a seed draws the next episode's seed from
+      `[0, episode_seed_high)` (default `2**31 - 1`; a training keeps out of evaluation seeds so).
     - `render_mode`: `None`, `"rgb_array"` (headless frames) or `"human"` (a window).
     - `max_episode_steps`: end episodes after this many steps if that comes before the horizon.
     - `num_envs`: formations (vector env only).
