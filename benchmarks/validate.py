@@ -131,7 +131,9 @@ def select(
 ) -> dict:
     """Early stopping on the validation split: score every checkpoint of ``seed_dir`` and its
     final model on :func:`selection_tiers` (the run's tier for a specialist, else
-    :data:`SELECT_TIERS`) and make the best one ``seed_dir/model.zip`` (module docstring).
+    :data:`SELECT_TIERS`) and make the best one ``seed_dir/model.zip`` (module docstring). The
+    candidates act on every selection tier, also outside their training sizes (n8 for a
+    generalist of four AUVs), as the shipped seeds' selection did.
     Returns the record written to ``selection.json``."""
     final = seed_dir / "model_final.zip"
     if not final.exists():  # first selection: keep the final model under its own name
@@ -148,8 +150,12 @@ def select(
     tiers = selection_tiers(seed_dir, tier)
     candidates = []
     for path, steps in [*((c, checkpoint_steps(c)) for c in ckpts), (final, stats["timesteps"])]:
+        # the residual applied on every selection tier, n8 too, as when the shipped seeds were
+        # selected (the rule was fixed before their scores were seen; it ranks generalisation)
         rows = [
-            cell(t, pol, episodes, horizon, out) for t in tiers for pol in (*REFERENCES, str(path))
+            cell(t, pol, episodes, horizon, out, extrapolate=True)
+            for t in tiers
+            for pol in (*REFERENCES, str(path))
         ]
         gaps = {g["tier"]: g["gap_closed"] for g in gap_closed(rows)}
         candidates.append(
