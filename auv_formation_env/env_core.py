@@ -66,9 +66,8 @@ OB_TRIG, OB_U, OB_NU, OB_ERR, OB_UP, OB_LO, OB_W1, OB_UREF = 0, 4, 5, 9, 12, 15,
 OWN = 24
 SL_POS, SL_VEL, SL_AGE, SL_USED = 0, 3, 6, 7
 SLOT = 8
-#: The oracle block of a slot (``FormationCore(oracle_slots=True)``): the error of the AUV's
-#: estimate of that neighbour's virtual point, position then velocity; offsets and length.
-SO_POS, SO_VEL = 0, 3
+#: The length of a slot's oracle block (``FormationCore(oracle_slots=True)``): the error of
+#: the AUV's estimate of that neighbour's virtual point, position (3) then velocity (3).
 SLOT_ORACLE = 6
 #: Layout of :meth:`FormationCore.state` (the table in its docstring): the time first, then one
 #: block of ``STATE_PER_AUV`` numbers per AUV, AUV ``k``'s at ``ST_AUV + STATE_PER_AUV * k``

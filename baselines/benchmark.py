@@ -39,7 +39,7 @@ from .config import (
     Tier,
     TrainConfig,
 )
-from .policy_io import policy_config_path
+from .policy_io import policy_config_path, policy_train_config
 from .ray_backend import evaluator
 from .stats import aggregate, iqm, mean_ci95, per_episode
 
@@ -270,10 +270,8 @@ def policy_tier(policy: str | Path) -> str | None:
                 "a seed group is one design on one distribution"
             )
         return tiers.pop() if tiers else None
-    config = policy_config_path(path)
-    if config is None or config.name != "config.json":
-        return None
-    return TrainConfig.load(config).tier
+    cfg = policy_train_config(path)
+    return None if cfg is None else cfg.tier
 
 
 #: The label suffix of a policy that observes its estimators' errors (``oracle_slots``).
@@ -283,10 +281,8 @@ ORACLE_TAG = " (oracle observation: not on board)"
 def _oracle_tag(policy: Path) -> str:
     """:data:`ORACLE_TAG` for a policy trained with ``oracle_slots`` (an upper reference, whose
     row must not pass for a policy one could ship), else ""."""
-    config = policy_config_path(policy)
-    if config is None or config.name != "config.json":
-        return ""
-    return ORACLE_TAG if TrainConfig.load(config).oracle_slots else ""
+    cfg = policy_train_config(policy)
+    return ORACLE_TAG if cfg is not None and cfg.oracle_slots else ""
 
 
 def reference_label(policy: str | Path) -> str | None:

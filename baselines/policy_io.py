@@ -51,6 +51,7 @@ __all__ = [
     "policy_config_path",
     "policy_env_settings",
     "policy_sizes",
+    "policy_train_config",
     "env_settings",
     "load_sb3",
     "sb3_algo",
@@ -503,12 +504,27 @@ def policy_env_settings(path: str | Path, accept_defaults: bool = False) -> dict
             f"{cfg.control_period} s)"
         )
     if cand is not None:
-        try:
-            cfg = TrainConfig.load(cand)
-        except (OSError, ValueError, TypeError) as exc:
-            raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+        cfg = _read_config(cand)
         _check_same_run(Path(path), cfg, cand)
     return env_settings(cfg)
+
+
+def _read_config(cand: Path) -> TrainConfig:
+    """The training config in ``cand``; ``ValueError`` naming the file when it is unreadable."""
+    try:
+        return TrainConfig.load(cand)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
+
+
+def policy_train_config(path: str | Path) -> TrainConfig | None:
+    """A learned policy's training config (its ``config.json``, :func:`policy_config_path`);
+    None when it has none, or is a BenchMARL export (whose settings travel in its
+    ``policy.json``)."""
+    cand = policy_config_path(path)
+    if cand is None or cand.name != "config.json":
+        return None
+    return _read_config(cand)
 
 
 def _check_same_run(path: Path, cfg: TrainConfig, cand: Path) -> None:
@@ -533,15 +549,9 @@ def policy_sizes(path: str | Path) -> list[int] | None:
     """The formation sizes [AUVs] a learned policy was trained on, read from its training
     ``config.json`` (``sizes``; a specialist's is its tier's N); None when they are unknown (a
     BenchMARL export, or a policy without its config)."""
-    if is_benchmarl_policy(path):
+    cfg = policy_train_config(path)
+    if cfg is None:
         return None
-    cand = policy_config_path(path)
-    if cand is None:
-        return None
-    try:
-        cfg = TrainConfig.load(cand)
-    except (OSError, ValueError, TypeError) as exc:
-        raise ValueError(f"cannot read the policy's training config {cand}: {exc}") from exc
     return [TIERS[cfg.tier].n_auv] if cfg.tier is not None else list(cfg.sizes)
 
 

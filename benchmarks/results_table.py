@@ -14,9 +14,9 @@ import json
 import sys
 from pathlib import Path
 
+from baselines.benchmark import OFF_LABEL
+
 START, END = "<!-- results-table:start -->", "<!-- results-table:end -->"
-#: The label suffix of a row whose residual was off (``baselines.benchmark.OFF_LABEL``).
-OFF_LABEL = " (residual off: N outside its training sizes)"
 SHORT = {
     "PPC + RSIOP (paper)": "paper PPC",
     "PPC + RSIOP (guarded)": "guarded PPC",

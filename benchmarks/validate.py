@@ -47,6 +47,7 @@ from baselines.config import (
     VALIDATION_SEED_BASE,
     TrainConfig,
 )
+from baselines.digest import policy_digest
 from baselines.policy_io import policy_sizes
 from baselines.rundir import checkpoint_steps, companion_file
 from baselines.stats import iqm, per_episode
@@ -60,17 +61,11 @@ SELECT_TIERS = ("loss_20", "loss_50", "long_delays", "currents_3x", "n8")
 
 
 def _digest(policy: str) -> str:
-    """A controller's name, or the content digest of a policy file (of every file of a
-    BenchMARL export directory, with their names, in name order)."""
+    """A controller's name, or the content digest of a policy (its file's, or every file's of
+    a BenchMARL export directory: :func:`baselines.digest.policy_digest`)."""
     if policy in CONTROLLERS:
         return policy
-    path = Path(policy)
-    if not path.is_dir():
-        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    h = hashlib.sha256()
-    for f in sorted(p for p in path.iterdir() if p.is_file()):
-        h.update(f.name.encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()[:16]
+    return policy_digest(policy)["sha256"][:16]
 
 
 def cell(
